@@ -1,0 +1,315 @@
+"""The processor's blocks (DESIGN §3), written once against the arithmetic of
+:class:`model.fixed.Backend`.
+
+The same functions run on numpy integers (the fast model, ``model.fixed.IntBackend``), on
+fxpmath objects (the readable reference, ``model.fxp.FxpBackend``) and on Amaranth values
+(the RTL, ``rtl``): one datapath, three engines, identical raw integers.
+
+Conventions: values are batched; vectors carry a trailing axis of 3 components (x, y, z).
+Every ``be.quant`` rounds and handles overflow as the configuration says, into a format of
+``cfg.derived.formats``.  ``be.reg(v, level)`` marks a pipeline boundary (a register in the
+RTL when ``cfg.pipeline >= level``; the identity in the software engines).
+
+Error analysis (per basic block, first order; ``model.bounds`` writes it out in full):
+``x`` loses 2^-C, ``c``/``s`` the fit error plus one ulp, ``r`` its relative fit error, and
+each ``N_k`` one rounding of the normal format plus the propagated errors of ``U_j``,
+``T_j`` and ``D`` scaled by |A| <= 1 and |D| <= sin(phi).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["cos_theta", "poly", "cos_phi", "recip", "cheb", "n2", "nk", "basic_block",
+           "dichotomy", "matrix_block", "normal_block", "shade", "processor", "lattice_map"]
+
+
+def _f(cfg, name):
+    return cfg.derived.formats[name]
+
+
+def cos_theta(be, cfg, a, b):
+    """``x = A.B`` quantised to ``x``, the out-of-range flag ``x < cos(theta_max)`` and, in
+    the ``s`` variable, the exact ``u = 1 - x``."""
+    x = be.quant(be.dot(a, b), _f(cfg, "x"), "x")
+    flag = be.less(x, cfg.derived.x_min_raw)
+    u = None
+    if cfg.var == "s":
+        one = be.const(1 << _f(cfg, "x").frac_bits, _f(cfg, "x"))
+        u = be.quant(be.sub(one, x), _f(cfg, "u"), "u", level=4)
+    return x, u, flag
+
+
+def poly(be, cfg, func, v, name):
+    """Horner evaluation of the fitted polynomial ``func`` in variable ``v``: every step
+    ``acc_k = quant(acc_{k+1} * v + a_k)`` into its planned format (``Poly.acc_fmt``)."""
+    p = cfg.derived.polys[func]
+    d = p.degree
+    acc = be.const(p.coef_raw[d], p.coef_fmt[d])
+    for k in range(d - 1, -1, -1):
+        t = be.mul(acc, v)
+        if p.coeffs[k] != 0:
+            t = be.add(t, be.const(p.coef_raw[k], p.coef_fmt[k]))
+        acc = be.quant(t, p.acc_fmt[k], name if k == 0 else f"{name}_acc{k}")
+    return acc
+
+
+def cos_phi(be, cfg, x, u):
+    """(13)/(14): ``c = cos(theta/(w-1))`` from ``x`` (var ``c``), or ``s = 1 - c`` from
+    ``u = 1 - x`` (var ``s``)."""
+    return poly(be, cfg, "cos_phi", x if cfg.var == "c" else u, "c" if cfg.var == "c" else "s")
+
+
+def recip(be, cfg, cs):
+    """(11): ``r ~ 1/U_{w-2}(c)``, polynomial in ``c`` or ``s``."""
+    return poly(be, cfg, "recip", cs, "r")
+
+
+def cheb(be, cfg, cs):
+    """Chebyshev polynomial unit: ``U_j(c)`` for j = 1..w-3 and ``T_j(c)`` for j = 1..w-2
+    (the coefficients of (4)-(9)), by the three-term recurrence, each term quantised.
+
+    var ``c``: ``U_{j+1} = 2c U_j - U_{j-1}``; var ``s``: ``U_{j+1} = 2U_j - U_{j-1} - 2s U_j``
+    (same for T with ``T_0 = 1``, ``T_1 = c``).  ``U_0 = T_0 = 1`` are constants.
+    Returns dicts ``{j: U_j}`` and ``{j: T_j}`` (index 0 is ``None``: the constant 1).
+    """
+    w = cfg.w
+    U, T = {0: None}, {0: None}
+    # N_k (3 <= k <= w-1) needs U_{k-2}, U_{k-3} (paper), T_{k-1}, U_{k-2} (orthogonal)
+    need_u = w - 3 if cfg.form != "recurrence" else 0
+    need_t = w - 2 if (cfg.form == "orthogonal" and w > 3) else 0
+
+    def step(prev, prev2, prev2_is_one, fmt, name):
+        if cfg.var == "c":
+            t = be.shl(be.mul(cs, prev), 1)
+        else:
+            t = be.sub(be.shl(prev, 1), be.shl(be.mul(cs, prev), 1))
+        if prev2_is_one:
+            one = be.const(1 << fmt.frac_bits, fmt)
+            t = be.sub(t, one)
+        else:
+            t = be.sub(t, prev2)
+        return be.quant(t, fmt, name)
+
+    fU1 = _f(cfg, "U1")
+    fT1 = _f(cfg, "T1")
+    if need_u >= 1:
+        if cfg.var == "c":
+            U[1] = be.quant(be.shl(cs, 1), fU1, "U1")
+        else:
+            two = be.const(2 << fU1.frac_bits, fU1)
+            U[1] = be.quant(be.sub(two, be.shl(cs, 1)), fU1, "U1")
+    for j in range(1, need_u):
+        U[j + 1] = step(U[j], U[j - 1], j == 1, _f(cfg, f"U{j + 1}"), f"U{j + 1}")
+    if need_t >= 1:
+        if cfg.var == "c":
+            T[1] = be.quant(cs, fT1, "T1")
+        else:
+            one = be.const(1 << fT1.frac_bits, fT1)
+            T[1] = be.quant(be.sub(one, cs), fT1, "T1")
+    for j in range(1, need_t):
+        T[j + 1] = step(T[j], T[j - 1], j == 1, _f(cfg, f"T{j + 1}"), f"T{j + 1}")
+    return U, T
+
+
+def n2(be, cfg, a, b, x, cs, r):
+    """(10)/(12): ``K = B - A x``, ``D = K r`` and ``N_2 = A c + D``.
+
+    Returns ``(n2_internal, N2_out, D)``: ``n2`` in the guarded ``n2`` format (feeds the
+    paper and recurrence forms), ``N_2`` rounded once from the exact sum to ``normal``.
+    """
+    k = be.quant(be.sub(b, be.scale(a, x)), _f(cfg, "K"), "K")
+    d = be.quant(be.scale(k, r), _f(cfg, "D"), "D")
+    if cfg.var == "c":
+        e2 = be.add(be.scale(a, cs), d)
+    else:
+        e2 = be.add(be.sub(a, be.scale(a, cs)), d)
+    n2_int = be.quant(e2, _f(cfg, "n2"), "n2", level=3) if cfg.form != "orthogonal" else None
+    n2_out = be.quant(e2, _f(cfg, "normal"), "N2")
+    return n2_int, n2_out, d
+
+
+def nk(be, cfg, k, U, T, a, n2_int, d):
+    """N4-style multiply-add unit for point ``k`` (3 <= k <= w-1) in the paper or
+    orthogonal form: ``U_{k-2} N_2 - U_{k-3} N_1`` or ``T_{k-1} A + U_{k-2} D``, rounded once
+    into ``normal``."""
+    fn = _f(cfg, "normal")
+    if cfg.form == "paper":
+        hi = be.scale(n2_int, U[k - 2])
+        lo = a if k == 3 else be.scale(a, U[k - 3])
+        return be.quant(be.sub(hi, lo), fn, f"N{k}")
+    if cfg.form == "orthogonal":
+        return be.quant(be.add(be.scale(a, T[k - 1]), be.scale(d, U[k - 2])), fn, f"N{k}")
+    raise ValueError(f"nk has no {cfg.form!r} form")
+
+
+def _recurrence(be, cfg, a, n2_int, cs):
+    """(3): ``N_k = 2c N_{k-1} - N_{k-2}`` in the guarded ``nr`` format, serial."""
+    fn, fr = _f(cfg, "normal"), _f(cfg, "nr")
+    prev2, prev = a, n2_int
+    outs = {}
+    for k in range(3, cfg.w):
+        if cfg.var == "c":
+            t = be.shl(be.scale(prev, cs), 1)
+        else:
+            t = be.sub(be.shl(prev, 1), be.shl(be.scale(prev, cs), 1))
+        cur = be.quant(be.sub(t, prev2), fr, f"nr{k}")
+        outs[k] = be.quant(cur, fn, f"N{k}")
+        prev2, prev = prev, cur
+    return outs
+
+
+def basic_block(be, cfg, a, b):
+    """BB: the ``w`` normals of an equal-angle row from its end normals.
+
+    Stage 1: ``x``, ``c``/``s``, ``r``, ``N_2`` (and ``D``, the ``U``/``T`` coefficients);
+    stage 2: ``N_3 .. N_{w-1}`` in parallel (serially for ``recurrence``).
+    ``N_1 = A`` and ``N_w = B`` pass through.
+    Returns ``(normals, flag)``: normals stacked on axis -2, shape ``(..., w, 3)``.
+    """
+    x, u, flag = cos_theta(be, cfg, a, b)
+    cs = cos_phi(be, cfg, x, u)
+    r = recip(be, cfg, cs)
+    U, T = cheb(be, cfg, cs)
+    n2_int, n2_out, d = n2(be, cfg, a, b, x, cs, r)
+    # stage boundary
+    a1 = be.reg(a, 2)
+    cs1 = be.reg(cs, 2)
+    d1 = be.reg(d, 2)
+    n2i1 = be.reg(n2_int, 2) if n2_int is not None else None
+    U1 = {j: (be.reg(v, 2) if v is not None else None) for j, v in U.items()}
+    T1 = {j: (be.reg(v, 2) if v is not None else None) for j, v in T.items()}
+    outs = {1: a, 2: n2_out, cfg.w: b}
+    if cfg.form == "recurrence":
+        outs.update(_recurrence(be, cfg, a1, n2i1, cs1))
+    else:
+        for k in range(3, cfg.w):
+            outs[k] = nk(be, cfg, k, U1, T1, a1, n2i1, d1)
+    normals = be.stack([be.reg(outs[k], 1) for k in range(1, cfg.w + 1)], axis=-2)
+    return be.output(normals, "normals"), be.reg(flag, 1)
+
+
+def dichotomy(be, cfg, a, b):
+    """Unit midpoint of an edge without a square root: ``(A + B) g(x)`` with
+    ``g ~ 1/sqrt(2(1 + x))`` a polynomial in ``x`` (var ``c``) or ``u = 1 - x``."""
+    x, u, flag = cos_theta(be, cfg, a, b)
+    g = poly(be, cfg, "dich", x if cfg.var == "c" else u, "g")
+    m = be.quant(be.scale(be.add(a, b), g), _f(cfg, "normal"), "M")
+    return be.reg(m, 1), be.reg(flag, 1)
+
+
+def matrix_block(be, cfg, tl, tr, bl, br):
+    """MB: ``w x w`` normals from four corners: two column BBs (TL->BL, TR->BR), then ``w``
+    row BBs between them. Returns ``(normals (..., w, w, 3) indexed [j][i], flag)``."""
+    cols, fc = basic_block(be, cfg, be.stack([tl, tr], axis=-2), be.stack([bl, br], axis=-2))
+    # cols: (..., 2, w, 3) -> row j goes from cols[0, j] to cols[1, j]
+    with be.scope("rows"):
+        rows, fr = basic_block(be, cfg, be.take(cols, 0, axis=-3), be.take(cols, 1, axis=-3))
+    return rows, be.or_(be.any(fc, axis=-1), be.any(fr, axis=-1))
+
+
+def lattice_map(w: int):
+    """Static layout of the ``S x S`` block (DESIGN §3).
+
+    Returns ``(col_pairs, row_pairs, gather, valid)``: the five column BBs as (top, bottom)
+    corner names; the row BBs as (column index, column index, row j within the column);
+    ``gather[j, i]`` = flat index into the row BB outputs ``(row, t)`` of lattice point
+    (i, j); ``valid[j, i]`` is False in the quadrant i, j > w-1 that is not computed.
+    """
+    n = w - 1
+    S = 2 * n + 1
+    col_pairs = [("A", "M_AC"), ("M_AB", "M_BC"), ("B", "M_BC"), ("M_AC", "C"), ("M_BC", "C")]
+    row_pairs = [(0, 1, j) for j in range(w)] + [(1, 2, j) for j in range(w)] + \
+                [(3, 4, j) for j in range(1, w)]
+    gather = np.zeros((S, S), dtype=np.int64)
+    valid = np.zeros((S, S), dtype=bool)
+    for r, (lc, _, j) in enumerate(row_pairs):
+        for t in range(w):
+            if lc == 0:
+                jj, ii = j, t
+            elif lc == 1:
+                jj, ii = j, n + t
+                if t == 0:
+                    continue             # shared with MB1's right column (same BB output)
+            else:
+                jj, ii = n + j, t
+            gather[jj, ii] = r * w + t
+            valid[jj, ii] = True
+    return col_pairs, row_pairs, gather, valid
+
+
+def normal_block(be, cfg, na, nb, nc):
+    """BVN: the ``S x S`` normals of a triangle from its vertex normals (three MBs sharing
+    a column and a row, DESIGN §3). Returns ``(normals (..., S, S, 3) [j][i], flag)``;
+    points outside the triangle are 0."""
+    w = cfg.w
+    S = 2 * w - 1
+    col_pairs, row_pairs, gather, valid = lattice_map(w)
+    with be.scope("dich"):
+        mids, fd = dichotomy(be, cfg, be.stack([na, na, nb], axis=-2), be.stack([nb, nc, nc], axis=-2))
+    pts = {"A": na, "B": nb, "C": nc, "M_AB": be.take(mids, 0, axis=-2),
+           "M_AC": be.take(mids, 1, axis=-2), "M_BC": be.take(mids, 2, axis=-2)}
+    with be.scope("cols"):
+        cols, fc = basic_block(be, cfg, be.stack([pts[t] for t, _ in col_pairs], axis=-2),
+                               be.stack([pts[b] for _, b in col_pairs], axis=-2))
+    # cols: (..., 5, w, 3) -> flat (..., 5w, 3)
+    flat = be.merge_axes(cols, -3, 2)
+    left = be.take(flat, np.array([lc * w + j for lc, _, j in row_pairs]), axis=-2)
+    right = be.take(flat, np.array([rc * w + j for _, rc, j in row_pairs]), axis=-2)
+    with be.scope("rows"):
+        rows, fr = basic_block(be, cfg, left, right)
+    lat = be.take(be.merge_axes(rows, -3, 2), gather.reshape(-1), axis=-2)
+    lat = be.split_axis(lat, -2, (S, S))
+    lat = be.where(valid[..., None], lat)
+    flag = be.or_(be.or_(be.any(fd, axis=-1), be.any(fc, axis=-1)), be.any(fr, axis=-1))
+    return lat, flag
+
+
+def _power(be, cfg, h, n):
+    """``h**n`` by square-and-multiply, MSB first; every product quantised to ``h``'s format."""
+    fh = h.fmt
+    bits = bin(n)[3:]
+    acc = h
+    for i, bit in enumerate(bits):
+        acc = be.quant(be.mul(acc, acc), fh, f"pw{i}s")
+        if bit == "1":
+            acc = be.quant(be.mul(acc, h), fh, f"pw{i}m")
+    return acc
+
+
+def shade(be, cfg, n, l, h, il, ka, kd, ks):
+    """Phong/Blinn terms per lattice point: ``d = max(0, N.L)``, ``p = max(0, N.H)^n``,
+    ``diffuse = I_l (k_a + k_d d)``, ``specular = I_l k_s p``, each saturated into the
+    unsigned output format ``out`` (so 1.0 saturates to 1 - 2^-O).  ``I_l k_a``, ``I_l k_d``
+    and ``I_l k_s`` are exact products formed once per triangle.
+
+    Shapes: ``n`` (..., 3); ``l``, ``h`` (..., 3) and the scalars (...) broadcast against it.
+    """
+    fdot = _f(cfg, "dot")
+    dl = be.max0(be.quant(be.dot(n, l), fdot, "NL"))
+    dh = be.max0(be.quant(be.dot(n, h), fdot, "NH"))
+    p = _power(be, cfg, dh, cfg.spec_exp)
+    fo = _f(cfg, "out")
+    diffuse = be.quant(be.add(be.mul(il, ka), be.mul(be.mul(il, kd), dl)), fo, "diffuse")
+    specular = be.quant(be.mul(be.mul(il, ks), p), fo, "specular")
+    return be.reg(diffuse, 1), be.reg(specular, 1)
+
+
+def processor(be, cfg, na, nb, nc, l, h, il, ka, kd, ks):
+    """The shading processor (Fig. 3): triangle + light -> ``S x S`` normals, diffuse and
+    specular textures and the out-of-range flag.
+
+    Inputs: vertex normals and ``L``, ``H`` (..., 3) in ``normal``; ``I_l``, ``k_a``, ``k_d``,
+    ``k_s`` (...) in ``light``.  Outputs ``(normals (..., S, S, 3), diffuse (..., S, S),
+    specular (..., S, S), flag (...))``, points outside the triangle 0.
+    """
+    lat, flag = normal_block(be, cfg, na, nb, nc)
+    _, _, _, valid = lattice_map(cfg.w)
+    # broadcast the per-triangle light over the (S, S) lattice
+    lv, hv = be.expand(l, 2, vector=True), be.expand(h, 2, vector=True)
+    il, ka, kd, ks = (be.expand(v, 2) for v in (il, ka, kd, ks))
+    with be.scope("shade"):
+        diffuse, specular = shade(be, cfg, lat, lv, hv, il, ka, kd, ks)
+    diffuse = be.where(valid, diffuse)
+    specular = be.where(valid, specular)
+    return be.output(lat, "normals"), be.output(diffuse, "diffuse"), \
+        be.output(specular, "specular"), be.output(flag, "flag")

@@ -1,0 +1,107 @@
+"""The fxpmath engine: the readable bit-true reference the fast integer engine is checked
+against.
+
+Every value is an ``fxpmath.Fxp`` built from one template (:meth:`FxpBackend.template`) with
+every option set explicitly (DESIGN §4 lists the traps): rounding ``floor`` or
+``nearest_posinf`` (= half-up; fxpmath's ``trunc`` rounds toward zero and ``around`` is
+half-to-even, neither is used), overflow ``saturate`` or ``wrap``.  Exact products and sums
+are fxpmath's own full-precision ``*``, ``+`` and ``-``; quantisation is ``Fxp.equal`` into a
+template of the destination format.  Only data movement (stacking, indexing, broadcasting)
+touches raw integers directly.
+"""
+from __future__ import annotations
+
+import numpy as np
+from fxpmath import Fxp
+
+from .fixed import Backend, Fmt, FormatError
+
+__all__ = ["FxpBackend"]
+
+_ROUNDING = {"floor": "floor", "half_up": "nearest_posinf"}
+
+
+class _FV:
+    """An Fxp value and the project format it must have (checked after every operation)."""
+
+    __slots__ = ("fx", "fmt")
+
+    def __init__(self, fx: Fxp, fmt: Fmt):
+        self.fx = fx
+        self.fmt = fmt
+
+
+class FxpBackend(Backend):
+    """Block arithmetic on ``fxpmath.Fxp`` objects."""
+
+    def template(self, fmt: Fmt, overflow: str | None = None) -> Fxp:
+        return Fxp(None, signed=fmt.signed, n_word=fmt.width, n_frac=fmt.frac_bits,
+                   rounding=_ROUNDING[self.rounding], overflow=overflow or self.overflow,
+                   shifting="expand", op_sizing="optimal", op_method="raw")
+
+    def value(self, raw, fmt: Fmt) -> _FV:
+        raw = np.asarray(raw)
+        fx = self.template(fmt, overflow="wrap")
+        fx.set_val(raw.astype(np.int64), raw=True)
+        fx.val = np.asarray(fx.val).reshape(raw.shape)
+        return _FV(fx, fmt)
+
+    def const(self, raw: int, fmt: Fmt) -> _FV:
+        return self.value(np.int64(raw), fmt)
+
+    def raw_of(self, v: _FV) -> np.ndarray:
+        return np.asarray(v.fx.val, dtype=np.int64)
+
+    def _exact(self, fx: Fxp, fmt: Fmt, what: str) -> _FV:
+        """Adopt fxpmath's exact result as format ``fmt`` (same scale, value in range)."""
+        self.check_width(fmt, what)
+        raw = np.asarray(fx.val)
+        if fx.n_frac != fmt.frac_bits:
+            raise FormatError(f"fxpmath {what} has {fx.n_frac} fraction bits, expected {fmt}")
+        if np.size(raw) and (np.min(raw) < fmt.min_raw or np.max(raw) > fmt.max_raw):
+            raise FormatError(f"exact {what} does not fit its format {fmt}")
+        return self.value(np.asarray(raw, dtype=np.int64), fmt)
+
+    def _bcast(self, a: _FV, shape) -> _FV:
+        r = self.raw_of(a)
+        if r.shape == tuple(shape):
+            return a
+        return self.value(np.broadcast_to(r, shape), a.fmt)
+
+    def _pair(self, a: _FV, b: _FV):
+        shape = np.broadcast_shapes(self.raw_of(a).shape, self.raw_of(b).shape)
+        return self._bcast(a, shape).fx, self._bcast(b, shape).fx
+
+    def mul(self, a: _FV, b: _FV) -> _FV:
+        x, y = self._pair(a, b)
+        return self._exact(x * y, a.fmt.mul(b.fmt), "product")
+
+    def scale(self, vec: _FV, s: _FV) -> _FV:
+        sb = self.value(self.raw_of(s)[..., None], s.fmt)
+        return self.mul(vec, sb)
+
+    def add(self, a: _FV, b: _FV) -> _FV:
+        x, y = self._pair(a, b)
+        return self._exact(x + y, a.fmt.add(b.fmt), "sum")
+
+    def sub(self, a: _FV, b: _FV) -> _FV:
+        x, y = self._pair(a, b)
+        return self._exact(x - y, a.fmt.sub(b.fmt), "difference")
+
+    def shl(self, a: _FV, k: int) -> _FV:
+        two_k = self.value(np.int64(1 << k), Fmt(False, k + 1, 0))
+        return self._exact((a.fx * two_k.fx), a.fmt.shl(k), "shift")
+
+    def dot(self, a: _FV, b: _FV) -> _FV:
+        p = self.mul(a, b)
+        comp = [self.take(p, i, axis=-1) for i in range(3)]
+        s01 = comp[0].fx + comp[1].fx
+        return self._exact(s01 + comp[2].fx, p.fmt.sum_of(3), "dot product")
+
+    def quant(self, a: _FV, fmt: Fmt, name: str, level: int = 3) -> _FV:
+        q = self.template(fmt)
+        q.equal(a.fx)
+        q.val = np.asarray(q.val).reshape(np.shape(a.fx.val))
+        v = _FV(q, fmt)
+        self._record(name, v)
+        return v
