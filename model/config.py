@@ -23,7 +23,8 @@ K          fmt_for(sin(min(theta_max, 90deg)), F + G)   B - A cos(theta), per co
 D          fmt_for(sin(phi_max), F + G)                 K r, |D| = sin(phi)
 n2, nr     s(2, F + G)                                  N_2 and recurrence state
 dot        s(2, F)                                      N.L, N.H before max(0, .)
-light      u(1, O)                                      I_l, k_a, k_d, k_s in [0, 1]
+light      u(1, O + 4)                                  I_l, k_a, k_d, k_s in [0, 1]; 4 guard
+                                                        bits so that they cost < 1/8 LSB
 out        u(0, O)                                      diffuse, specular (saturate at 1-ulp)
 =========  ===========================================  ======================================
 
@@ -251,11 +252,15 @@ class Derived:
         f["n2"] = Fmt(True, 2, F + G)
         f["nr"] = Fmt(True, 2, F + G)
         f["dot"] = Fmt(True, 2, F)
-        f["light"] = Fmt(False, 1, O)
+        f["light"] = Fmt(False, 1, O + 4)
         f["out"] = Fmt(False, 0, O)
         self.formats = f
-        #: cos(theta) threshold: the out-of-range flag is ``x_raw < x_min_raw``
-        self.x_min_raw = math.floor(math.cos(tm) * (1 << C) + 1e-9)
+        #: cos(theta) threshold: the out-of-range flag is ``x_raw < x_min_raw``.  It sits
+        #: below cos(theta_max) by the worst error of x from rounding the unit inputs
+        #: (|dx| <= 2 sqrt(3) 2^-(F+1)) and x itself (2^-C), so a pair exactly theta_max
+        #: apart never raises it; one 0.01 deg wider does once F >= 14.
+        margin = 2 * math.sqrt(3) * 2.0 ** -(F + 1) + 2.0 ** -C
+        self.x_min_raw = math.floor((math.cos(tm) - margin) * (1 << C))
         v_fmt = {"x": f["x"], "u": f.get("u"), "c": f.get("c"), "s": f.get("s")}
         out_of = {"cos_phi": "s" if cfg.var == "s" else "c", "recip": "r", "dich": "g"}
         degs = {"cos_phi": cfg.deg_cos, "recip": cfg.deg_recip, "dich": cfg.deg_dich}
