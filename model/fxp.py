@@ -99,6 +99,9 @@ class FxpBackend(Backend):
         return self._exact(s01 + comp[2].fx, p.fmt.sum_of(3), "dot product")
 
     def quant(self, a: _FV, fmt: Fmt, name: str, level: int = 3) -> _FV:
+        """``Fxp.equal`` into a template of ``fmt``: fxpmath's own rounding and its own
+        ``saturate``/``wrap`` (deliberately not an explicit clip, so that the fast engine's
+        saturation is checked against an independent implementation)."""
         q = self.template(fmt)
         q.equal(a.fx)
         q.val = np.asarray(q.val).reshape(np.shape(a.fx.val))

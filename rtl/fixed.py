@@ -1,0 +1,405 @@
+"""The Amaranth engine: :class:`AmaranthBackend` runs the block functions of
+:mod:`model.blocks` on Amaranth values and so builds the RTL of the very datapath the fast
+model computes (DESIGN §4: identical raw integers).
+
+A value is ``raw`` (a numpy object array of Amaranth values, shaped like the numpy engine's
+arrays without the batch axis), ``fmt`` (its :class:`model.fixed.Fmt`) and ``lat`` (its
+pipeline latency in cycles, the same for every element).  Every element has exactly the
+Amaranth shape of its format (``signed(width)`` or ``unsigned(width)``), so no intermediate
+wraps: the exact operations grow by the :class:`~model.fixed.Fmt` rules, which bound every
+raw value, and only :meth:`AmaranthBackend.quant` loses precision, by
+:func:`model.fixed.quantise_raw`'s rule (``floor`` = arithmetic shift right, ``half_up`` =
+add ``2**(shift-1)`` then shift, negative shift = exact shift left; ``saturate`` = clip to
+the format's range, ``wrap`` = keep the low ``width`` bits).
+
+Pipelining: ``quant(..., level)`` and ``reg(..., level)`` insert a register when
+``cfg.pipeline >= level`` (1 = block outputs, 2 = basic-block stage boundary, 3 = every
+multiply-and-quantise, 4 = never).  Every operation first brings its operands to the same
+latency by delaying the earlier ones through shared delay registers, so every pipeline is
+balanced.  Constants (and the constant zeros of :meth:`AmaranthBackend.where`) have no
+latency: they are never delayed.
+
+Quantised values become named signals ``<scope>__<name>_<index>`` (index = the element's
+position in the array), so the emitted Verilog can be read against the model's trace.
+"""
+from __future__ import annotations
+
+import numpy as np
+from amaranth.hdl import Cat, Const, Module, Mux, Signal, Value, signed, unsigned
+
+from model.fixed import Backend, Fmt
+
+__all__ = ["AmaranthBackend", "AVal", "shape_of"]
+
+_FLAG = Fmt(False, 1, 0)
+
+
+def shape_of(fmt: Fmt):
+    """The Amaranth shape of a format's raw word."""
+    return signed(fmt.width) if fmt.signed else unsigned(fmt.width)
+
+
+def _fit(e: Value, fmt: Fmt) -> Value:
+    """``e`` (whose value the format rules guarantee to be in ``fmt``'s range) as exactly
+    ``shape_of(fmt)``: extended by its own signedness if narrower, low bits if wider."""
+    shape = e.shape()
+    w = fmt.width
+    if shape.width == w and shape.signed == fmt.signed:
+        return e
+    n = shape.width
+    if n < w:
+        pad = e[n - 1].replicate(w - n) if (shape.signed and n > 0) else Const(0, w - n)
+        e = Cat(e, pad)
+    else:
+        e = e[:w]
+    return e.as_signed() if fmt.signed else e.as_unsigned()
+
+
+def _is_const(e) -> bool:
+    return isinstance(e, Const)
+
+
+def _const(raw: int, fmt: Fmt) -> Const:
+    return Const(int(raw), shape_of(fmt))
+
+
+def _map(fn, *arrays) -> np.ndarray:
+    """Apply ``fn`` element by element to broadcast object arrays."""
+    arrays = np.broadcast_arrays(*arrays)
+    shape = arrays[0].shape
+    out = np.empty(shape, dtype=object)
+    flat = out.reshape(-1)
+    src = [a.reshape(-1) if a.flags.c_contiguous else np.ascontiguousarray(a).reshape(-1)
+           for a in arrays]
+    for i in range(flat.size):
+        flat[i] = fn(*(s[i] for s in src))
+    return out
+
+
+class AVal:
+    """A value of the Amaranth engine: ``raw`` (object array of Amaranth values), its format
+    and its latency in cycles."""
+
+    __slots__ = ("raw", "fmt", "lat")
+
+    def __init__(self, raw: np.ndarray, fmt: Fmt, lat: int):
+        self.raw = raw
+        self.fmt = fmt
+        self.lat = lat
+
+    @property
+    def shape(self):
+        return self.raw.shape
+
+    def __repr__(self):
+        return f"AVal({self.fmt}, shape={self.shape}, lat={self.lat})"
+
+
+class AmaranthBackend(Backend):
+    """Block arithmetic that emits Amaranth logic into module ``m``.
+
+    ``cfg`` gives rounding, overflow and the pipeline depth.  After the block function has
+    run, the result values carry their latency (``AVal.lat``); :meth:`delay` brings a value
+    to a later latency and :meth:`delay_valid` builds the matching ``valid`` pipeline.
+    """
+
+    def __init__(self, cfg, m: Module):
+        super().__init__(cfg.rounding, cfg.overflow)
+        self.cfg = cfg
+        self.m = m
+        self.pipeline = cfg.pipeline
+        self._delays: dict[tuple[int, int], Value] = {}
+        self._keep: list = []          # keeps delayed expressions alive (memo keyed by id)
+        self._names: dict[str, int] = {}
+
+    # --- naming -----------------------------------------------------------------------
+    def _name(self, name: str, index) -> str:
+        base = "__".join(self._scope + [name])
+        if index:
+            base += "_" + "_".join(str(i) for i in index)
+        n = self._names.get(base, 0)
+        self._names[base] = n + 1
+        return base if n == 0 else f"{base}_{n}"
+
+    # --- construction -----------------------------------------------------------------
+    def value(self, raw, fmt: Fmt, lat: int = 0) -> AVal:
+        raw = np.asarray(raw, dtype=object) if isinstance(raw, np.ndarray) else _obj0(raw)
+        return AVal(raw, fmt, lat)
+
+    def const(self, raw: int, fmt: Fmt) -> AVal:
+        return AVal(_obj0(_const(raw, fmt)), fmt, 0)
+
+    def raw_of(self, v: AVal) -> np.ndarray:
+        return v.raw
+
+    def input(self, port: Value, fmt: Fmt, shape=()) -> AVal:
+        """Unpack a port of packed ``fmt`` words (element k at bits [k*W, (k+1)*W), C order)."""
+        w = fmt.width
+        n = int(np.prod(shape)) if shape else 1
+        if len(port) != n * w:
+            raise ValueError(f"port {port.name} has width {len(port)}, expected {n} x {w}")
+        raw = np.empty(n, dtype=object)
+        for k in range(n):
+            e = port[k * w:(k + 1) * w]
+            raw[k] = e.as_signed() if fmt.signed else e.as_unsigned()
+        return AVal(raw.reshape(shape), fmt, 0)
+
+    def pack(self, v: AVal) -> Value:
+        """The elements of ``v`` packed into one word (element k at bits [k*W, (k+1)*W))."""
+        return Cat(*(e.as_unsigned() for e in v.raw.reshape(-1)))
+
+    # --- latency ----------------------------------------------------------------------
+    def _delay_elem(self, e: Value, d: int) -> Value:
+        if d == 0 or _is_const(e):
+            return e
+        cur = e
+        for step in range(1, d + 1):
+            key = (id(e), step)
+            nxt = self._delays.get(key)
+            if nxt is None:
+                base = e.name if isinstance(e, Signal) else "_".join(self._scope + ["t"])
+                nxt = Signal(e.shape(), name=f"{base}_d{step}", reset_less=True)
+                self.m.d.sync += nxt.eq(cur)
+                self._delays[key] = nxt
+                self._keep.append(e)
+            cur = nxt
+        return cur
+
+    def delay(self, v: AVal, lat: int) -> AVal:
+        """``v`` delayed to latency ``lat`` (>= ``v.lat``) through shared registers."""
+        d = lat - v.lat
+        if d < 0:
+            raise ValueError(f"cannot advance a value from latency {v.lat} to {lat}")
+        if d == 0:
+            return v
+        return AVal(_map(lambda e: self._delay_elem(e, d), v.raw), v.fmt, lat)
+
+    def _aligned(self, *vals: AVal):
+        lat = max(v.lat for v in vals)
+        return [self.delay(v, lat) for v in vals], lat
+
+    def delay_valid(self, valid: Value, lat: int) -> Value:
+        """A ``valid`` bit delayed by ``lat`` cycles (registers that reset to 0)."""
+        cur = valid
+        for step in range(1, lat + 1):
+            nxt = Signal(name=f"valid_d{step}")
+            self.m.d.sync += nxt.eq(cur)
+            cur = nxt
+        return cur
+
+    def reg(self, v: AVal, level: int) -> AVal:
+        if v is None or self.pipeline < level:
+            return v
+        return self.delay(v, v.lat + 1)
+
+    # --- exact arithmetic -------------------------------------------------------------
+    def _binary(self, a: AVal, b: AVal, fmt: Fmt, fn, fold) -> AVal:
+        (a, b), lat = self._aligned(a, b)
+
+        def elem(x, y):
+            if _is_const(x) and _is_const(y):
+                return _const(fold(x.value, y.value), fmt)
+            return fn(x, y)
+        return AVal(_map(elem, a.raw, b.raw), fmt, lat)
+
+    def mul(self, a: AVal, b: AVal) -> AVal:
+        f = a.fmt.mul(b.fmt)
+
+        def fn(x, y):
+            if (_is_const(x) and x.value == 0) or (_is_const(y) and y.value == 0):
+                return _const(0, f)
+            return _fit(x * y, f)
+        return self._binary(a, b, f, fn, lambda x, y: x * y)
+
+    def scale(self, vec: AVal, s: AVal) -> AVal:
+        """Vector (..., 3) times scalar (...)."""
+        return self.mul(vec, AVal(s.raw[..., None], s.fmt, s.lat))
+
+    def _aligner(self, fa: Fmt, fb: Fmt, f: Fmt):
+        sa, sb = f.frac_bits - fa.frac_bits, f.frac_bits - fb.frac_bits
+        return (lambda x: x.shift_left(sa) if sa else x), (lambda y: y.shift_left(sb) if sb else y), sa, sb
+
+    def add(self, a: AVal, b: AVal) -> AVal:
+        f = a.fmt.add(b.fmt)
+        la, lb, sa, sb = self._aligner(a.fmt, b.fmt, f)
+
+        def fn(x, y):
+            if _is_const(y) and y.value == 0:
+                return _fit(la(x), f)
+            if _is_const(x) and x.value == 0:
+                return _fit(lb(y), f)
+            return _fit(la(x) + lb(y), f)
+        return self._binary(a, b, f, fn, lambda x, y: (x << sa) + (y << sb))
+
+    def sub(self, a: AVal, b: AVal) -> AVal:
+        f = a.fmt.sub(b.fmt)
+        la, lb, sa, sb = self._aligner(a.fmt, b.fmt, f)
+
+        def fn(x, y):
+            if _is_const(y) and y.value == 0:
+                return _fit(la(x), f)
+            return _fit(la(x) - lb(y), f)
+        return self._binary(a, b, f, fn, lambda x, y: (x << sa) - (y << sb))
+
+    def shl(self, a: AVal, k: int) -> AVal:
+        f = a.fmt.shl(k)
+
+        def fn(x):
+            if _is_const(x):
+                return _const(x.value << k, f)
+            return _fit(x.shift_left(k), f)
+        return AVal(_map(fn, a.raw), f, a.lat)
+
+    def dot(self, a: AVal, b: AVal) -> AVal:
+        p = self.mul(a, b)
+        f = p.fmt.sum_of(3)
+
+        def fn(x, y, z):
+            terms = [t for t in (x, y, z) if not (_is_const(t) and t.value == 0)]
+            if all(_is_const(t) for t in terms):
+                return _const(sum(t.value for t in terms), f)
+            if len(terms) == 1:
+                return _fit(terms[0], f)
+            acc = terms[0]
+            for t in terms[1:]:
+                acc = acc + t
+            return _fit(acc, f)
+        r = p.raw
+        return AVal(_map(fn, r[..., 0], r[..., 1], r[..., 2]), f, p.lat)
+
+    # --- quantisation: the only lossy operation ---------------------------------------
+    def _quant_expr(self, e: Value, src: Fmt, dst: Fmt) -> Value:
+        shift = src.frac_bits - dst.frac_bits
+        lo, hi = src.min_raw, src.max_raw
+        if shift > 0:
+            if self.rounding == "half_up":
+                half = 1 << (shift - 1)
+                e = e + half
+                lo, hi = lo + half, hi + half
+            e = e.shift_right(shift)
+            lo, hi = lo >> shift, hi >> shift
+        elif shift < 0:
+            e = e.shift_left(-shift)
+            lo, hi = lo << -shift, hi << -shift
+        if self.overflow == "saturate":
+            over, under = hi > dst.max_raw, lo < dst.min_raw
+            if over and under:
+                e = Mux(e > dst.max_raw, dst.max_raw, Mux(e < dst.min_raw, dst.min_raw, e))
+            elif over:
+                e = Mux(e > dst.max_raw, dst.max_raw, e)
+            elif under:
+                e = Mux(e < dst.min_raw, dst.min_raw, e)
+        # saturate: now in range, so the low bits are the value; wrap: low bits by definition
+        return _fit_wrap(e, dst)
+
+    def _quant_const(self, raw: int, src: Fmt, dst: Fmt) -> int:
+        from model.fixed import quantise_raw
+        return int(quantise_raw(np.int64(raw), src, dst, self.rounding, self.overflow))
+
+    def quant(self, a: AVal, fmt: Fmt, name: str, level: int = 3) -> AVal:
+        register = self.pipeline >= level
+        out = np.empty(a.raw.shape, dtype=object)
+        src = a.raw
+        for idx in np.ndindex(src.shape):
+            e = src[idx]
+            if _is_const(e):
+                out[idx] = _const(self._quant_const(e.value, a.fmt, fmt), fmt)
+                continue
+            s = Signal(shape_of(fmt), name=self._name(name, idx), reset_less=True)
+            q = self._quant_expr(e, a.fmt, fmt)
+            if register:
+                self.m.d.sync += s.eq(q)
+            else:
+                self.m.d.comb += s.eq(q)
+            out[idx] = s
+        return AVal(out, fmt, a.lat + (1 if register else 0))
+
+    # --- comparisons, flags and data movement -----------------------------------------
+    def max0(self, a: AVal) -> AVal:
+        f = a.fmt.max0()
+        if not a.fmt.signed:
+            return a
+
+        def fn(x):
+            if _is_const(x):
+                return _const(max(0, x.value), f)
+            return _fit(Mux(x[-1], 0, x[:a.fmt.width - 1]), f)
+        return AVal(_map(fn, a.raw), f, a.lat)
+
+    def less(self, a: AVal, raw_threshold: int) -> AVal:
+        def fn(x):
+            if _is_const(x):
+                return _const(int(x.value < raw_threshold), _FLAG)
+            return _fit(x < raw_threshold, _FLAG)
+        return AVal(_map(fn, a.raw), _FLAG, a.lat)
+
+    def any(self, flags: AVal, axis) -> AVal:
+        r = np.moveaxis(flags.raw, axis, -1)
+
+        def fn(*xs):
+            live = [x for x in xs if not _is_const(x)]
+            if any(_is_const(x) and x.value != 0 for x in xs):
+                return _const(1, _FLAG)
+            if not live:
+                return _const(0, _FLAG)
+            return Cat(*live).any()
+        return AVal(_map(fn, *(r[..., k] for k in range(r.shape[-1]))), _FLAG, flags.lat)
+
+    def or_(self, a: AVal, b: AVal) -> AVal:
+        return self._binary(a, b, _FLAG, lambda x, y: x.bool() | y.bool(),
+                            lambda x, y: int(x != 0 or y != 0))
+
+    def where(self, mask: np.ndarray, a: AVal) -> AVal:
+        """``a`` where the static boolean mask is true, else the constant 0."""
+        zero = _const(0, a.fmt)
+        mask, raw = np.broadcast_arrays(np.asarray(mask, dtype=bool), a.raw)
+        return AVal(_map(lambda k, x: x if k else zero, mask, raw), a.fmt, a.lat)
+
+    def stack(self, vals, axis: int) -> AVal:
+        fmts = {v.fmt for v in vals}
+        if len(fmts) != 1:
+            from model.fixed import FormatError
+            raise FormatError(f"stacking values of different formats {sorted(map(str, fmts))}")
+        vals, lat = self._aligned(*vals)
+        shape = np.broadcast_shapes(*(v.raw.shape for v in vals))
+        raw = np.stack([np.broadcast_to(v.raw, shape) for v in vals], axis=axis)
+        return AVal(raw, vals[0].fmt, lat)
+
+    def take(self, v: AVal, index, axis: int) -> AVal:
+        return AVal(np.take(v.raw, index, axis=axis), v.fmt, v.lat)
+
+    def merge_axes(self, v: AVal, start: int, count: int) -> AVal:
+        sh = v.raw.shape
+        a = start % len(sh)
+        new = sh[:a] + (int(np.prod(sh[a:a + count])),) + sh[a + count:]
+        return AVal(v.raw.reshape(new), v.fmt, v.lat)
+
+    def split_axis(self, v: AVal, axis: int, dims) -> AVal:
+        sh = v.raw.shape
+        a = axis % len(sh)
+        return AVal(v.raw.reshape(sh[:a] + tuple(dims) + sh[a + 1:]), v.fmt, v.lat)
+
+    def expand(self, v: AVal, k: int, vector: bool = False) -> AVal:
+        r = v.raw
+        for _ in range(k):
+            r = np.expand_dims(r, -2 if vector else -1)
+        return AVal(r, v.fmt, v.lat)
+
+    def output(self, a: AVal, name: str) -> AVal:
+        return a
+
+    def check_width(self, fmt: Fmt, what: str) -> Fmt:
+        return fmt          # Amaranth values have no word limit
+
+
+def _fit_wrap(e: Value, fmt: Fmt) -> Value:
+    """Low ``fmt.width`` bits of ``e`` reinterpreted in ``fmt``'s signedness (two's
+    complement wrap); ``e`` is sign/zero-extended first if it is narrower."""
+    return _fit(e, fmt)
+
+
+def _obj0(x) -> np.ndarray:
+    """A 0-d object array holding ``x`` (never unpacked as a sequence)."""
+    a = np.empty((), dtype=object)
+    a[()] = x
+    return a
