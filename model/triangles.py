@@ -62,9 +62,9 @@ def extreme_triangles(theta_max_deg: float) -> dict:
         "tiny_spread": (ez, r(ez, ex, 1e-5), r(ez, ey, 1e-5)),
         "edge_at_theta_max": (ez, r(ez, ex, tm), ez),
         "equilateral_theta_max": _equilateral(tm),
-        "components_pm1": (ex, r(ex, ey, tm), r(ex, ez, tm)),
-        "components_neg1": (-ex, r(-ex, -ey, tm), r(-ex, -ez, tm)),
-        "axis_aligned_mixed": (-ez, r(-ez, ex, tm * 0.5), r(-ez, -ey, tm)),
+        "components_pm1": (ex, r(ex, ey, tm), r(ex, ey, tm * 0.5)),
+        "components_neg1": (-ex, -ex, r(-ex, -ez, tm)),
+        "axis_aligned_mixed": (-ez, r(-ez, ex, tm * 0.5), r(-ez, -ey, tm * 0.5)),
         "degenerate_line": (ez, r(ez, ex, tm * 0.5), r(ez, ex, tm)),
         "over_theta_max": (ez, r(ez, ex, tm + math.radians(0.5)), ez),
     }

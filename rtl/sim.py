@@ -1,0 +1,191 @@
+"""Run a component of :mod:`rtl.blocks` in Amaranth's simulator and compare it with its model.
+
+:func:`simulate` feeds a batch of raw input words to a component back to back (one per
+clock, ``i_valid`` high), collects each output ``latency`` cycles later and checks that
+``o_valid`` is high exactly in those cycles.  :func:`compare` checks the outputs against the
+fast model bit for bit and describes the first mismatch.
+"""
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from amaranth.hdl import Cat
+from amaranth.sim import Simulator
+
+__all__ = ["SimRun", "Mismatch", "simulate", "compare", "pack", "unpack"]
+
+_PERIOD = 1e-6
+
+
+def pack(raw: np.ndarray, width: int) -> list:
+    """Pack raw words ``(N, *shape)`` into one Python int per item (element k at bits
+    ``[k*width, (k+1)*width)``, C order, two's complement)."""
+    flat = np.asarray(raw, dtype=np.int64).reshape(len(raw), -1)
+    mask = (1 << width) - 1
+    out = []
+    for row in flat.tolist():
+        v = 0
+        for k, e in enumerate(row):
+            v |= (e & mask) << (k * width)
+        out.append(v)
+    return out
+
+
+def unpack(words, shape, width: int, signed: bool) -> np.ndarray:
+    """Inverse of :func:`pack`: ``(N, *shape)`` int64 raw words."""
+    count = int(np.prod(shape)) if shape else 1
+    mask = (1 << width) - 1
+    half = 1 << (width - 1)
+    out = np.empty((len(words), count), dtype=np.int64)
+    for n, v in enumerate(words):
+        for k in range(count):
+            e = (v >> (k * width)) & mask
+            if signed and e >= half:
+                e -= 1 << width
+            out[n, k] = e
+    return out.reshape((len(words),) + tuple(shape))
+
+
+@dataclass
+class SimRun:
+    """Result of :func:`simulate`: ``outputs`` as raw arrays ``(N, *shape)`` per output port,
+    ``valid_errors`` = cycles where ``o_valid`` was wrong as ``(cycle, got, expected)``,
+    ``cycles`` simulated and ``seconds`` of wall time in the simulator."""
+
+    outputs: dict
+    valid_errors: list
+    cycles: int
+    seconds: float
+    latency: int
+
+    @property
+    def items_per_second(self) -> float:
+        return len(next(iter(self.outputs.values()))) / self.seconds if self.seconds else 0.0
+
+
+def simulate(dut, inputs: dict, *, vcd: str | None = None) -> SimRun:
+    """Simulate ``dut`` on ``inputs`` (``{input port: raw array (N, *shape)}``), one item per
+    clock, and return its outputs.  With ``vcd``, write a VCD trace to that file."""
+    el = dut.elements
+    n = None
+    for name in dut.inputs:
+        if name not in inputs:
+            raise KeyError(f"missing input {name!r} for {type(dut).__name__}")
+        raw = np.asarray(inputs[name])
+        if raw.shape[1:] != el[name].shape:
+            raise ValueError(f"input {name} must have shape (N, {el[name].shape}), not {raw.shape}")
+        if n is not None and len(raw) != n:
+            raise ValueError(f"inputs have different lengths ({n} and {len(raw)} for {name})")
+        n = len(raw)
+    lat = dut.latency
+    # all inputs and i_valid are set with one assignment (one settle of the design per clock)
+    ports = [getattr(dut, name) for name in dut.inputs]
+    offsets, pos = [], 1
+    for p in ports:
+        offsets.append(pos)
+        pos += len(p)
+    words = [pack(inputs[name], el[name].fmt.width) for name in dut.inputs]
+    stim = []
+    for i in range(n):
+        v = 1
+        for off, col in zip(offsets, words):
+            v |= col[i] << off
+        stim.append(v)
+    last_idle = stim[-1] & ~1 if stim else 0
+    lhs = Cat(dut.i_valid, *ports)
+    outs = [getattr(dut, name) for name in dut.outputs]
+    got = {name: [] for name in dut.outputs}
+    valid_errors = []
+
+    async def testbench(ctx):
+        for c in range(n + lat + 1):
+            ctx.set(lhs, stim[c] if c < n else last_idle)
+            expect = lat <= c < n + lat
+            v = ctx.get(dut.o_valid)
+            if v != expect:
+                valid_errors.append((c, v, int(expect)))
+            if expect:
+                for name, port in zip(dut.outputs, outs):
+                    got[name].append(ctx.get(port))
+            if lat:
+                await ctx.tick()
+            else:
+                await ctx.delay(_PERIOD)
+
+    with _wide_ints():
+        sim = Simulator(dut)
+        if lat:
+            sim.add_clock(_PERIOD)
+        sim.add_testbench(testbench)
+        t0 = time.perf_counter()
+        with (sim.write_vcd(vcd) if vcd else contextlib.nullcontext()):
+            sim.run()
+        seconds = time.perf_counter() - t0
+    outputs = {name: unpack(got[name], el[name].shape, el[name].fmt.width, el[name].fmt.signed)
+               for name in dut.outputs}
+    return SimRun(outputs, valid_errors, n + lat + 1, seconds, lat)
+
+
+@contextlib.contextmanager
+def _wide_ints():
+    """pysim writes the masks of wide ports (a w = 9 processor's ``o_normals`` has 15,606
+    bits) as decimal literals, beyond Python's default 4,300-digit conversion limit: lift the
+    limit while simulating, then restore it."""
+    get = getattr(sys, "get_int_max_str_digits", None)
+    if get is None:
+        yield
+        return
+    old = get()
+    sys.set_int_max_str_digits(0)
+    try:
+        yield
+    finally:
+        sys.set_int_max_str_digits(old)
+
+
+@dataclass
+class Mismatch:
+    """First difference between RTL and model: item (triangle/row) index, output port,
+    element index within the port's shape, and both raw values."""
+
+    item: int
+    port: str
+    index: tuple
+    rtl: int
+    model: int
+    count: int = 0          # total number of differing elements
+
+    def describe(self, fmt=None) -> str:
+        real = ""
+        if fmt is not None:
+            real = f" (rtl {self.rtl * fmt.ulp:.8g}, model {self.model * fmt.ulp:.8g})"
+        return (f"item {self.item}: {self.port}{list(self.index)} rtl raw {self.rtl} != model "
+                f"raw {self.model}{real}; {self.count} element(s) differ")
+
+
+def compare(run: SimRun, expected: dict) -> Mismatch | None:
+    """The first mismatch between a simulation's outputs and the model's (``None`` if they
+    are identical).  Ports are checked in the order of ``expected``; a wrong ``o_valid`` is
+    reported as a mismatch of port ``o_valid``."""
+    if run.valid_errors:
+        c, g, e = run.valid_errors[0]
+        return Mismatch(c, "o_valid", (), g, e, len(run.valid_errors))
+    total = 0
+    first = None
+    for port, want in expected.items():
+        have = run.outputs[port]
+        want = np.asarray(want, dtype=np.int64)
+        if have.shape != want.shape:
+            raise ValueError(f"{port}: RTL gave shape {have.shape}, model {want.shape}")
+        bad = np.argwhere(have != want)
+        total += len(bad)
+        if len(bad) and first is None:
+            idx = tuple(int(i) for i in bad[0])
+            first = Mismatch(idx[0], port, idx[1:], int(have[idx]), int(want[idx]))
+    if first is not None:
+        first.count = total
+    return first

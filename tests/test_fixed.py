@@ -1,0 +1,74 @@
+"""Fixed-point semantics (DESIGN §4) against exact Python integer arithmetic."""
+import itertools
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from model.fixed import Fmt, FormatError, fmt_for, quantise_raw
+
+
+def exact_quant(raw, src, dst, rounding, overflow):
+    """Independent definition: the real value, rounded by Fraction arithmetic."""
+    v = Fraction(raw) / Fraction(2) ** src.frac_bits * Fraction(2) ** dst.frac_bits
+    r = (v.numerator // v.denominator) if rounding == "floor" else \
+        ((v + Fraction(1, 2)).numerator // (v + Fraction(1, 2)).denominator)
+    if overflow == "saturate":
+        return max(dst.min_raw, min(dst.max_raw, r))
+    m = r % (1 << dst.width)
+    return m - (1 << dst.width) if dst.signed and m >= 1 << (dst.width - 1) else m
+
+
+@pytest.mark.parametrize("rounding", ["floor", "half_up"])
+@pytest.mark.parametrize("overflow", ["saturate", "wrap"])
+@pytest.mark.parametrize("src,dst", [
+    (Fmt(True, 3, 5), Fmt(True, 2, 2)), (Fmt(True, 3, 5), Fmt(False, 1, 3)),
+    (Fmt(False, 4, 4), Fmt(True, 2, 1)), (Fmt(True, 2, 3), Fmt(True, 2, 6)),
+    (Fmt(True, -2, 9), Fmt(True, -3, 8)), (Fmt(True, 4, 0), Fmt(True, 2, -1))])
+def test_quantise_exhaustive(src, dst, rounding, overflow):
+    raws = np.arange(src.min_raw, src.max_raw + 1)
+    got = quantise_raw(raws, src, dst, rounding, overflow)
+    want = [exact_quant(int(r), src, dst, rounding, overflow) for r in raws]
+    assert got.tolist() == want
+
+
+def test_floor_is_shift_not_truncation():
+    # the fxpmath trap: 'trunc' rounds toward zero; floor of -0.25 at 0 fraction bits is -1
+    assert quantise_raw(np.array([-1]), Fmt(True, 2, 2), Fmt(True, 2, 0), "floor", "saturate")[0] == -1
+    # half_up of -0.5 is 0 (not half-to-even, not away from zero)
+    assert quantise_raw(np.array([-2, 2, 6]), Fmt(True, 3, 2), Fmt(True, 3, 0), "half_up", "wrap").tolist() == [0, 1, 2]
+
+
+@pytest.mark.parametrize("fa,fb", list(itertools.product(
+    [Fmt(True, 2, 2), Fmt(False, 2, 1), Fmt(True, -1, 4), Fmt(False, 0, 3)], repeat=2)))
+def test_growth_rules_hold_every_exact_result(fa, fb):
+    ra = np.arange(fa.min_raw, fa.max_raw + 1)
+    rb = np.arange(fb.min_raw, fb.max_raw + 1)
+    A, B = np.meshgrid(ra, rb)
+    pm = fa.mul(fb)
+    prod = A * B
+    assert prod.min() >= pm.min_raw and prod.max() <= pm.max_raw
+    for op, f in (("add", fa.add(fb)), ("sub", fa.sub(fb))):
+        fr = f.frac_bits
+        x = A * 2 ** (fr - fa.frac_bits)
+        y = B * 2 ** (fr - fb.frac_bits)
+        r = x + y if op == "add" else x - y
+        assert r.min() >= f.min_raw and r.max() <= f.max_raw, (op, f)
+
+
+def test_fmt_for_holds_bound_with_precision():
+    for bound in [1.0, 0.195, 0.0192, 5.3, 8.0, 1e-3]:
+        f = fmt_for(bound, 16)
+        assert f.max_value >= bound
+        assert f.max_value < 4 * bound + 1e-12           # not wasteful
+        # 16 significant bits below the leading one
+        assert f.ulp <= bound * 2.0 ** -15
+    assert fmt_for(1.0, 16) == Fmt(True, 2, 16)
+    with pytest.raises(FormatError):
+        fmt_for(0.0, 8)
+
+
+def test_represent_saturates_and_rounds():
+    f = Fmt(True, 2, 4)
+    assert f.represent(1.0) == 16 and f.represent(5.0) == f.max_raw and f.represent(-9) == f.min_raw
+    assert f.represent(0.03125) == 1 and f.represent(0.03125, "floor") == 0
