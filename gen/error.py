@@ -1,0 +1,66 @@
+"""``chebyshade error``: error of the bit-true model against the float reference.
+
+Runs the model on a fixed seeded set of random triangles (vertex normals within theta_max,
+random lights) plus every named extreme, prints the DESIGN §8 metrics next to the derived
+bound, and writes them as JSON with ``--json FILE`` (keys: config, triangles,
+normals.{max_angle_deg, rms_angle_deg, max_len_err, max_ulp}, diffuse.max_lsb,
+specular.max_lsb, poly.<func>.{max_abs_err, max_rel_err, ...}, bound.*).
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+from .cli import add_config_args, config_from_args
+
+
+def add_parser(sub):
+    p = sub.add_parser("error", help="measure the model's error against the float reference",
+                       description=__doc__)
+    add_config_args(p)
+    p.add_argument("-n", "--triangles", type=int, default=2000,
+                   help="random triangles besides the extremes (default 2000)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--engine", choices=["fast", "fxpmath"], default="fast")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--no-bound", action="store_true", help="skip the derived error bound")
+
+
+def summary_lines(r: dict) -> list:
+    n, d, s = r["normals"], r["diffuse"], r["specular"]
+    b = r.get("bound")
+    bb = (lambda g, m: f"   (bound {b[g][m]:.4g})") if b else (lambda g, m: "")
+    lines = [
+        f"triangles        {r['triangles']} (seed {r['seed']}, engine {r['engine']})",
+        f"normal angle     max {n['max_angle_deg']:.5f} deg, rms {n['rms_angle_deg']:.5f} deg"
+        + bb("normals", "max_angle_deg"),
+        f"normal length    max |len-1| {n['max_len_err']:.3g}" + bb("normals", "max_len_err"),
+        f"component error  max {n['max_ulp']:.2f} ulp" + bb("normals", "max_ulp"),
+        f"diffuse          max {d['max_lsb']:.3f} LSB" + bb("diffuse", "max_lsb"),
+        f"specular         max {s['max_lsb']:.3f} LSB" + bb("specular", "max_lsb"),
+    ]
+    for func, p in r["poly"].items():
+        line = (f"poly {func:8s} deg {p['degree']} in {p['var']}: max rel err {p['max_rel_err']:.3g}"
+                f" (abs {p['max_abs_err']:.3g})")
+        if "printed_max_rel_err" in p:
+            line += (f"; printed coefficients {p['printed_max_rel_err']:.3g} vs claimed "
+                     f"{p['claimed_max_rel_err']:.3g}, degree-2 refit {p['refit_deg2_max_rel_err']:.3g}")
+        lines.append(line)
+    return lines
+
+
+def run(args) -> int:
+    from model.errors import measure
+    cfg = config_from_args(args)
+    print(f"chebyshade error: config {cfg.name!r} (w={cfg.w}, form={cfg.form}, var={cfg.var}, "
+          f"F={cfg.normal_frac}, C={cfg.coef_frac}, G={cfg.guard})", file=sys.stderr)
+    r = measure(cfg, n_triangles=args.triangles, seed=args.seed, engine=args.engine,
+                with_bound=not args.no_bound)
+    print("\n".join(summary_lines(r)))
+    if args.json:
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        with open(args.json, "w") as f:
+            json.dump(r, f, indent=2)
+        print(f"wrote {args.json}")
+    return 0
