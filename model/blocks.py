@@ -304,12 +304,17 @@ def processor(be, cfg, na, nb, nc, l, h, il, ka, kd, ks):
     """
     lat, flag = normal_block(be, cfg, na, nb, nc)
     _, _, _, valid = lattice_map(cfg.w)
-    # broadcast the per-triangle light over the (S, S) lattice
-    lv, hv = be.expand(l, 2, vector=True), be.expand(h, 2, vector=True)
-    il, ka, kd, ks = (be.expand(v, 2) for v in (il, ka, kd, ks))
+    S = cfg.S
+    # shade only the lattice points inside the triangle, then put them back in place
+    inside = np.flatnonzero(valid.reshape(-1))
+    back = np.zeros(S * S, dtype=np.int64)
+    back[inside] = np.arange(len(inside))
+    pts = be.take(be.merge_axes(lat, -3, 2), inside, axis=-2)          # (..., P, 3)
+    lv, hv = be.expand(l, 1, vector=True), be.expand(h, 1, vector=True)
+    il, ka, kd, ks = (be.expand(v, 1) for v in (il, ka, kd, ks))
     with be.scope("shade"):
-        diffuse, specular = shade(be, cfg, lat, lv, hv, il, ka, kd, ks)
-    diffuse = be.where(valid, diffuse)
-    specular = be.where(valid, specular)
+        diffuse, specular = shade(be, cfg, pts, lv, hv, il, ka, kd, ks)
+    diffuse = be.where(valid, be.split_axis(be.take(diffuse, back, axis=-1), -1, (S, S)))
+    specular = be.where(valid, be.split_axis(be.take(specular, back, axis=-1), -1, (S, S)))
     return be.output(lat, "normals"), be.output(diffuse, "diffuse"), \
         be.output(specular, "specular"), be.output(flag, "flag")

@@ -1,0 +1,87 @@
+"""Hardware cost of a configuration, counted from the datapath itself.
+
+The block functions of ``model.blocks`` run once on a counting engine
+(:class:`CostBackend`, one sample): every exact product is a multiplier, recorded with its
+two operand widths and whether one operand is a constant (a polynomial coefficient: a
+constant multiplier, cheaper, often shift-and-add).  Shifts by constants are free wires.
+
+``mult18`` estimates ECP5 ``MULT18X18D`` blocks as ``ceil(wa/18) * ceil(wb/18)`` per
+multiplier (18x18 signed tiles); synthesis (``chebyshade synth``) gives the real figure.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+
+from .blocks import basic_block, dichotomy, processor
+from .config import Config
+from .fixed import IntBackend
+
+__all__ = ["CostBackend", "multipliers", "cost_summary"]
+
+
+class CostBackend(IntBackend):
+    """Integer engine that counts multipliers (operand widths, constant or not)."""
+
+    def __init__(self, cfg: Config):
+        super().__init__(cfg.rounding, cfg.overflow)
+        self.mults = Counter()
+
+    def _count(self, a, b, n):
+        # constants are 0-d; every signal carries the (one-sample) batch axis
+        wa, wb = a.fmt.width, b.fmt.width
+        key = (min(wa, wb), max(wa, wb), np.ndim(a.raw) == 0 or np.ndim(b.raw) == 0)
+        self.mults[key] += int(n)
+
+    def mul(self, a, b):
+        r = super().mul(a, b)
+        self._count(a, b, np.size(r.raw))
+        return r
+
+    def scale(self, vec, s):
+        r = super().scale(vec, s)
+        self._count(vec, s, np.size(r.raw))
+        return r
+
+    def dot(self, a, b):
+        p = IntBackend.mul(self, a, b)
+        self._count(a, b, np.size(p.raw))
+        f = self.check_width(p.fmt.sum_of(3), "dot product")
+        return type(p)(p.raw.sum(axis=-1), f)
+
+
+def multipliers(cfg: Config, block: str = "processor") -> Counter:
+    """Counter ``{(narrow_width, wide_width, is_constant): count}`` of one block."""
+    be = CostBackend(cfg)
+    fm = cfg.derived.formats
+    vec = be.value(np.zeros((1, 3), dtype=np.int64), fm["normal"])
+    sc = be.value(np.zeros((1,), dtype=np.int64), fm["light"])
+    if block == "processor":
+        processor(be, cfg, vec, vec, vec, vec, vec, sc, sc, sc, sc)
+    elif block == "basic_block":
+        basic_block(be, cfg, vec, vec)
+    elif block == "dichotomy":
+        dichotomy(be, cfg, vec, vec)
+    else:
+        raise ValueError(f"no cost model for block {block!r}; use processor, basic_block or dichotomy")
+    return be.mults
+
+
+def cost_summary(cfg: Config, block: str = "processor") -> dict:
+    """Multiplier count, constant-multiplier count, total operand bits and the MULT18X18D
+    estimate of one block (JSON-able)."""
+    m = multipliers(cfg, block)
+    var = sum(n for (a, b, c), n in m.items() if not c)
+    const = sum(n for (a, b, c), n in m.items() if c)
+    return {
+        "block": block,
+        "multipliers": var + const,
+        "variable_multipliers": var,
+        "constant_multipliers": const,
+        "max_width": max((b for (a, b, c) in m), default=0),
+        "mult18_estimate": sum(n * math.ceil(a / 18) * math.ceil(b / 18) for (a, b, c), n in m.items()),
+        "by_width": sorted([{"widths": [a, b], "constant": c, "count": n} for (a, b, c), n in m.items()],
+                           key=lambda d: (-d["count"], d["widths"])),
+    }
