@@ -17,10 +17,15 @@ each ``N_k`` one rounding of the normal format plus the propagated errors of ``U
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .fixed import Fmt
+
 __all__ = ["cos_theta", "poly", "cos_phi", "recip", "cheb", "n2", "nk", "basic_block",
-           "dichotomy", "matrix_block", "normal_block", "shade", "processor", "lattice_map"]
+           "dichotomy", "matrix_block", "normal_block", "shade", "processor", "lattice_map",
+           "normalise", "lerp_row", "lerp_block", "lerp_weights"]
 
 
 def _f(cfg, name):
@@ -264,6 +269,86 @@ def normal_block(be, cfg, na, nb, nc):
     return lat, flag
 
 
+def normalise(be, cfg, p):
+    """Baseline normalisation of ``p`` (format ``p``): ``q = |p|^2``, ``v = 1 - q``,
+    ``y0 = rsqrt(v)`` polynomial, ``newton`` steps ``y <- y (3 - q y^2) / 2``, ``N = p y``."""
+    fq, fy = _f(cfg, "q"), _f(cfg, "y")
+    q = be.quant(be.dot(p, p), fq, "q")
+    one = be.const(1 << fq.frac_bits, fq)
+    v = be.quant(be.sub(one, q), _f(cfg, "v"), "v", level=4)
+    y = poly(be, cfg, "rsqrt", v, "y0")
+    for i in range(cfg.newton):
+        yy = be.quant(be.mul(y, y), _f(cfg, "yy"), f"yy{i}")
+        qyy = be.quant(be.mul(q, yy), _f(cfg, "qyy"), f"qyy{i}")
+        three = be.const(3 << _f(cfg, "qyy").frac_bits, _f(cfg, "qyy"))
+        t = be.mul(y, be.sub(three, qyy))                  # y (3 - q y^2), halved below
+        y = be.quant(t, Fmt(fy.signed, fy.int_bits + 1, fy.frac_bits - 1), f"y{i + 1}")
+        y = be.value_as(y, fy)                             # reinterpret: exact division by 2
+    return be.quant(be.scale(p, y), _f(cfg, "normal"), "N")
+
+
+def lerp_weights(w: int):
+    """Dyadic barycentric weights (wa, wb, wc) of the lattice points (S, S) [j][i] as raw
+    integers with ``2 log2(w-1) + 1`` fraction bits (exact: DESIGN §3's mapping has
+    denominators ``2 (w-1)^2``), and that number of bits."""
+    from .reference import barycentric
+    s, t = barycentric(w)
+    k = 2 * int(round(math.log2(w - 1))) + 1
+    ok = ~np.isnan(s)
+    sb = np.round(np.nan_to_num(s) * (1 << k)).astype(np.int64)
+    tb = np.round(np.nan_to_num(t) * (1 << k)).astype(np.int64)
+    assert np.allclose(sb[ok], s[ok] * (1 << k)) and np.allclose(tb[ok], t[ok] * (1 << k))
+    ab = np.where(ok, (1 << k) - sb - tb, 0)
+    return ab, sb, tb, k
+
+
+def lerp_row(be, cfg, a, b):
+    """Baseline row unit: ``N_t = normalise(((w-1-t) A + t B) / (w-1))`` for the ``w`` points
+    (the ends pass through); the division by ``w - 1 = 2^m`` is exact (a shift).
+    Returns ``(normals (..., w, 3), flag)``."""
+    w = cfg.w
+    m = int(round(math.log2(w - 1)))
+    x, _, flag = cos_theta(be, cfg, a, b)
+    fw = Fmt(False, m + 1, m)
+    wa = be.const_array(np.array([w - 1 - t for t in range(w)])[:, None], fw)
+    wb = be.const_array(np.array([t for t in range(w)])[:, None], fw)
+    a2, b2 = be.expand(a, 1, vector=True), be.expand(b, 1, vector=True)
+    p = be.quant(be.add(be.mul(wa, a2), be.mul(wb, b2)), _f(cfg, "p"), "p")
+    n = normalise(be, cfg, p)
+    inner = be.take(n, np.arange(1, w - 1), axis=-2)
+    rows = [a] + [be.take(inner, i, axis=-2) for i in range(w - 2)] + [b]
+    normals = be.stack([be.reg(r, 1) for r in rows], axis=-2)
+    return be.output(normals, "normals"), be.reg(flag, 1)
+
+
+def lerp_block(be, cfg, na, nb, nc):
+    """Baseline ``S x S`` normals: barycentric interpolation of the vertex normals with the
+    exact dyadic weights of :func:`lerp_weights`, normalised (:func:`normalise`); the
+    vertices pass through.  Returns ``(normals (..., S, S, 3), flag)``."""
+    S = cfg.S
+    ab, sb, tb, k = lerp_weights(cfg.w)
+    _, _, _, valid = lattice_map(cfg.w)
+    inside = np.flatnonzero(valid.reshape(-1))
+    fw = Fmt(False, k + 1, k)
+    wv = [be.const_array(x.reshape(-1)[inside][:, None], fw) for x in (ab, sb, tb)]
+    vs = [be.expand(v, 1, vector=True) for v in (na, nb, nc)]
+    p = be.add(be.add(be.mul(wv[0], vs[0]), be.mul(wv[1], vs[1])), be.mul(wv[2], vs[2]))
+    p = be.quant(p, _f(cfg, "p"), "p")
+    n = normalise(be, cfg, p)
+    back = np.zeros(S * S, dtype=np.int64)
+    back[inside] = np.arange(len(inside))
+    lat = be.split_axis(be.take(n, back, axis=-2), -2, (S, S))
+    lat = be.where(valid[..., None], lat)
+    # the vertices themselves pass through unchanged
+    corner = np.zeros((S, S, 1), dtype=bool)
+    for (j, i), v in (((0, 0), na), ((0, S - 1), nb), ((S - 1, 0), nc)):
+        corner[:] = False
+        corner[j, i] = True
+        lat = be.select(corner, be.expand(be.expand(v, 1, vector=True), 1, vector=True), lat)
+    x, _, flag = cos_theta(be, cfg, be.stack([na, na, nb], axis=-2), be.stack([nb, nc, nc], axis=-2))
+    return lat, be.reg(be.any(flag, axis=-1), 1)
+
+
 def _power(be, cfg, h, n):
     """``h**n`` by square-and-multiply, MSB first; every product quantised to ``h``'s format."""
     fh = h.fmt
@@ -302,7 +387,10 @@ def processor(be, cfg, na, nb, nc, l, h, il, ka, kd, ks):
     ``k_s`` (...) in ``light``.  Outputs ``(normals (..., S, S, 3), diffuse (..., S, S),
     specular (..., S, S), flag (...))``, points outside the triangle 0.
     """
-    lat, flag = normal_block(be, cfg, na, nb, nc)
+    if cfg.arch == "lerp":
+        lat, flag = lerp_block(be, cfg, na, nb, nc)
+    else:
+        lat, flag = normal_block(be, cfg, na, nb, nc)
     _, _, _, valid = lattice_map(cfg.w)
     S = cfg.S
     # shade only the lattice points inside the triangle, then put them back in place

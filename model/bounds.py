@@ -30,7 +30,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .blocks import basic_block, dichotomy
+from .blocks import basic_block, dichotomy, lerp_row
 from .config import Config
 from .fixed import Backend, Fmt
 from .triangles import random_unit, rotate_towards
@@ -89,6 +89,13 @@ class FloatBackend(Backend):
         p = self.mul(a, b)
         return _F(p.raw.sum(axis=-1), p.fmt.sum_of(3))
 
+    def value_as(self, v, fmt):
+        # values are real here: reinterpreting the raw bits rescales the real value
+        return _F(v.raw * (fmt.ulp / v.fmt.ulp), fmt)
+
+    def const_array(self, raws, fmt):
+        return _F(np.asarray(raws, dtype=np.float64) * fmt.ulp, fmt)
+
     def less(self, a, raw_threshold):
         return _F((a.raw < raw_threshold * a.fmt.ulp).astype(np.float64), Fmt(False, 1, 0))
 
@@ -120,7 +127,7 @@ def _run(cfg, fn, a, b, perturb=None):
 
 #: polynomial output site -> (function, its input site)
 _FIT_SITE = {"c": ("cos_phi", "x"), "s": ("cos_phi", "u"), "r": ("recip", None),
-             "g": ("dich", None)}
+             "g": ("dich", None), "y0": ("rsqrt", None)}
 
 
 def _fit_err(cfg, be0, key):
@@ -130,9 +137,10 @@ def _fit_err(cfg, be0, key):
     from .fit import target
     func, _ = _FIT_SITE[key]
     p = cfg.derived.polys[func]
-    v = be0.trace[{"x": "x", "u": "u", "c": "c", "s": "s"}[p.var]]
+    v = be0.trace[p.var]
     exact = target(func, cfg.w, v, p.var)
-    return np.abs(be0.trace[key] - exact)
+    err = np.abs(be0.trace[key] - exact)
+    return err.reshape(len(err), -1).max(axis=1)          # per sample (row points separable)
 
 
 def _block_terms(cfg: Config, fn):
@@ -146,6 +154,8 @@ def _block_terms(cfg: Config, fn):
     local = np.zeros(len(a))
     for key, rho in be0.rho.items():
         fit_err = _fit_err(cfg, be0, key)
+        if key == "y0" and cfg.newton > 0:
+            fit_err = 0.0          # Newton: no first-order effect; added after the steps
         if rho == 0.0 and np.max(fit_err) == 0.0:
             continue
         _, out = _run(cfg, fn, a, b, {key: _EPS})
@@ -171,12 +181,27 @@ def error_bound(cfg: Config) -> dict:
     (angle in degrees, length error, component ulp, diffuse/specular in output LSB)."""
     fm = cfg.derived.formats
     un = fm["normal"].ulp
-    P_bb, L_bb, d_bb = _block_terms(cfg, basic_block)
-    P_m, L_m, d_m = _block_terms(cfg, dichotomy)
     E0 = un / 2
-    E1 = P_m * E0 + L_m
-    E2 = P_bb * max(E0, E1) + L_bb
-    E3 = P_bb * E2 + L_bb
+    if cfg.arch == "lerp":
+        # one level: every lattice point is a convex combination of the vertices, then the
+        # normalisation; the row unit has the same normalise stage and convex weights.
+        # Against the architecture's own exact maths (lerp-and-normalise in float).
+        P_bb, L_bb, d_bb = _block_terms(cfg, lerp_row)
+        e = cfg.derived.polys["rsqrt"].max_rel_err
+        for _ in range(cfg.newton):
+            e = 1.5 * e * e + 0.5 * e ** 3                # y(1+e) -> y(1 - 1.5e^2 - 0.5e^3)
+        if cfg.newton:
+            L_bb += e * fm["p"].max_value * 1.0           # |p| <= 1 (+ rounding) times |e|
+            d_bb["rsqrt_after_newton"] = {"rel_err": e}
+        P_m, L_m, d_m = 0.0, 0.0, {}
+        E1 = E3 = 0.0
+        E2 = P_bb * E0 + L_bb
+    else:
+        P_bb, L_bb, d_bb = _block_terms(cfg, basic_block)
+        P_m, L_m, d_m = _block_terms(cfg, dichotomy)
+        E1 = P_m * E0 + L_m
+        E2 = P_bb * max(E0, E1) + L_bb
+        E3 = P_bb * E2 + L_bb
     E = SAFETY * max(E1, E2, E3)
     vec = math.sqrt(3) * E
     ang = math.degrees(math.asin(min(1.0, vec)))

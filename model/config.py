@@ -48,9 +48,10 @@ from .fit import CLAIMED_REL_ERR, domain, fit, poly_error, cheb_u
 from .fixed import Fmt, FormatError, MAX_WORD, fmt_for
 
 __all__ = ["Config", "ConfigError", "Derived", "Poly", "preset", "PRESETS", "FORMS",
-           "VARS", "FITS", "ROUNDINGS", "OVERFLOWS", "W_CHOICES", "MAX_PIPELINE"]
+           "VARS", "FITS", "ARCHS", "ROUNDINGS", "OVERFLOWS", "W_CHOICES", "MAX_PIPELINE"]
 
 FORMS = ("paper", "orthogonal", "recurrence")
+ARCHS = ("cheb", "lerp")
 VARS = ("c", "s")
 FITS = ("printed", "chebyshev", "minimax")
 ROUNDINGS = ("floor", "half_up")
@@ -117,6 +118,10 @@ class Config:
     - ``rounding``: ``floor`` or ``half_up``; ``overflow``: ``saturate`` or ``wrap``.
     - ``spec_exp``: specular exponent n (1..256), evaluated by square-and-multiply.
     - ``pipeline``: 0..3, see ``MAX_PIPELINE``.
+    - ``arch``: ``cheb`` (the paper's processor) or ``lerp``, the baseline a user would
+      otherwise build: barycentric linear interpolation of the vertex normals at every
+      lattice point, then normalisation by ``y0 = rsqrt`` polynomial (degree ``deg_rsqrt``)
+      and ``newton`` Newton steps ``y <- y (3 - q y^2) / 2``; ``form``/``var`` do not apply.
     """
 
     name: str = "custom"
@@ -136,13 +141,16 @@ class Config:
     overflow: str = "saturate"
     spec_exp: int = 16
     pipeline: int = 0
+    arch: str = "cheb"
+    deg_rsqrt: int = 2
+    newton: int = 1
 
     FIELDS = {
         "w": W_CHOICES, "theta_max_deg": (0.5, 90.0), "form": FORMS, "var": VARS, "fit": FITS,
         "deg_cos": (1, 6), "deg_recip": (1, 6), "deg_dich": (1, 6),
         "normal_frac": (6, 28), "coef_frac": (6, 32), "guard": (0, 8), "out_bits": (1, 16),
         "rounding": ROUNDINGS, "overflow": OVERFLOWS, "spec_exp": (1, 256),
-        "pipeline": (0, MAX_PIPELINE),
+        "pipeline": (0, MAX_PIPELINE), "arch": ARCHS, "deg_rsqrt": (1, 6), "newton": (0, 2),
     }
 
     def __post_init__(self):
@@ -169,6 +177,9 @@ class Config:
             if not ok or not (lo <= getattr(self, f.name) <= hi):
                 kind = "a number" if f.name == "theta_max_deg" else "an integer"
                 raise ConfigError(f"{f.name} must be {kind} in [{lo}, {hi}], not {v!r}")
+        if self.fit == "printed" and self.arch == "lerp":
+            raise ConfigError("fit='printed' has no meaning for arch='lerp' (the paper prints no "
+                              "rsqrt coefficients); use chebyshev or minimax")
         if self.fit == "printed":
             bad = [(k, getattr(self, k), want) for k, want in
                    (("w", 9), ("var", "c"), ("deg_cos", 2), ("deg_recip", 2),
@@ -252,6 +263,15 @@ class Derived:
         f["n2"] = Fmt(True, 2, F + G)
         f["nr"] = Fmt(True, 2, F + G)
         f["dot"] = Fmt(True, 2, F)
+        # baseline (arch = lerp): P = sum of dyadic weights times vertex normals, q = |P|^2,
+        # v = 1 - q, y ~ 1/sqrt(q) (polynomial, then Newton), N = P y
+        f["p"] = Fmt(True, 2, F + G)
+        f["q"] = Fmt(True, 2, C)
+        q_min = (1 + 2 * math.cos(tm)) / 3        # centroid of an equilateral triangle
+        f["v"] = fmt_for(1 - q_min, C)
+        f["y"] = fmt_for(1 / math.sqrt(q_min), C)
+        f["yy"] = fmt_for(1 / q_min, C)
+        f["qyy"] = Fmt(True, 3, C)
         f["light"] = Fmt(False, 1, O + 4)
         f["out"] = Fmt(False, 0, O)
         self.formats = f
@@ -261,12 +281,15 @@ class Derived:
         #: apart never raises it; one 0.01 deg wider does once F >= 14.
         margin = 2 * math.sqrt(3) * 2.0 ** -(F + 1) + 2.0 ** -C
         self.x_min_raw = math.floor((math.cos(tm) - margin) * (1 << C))
-        v_fmt = {"x": f["x"], "u": f.get("u"), "c": f.get("c"), "s": f.get("s")}
-        out_of = {"cos_phi": "s" if cfg.var == "s" else "c", "recip": "r", "dich": "g"}
-        degs = {"cos_phi": cfg.deg_cos, "recip": cfg.deg_recip, "dich": cfg.deg_dich}
+        v_fmt = {"x": f["x"], "u": f.get("u"), "c": f.get("c"), "s": f.get("s"), "v": f["v"]}
+        out_of = {"cos_phi": "s" if cfg.var == "s" else "c", "recip": "r", "dich": "g",
+                  "rsqrt": "y"}
+        degs = {"cos_phi": cfg.deg_cos, "recip": cfg.deg_recip, "dich": cfg.deg_dich,
+                "rsqrt": cfg.deg_rsqrt}
         self.polys = {}
-        for func in ("cos_phi", "recip", "dich"):
-            method = cfg.fit if (cfg.fit != "printed" or func != "dich") else "minimax"
+        funcs = ("cos_phi", "recip", "dich") if cfg.arch == "cheb" else ("rsqrt",)
+        for func in funcs:
+            method = cfg.fit if (cfg.fit != "printed" or func in ("cos_phi", "recip")) else "minimax"
             dom = domain(func, w, cfg.var, cfg.theta_max_deg)
             coeffs = fit(func, w, cfg.var, cfg.theta_max_deg, degs[func], method)
             self.polys[func] = self._plan(func, dom, coeffs, v_fmt[dom.var], f[out_of[func]])

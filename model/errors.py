@@ -26,11 +26,20 @@ from .triangles import extreme_lights, extreme_triangles, random_lights, random_
 __all__ = ["compare", "measure", "test_set"]
 
 
-def compare(cfg: Config, tris: np.ndarray, light: Light, raw) -> dict:
-    """Metrics of raw model outputs ``raw`` (a RawResult) for triangles ``tris``."""
+def exact_normals(cfg: Config, tris: np.ndarray, own: bool = False) -> np.ndarray:
+    """The float reference lattice: equal-angle (slerp) normals, or with ``own`` for the
+    lerp baseline its own exact counterpart (lerp-and-normalise in float64)."""
+    if own and cfg.arch == "lerp":
+        return ref.lerp_normalise_block(tris[:, 0], tris[:, 1], tris[:, 2], cfg.w)
+    return ref.normal_block(tris[:, 0], tris[:, 1], tris[:, 2], cfg.w)
+
+
+def compare(cfg: Config, tris: np.ndarray, light: Light, raw, own: bool = False) -> dict:
+    """Metrics of raw model outputs ``raw`` (a RawResult) for triangles ``tris`` against
+    the equal-angle reference (or, with ``own``, the architecture's own exact maths)."""
     fm = cfg.derived.formats
     valid = lattice_map(cfg.w)[3]
-    exact = ref.normal_block(tris[:, 0], tris[:, 1], tris[:, 2], cfg.w)
+    exact = exact_normals(cfg, tris, own)
     n = len(tris)
     L = np.broadcast_to(np.asarray(light.L, dtype=np.float64), (n, 3))
     H = np.broadcast_to(np.asarray(light.H, dtype=np.float64), (n, 3))
@@ -108,6 +117,10 @@ def measure(cfg: Config, n_triangles: int = 2000, seed: int = 1, engine: str = "
     dt = time.perf_counter() - t0
     res = {"config": cfg.to_dict(), "triangles": int(len(tris)), "seed": seed, "engine": engine}
     res.update(compare(cfg, tris, light, raw))
+    # arithmetic error alone, against the architecture's own exact maths (for the paper's
+    # processor that is the equal-angle reference itself)
+    res["own"] = compare(cfg, tris, light, raw, own=True) if cfg.arch == "lerp" else \
+        {k: res[k] for k in ("normals", "diffuse", "specular")}
     res["poly"] = poly_report(cfg)
     res["model_seconds"] = dt
     if with_bound:

@@ -10,6 +10,10 @@ Error analysis (what each fit has to deliver, DESIGN §2):
   turns every interior normal by at most that many radians.
 * ``dich`` gives ``g = 1/sqrt(2(1+x))``, the scale of the edge midpoint ``(A+B) g``; its
   relative error is the midpoint's length error.
+* ``rsqrt`` (the lerp-and-normalise baseline) gives ``y0 ~ 1/sqrt(q)`` of the squared length
+  ``q = 1 - v`` of an interpolated normal, ``v in [0, 2(1 - cos theta_max)/3]`` (the
+  centroid of an equilateral triangle is the shortest); a Newton step squares its relative
+  error (``e -> 1.5 e^2 + 0.5 e^3``).
 
 Fits minimise the maximum *relative* error on the domain implied by ``theta_max``:
 Chebyshev interpolation (``chebyshev``) or a Lawson iteratively-reweighted refinement of it
@@ -29,7 +33,7 @@ import numpy as np
 __all__ = ["FUNCTIONS", "PRINTED", "Domain", "domain", "target", "fit", "poly_error",
            "cheb_u"]
 
-FUNCTIONS = ("cos_phi", "recip", "dich")
+FUNCTIONS = ("cos_phi", "recip", "dich", "rsqrt")
 
 #: Coefficients printed in the paper (lowest degree first): (14) c(x) and (11) 1/U_7(c).
 PRINTED = {
@@ -73,6 +77,10 @@ def domain(func: str, w: int, var: str, theta_max_deg: float) -> Domain:
     if func == "dich":
         return Domain(func, "x", math.cos(tm), 1.0, False) if var == "c" else \
             Domain(func, "u", 0.0, 1.0 - math.cos(tm), False)
+    if func == "rsqrt":
+        # shortest interpolated normal: the centroid of an equilateral triangle of side
+        # theta_max, |(A+B+C)/3|^2 = (1 + 2 cos theta_max)/3
+        return Domain(func, "v", 0.0, 2.0 * (1.0 - math.cos(tm)) / 3.0, False)
     raise ValueError(f"unknown function {func!r}; expected one of {FUNCTIONS}")
 
 
@@ -92,6 +100,8 @@ def target(func: str, w: int, v, var_kind: str):
     if func == "dich":
         x = v if var_kind == "x" else 1.0 - v
         return 1.0 / np.sqrt(2.0 * (1.0 + x))
+    if func == "rsqrt":
+        return 1.0 / np.sqrt(1.0 - v)
     raise ValueError(f"unknown function {func!r}")
 
 

@@ -244,6 +244,24 @@ class Backend:
             r = np.expand_dims(r, -2 if vector else -1)
         return self.value(r, v.fmt)
 
+    def const_array(self, raws, fmt: Fmt):
+        """An array of constants (e.g. the baseline's lattice weights)."""
+        return self.value(np.asarray(raws, dtype=np.int64), fmt)
+
+    def value_as(self, v, fmt: Fmt):
+        """Reinterpret the same raw bits in another format of equal width (an exact scaling
+        by a power of two, a free wire in hardware)."""
+        if fmt.width != v.fmt.width or fmt.signed != v.fmt.signed:
+            raise FormatError(f"cannot reinterpret {v.fmt} as {fmt}")
+        return self.value(self.raw_of(v), fmt)
+
+    def select(self, mask: np.ndarray, a, b):
+        """``a`` where the static mask is true, else ``b`` (same format)."""
+        if a.fmt != b.fmt:
+            raise FormatError(f"select of different formats {a.fmt}, {b.fmt}")
+        ra, rb = self.raw_of(a), self.raw_of(b)
+        return self.value(np.where(mask, ra, rb), a.fmt)
+
     def where(self, mask: np.ndarray, a):
         """``a`` where the (static, boolean) mask is true, else 0."""
         return self.value(np.where(mask, self.raw_of(a), 0), a.fmt)

@@ -14,6 +14,11 @@ CASES = {
     "paper_form_floor": preset("default").replace(form="paper", rounding="floor"),
     "theta30_w17": preset("default").replace(w=17, theta_max_deg=30.0, deg_cos=2, deg_recip=2),
 }
+LERP = {
+    "lerp_newton1": preset("default").replace(name="lerp", arch="lerp"),
+    "lerp_newton0_deg5": preset("default").replace(name="lerp", arch="lerp", newton=0, deg_rsqrt=5),
+    "lerp_narrow_newton2": NARROW.replace(name="lerp", arch="lerp", newton=2),
+}
 METRICS = [("normals", "max_angle_deg"), ("normals", "max_len_err"), ("normals", "max_ulp"),
            ("diffuse", "max_lsb"), ("specular", "max_lsb")]
 
@@ -26,6 +31,25 @@ def test_measured_error_within_derived_bound(name):
     for grp, m in METRICS:
         assert r[grp][m] <= b[grp][m], (grp, m, r[grp][m], b[grp][m])
     assert r["flags"] == 0                     # nothing in range raises the flag
+
+
+@pytest.mark.parametrize("name", sorted(LERP))
+def test_lerp_baseline_within_bound_against_its_own_exact_maths(name):
+    cfg = LERP[name]
+    r = measure(cfg, n_triangles=400, seed=5)
+    for grp, m in METRICS:
+        assert r["own"][grp][m] <= r["bound"][grp][m], (grp, m)
+    # against the equal-angle reference it differs by the method itself (degrees at 90 deg)
+    assert r["normals"]["max_angle_deg"] > 1.0
+
+
+def test_lerp_weights_are_exact_and_convex():
+    import numpy as np
+    from model.blocks import lerp_weights, lattice_map
+    for w in (3, 5, 9, 17):
+        a, b, c, k = lerp_weights(w)
+        valid = lattice_map(w)[3]
+        assert ((a + b + c)[valid] == 1 << k).all() and (a >= 0).all() and (b >= 0).all()
 
 
 def test_bound_reacts_to_the_fit():

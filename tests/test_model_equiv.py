@@ -48,7 +48,10 @@ def test_fast_equals_fxpmath_10000_triangles(name):
 @pytest.mark.parametrize("cfg", [preset("paper"), preset("default"), NARROW, PAPER_NARROW,
                                  NARROW.replace(overflow="wrap", rounding="floor"),
                                  preset("default").replace(form="recurrence", var="c"),
-                                 preset("default").replace(form="paper", rounding="floor")],
+                                 preset("default").replace(form="paper", rounding="floor"),
+                                 preset("default").replace(name="lerp", arch="lerp"),
+                                 NARROW.replace(name="lerp_narrow", arch="lerp", newton=2,
+                                                overflow="wrap")],
                          ids=lambda c: f"{c.name}-{c.form}-{c.var}-{c.rounding}-{c.overflow}")
 def test_every_shared_signal_and_extremes(cfg):
     raw = _batch(cfg, 200, seed=7)
@@ -57,9 +60,16 @@ def test_every_shared_signal_and_extremes(cfg):
     a = run_raw(raw, cfg, "fast", trace=True)
     b = run_raw(raw, cfg, "fxpmath", trace=True)
     _same(a, b)
-    assert a.trace.keys() == b.trace.keys() and len(a.trace) > 50
+    assert a.trace.keys() == b.trace.keys() and len(a.trace) > (50 if cfg.arch == "cheb" else 10)
     for k in a.trace:
         assert np.array_equal(a.trace[k], b.trace[k]), k
+
+
+@pytest.mark.parametrize("w", [3, 5, 9, 17])
+def test_lerp_baseline_engines_agree(w):
+    cfg = preset("default").replace(name="lerp", arch="lerp", w=w)
+    raw = _batch(cfg, 100, seed=w)
+    _same(run_raw(raw, cfg, "fast"), run_raw(raw, cfg, "fxpmath"))
 
 
 @pytest.mark.parametrize("w", [3, 5, 17])
