@@ -55,9 +55,10 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     from model import ConfigError, InputError
+    from model.sweep import SweepError
     try:
         return int(mods[args.command].run(args) or 0)
-    except (ConfigError, InputError, FileNotFoundError) as e:
+    except (ConfigError, InputError, SweepError, FileNotFoundError) as e:
         print(f"chebyshade {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -35,7 +35,7 @@ from .config import Config
 from .fixed import Backend, Fmt
 from .triangles import random_unit, rotate_towards
 
-__all__ = ["FloatBackend", "error_bound", "SAFETY"]
+__all__ = ["FloatBackend", "error_bound", "site_terms", "SAFETY"]
 
 SAFETY = 1.25
 _EPS = 1e-7
@@ -143,15 +143,12 @@ def _fit_err(cfg, be0, key):
     return err.reshape(len(err), -1).max(axis=1)          # per sample (row points separable)
 
 
-def _block_terms(cfg: Config, fn):
-    """(P, L, detail) of one block: endpoint amplification, local error bound, per-site.
-
-    ``L = max over samples of sum_q S_q(sample) (rho_q + fit_q(sample))``."""
-    a, b = _pairs(cfg.theta_max_deg)
+def site_terms(cfg: Config, fn, a, b) -> dict:
+    """Per-sample first-order error terms ``S_q (rho_q + fit_q)`` of every quantisation site
+    of block ``fn`` for end-normal pairs ``(a, b)``: ``{site: (term array, detail)}``."""
     be0, out0 = _run(cfg, fn, a, b)
     red = tuple(range(1, out0.ndim))
-    detail = {}
-    local = np.zeros(len(a))
+    terms = {}
     for key, rho in be0.rho.items():
         fit_err = _fit_err(cfg, be0, key)
         if key == "y0" and cfg.newton > 0:
@@ -160,9 +157,21 @@ def _block_terms(cfg: Config, fn):
             continue
         _, out = _run(cfg, fn, a, b, {key: _EPS})
         s = np.max(np.abs(out - out0), axis=red) / _EPS          # per sample
-        term = s * (rho + fit_err)
-        detail[key] = {"sensitivity": float(s.max()), "rounding": rho,
-                       "fit_err": float(np.max(fit_err)), "term": float(term.max())}
+        terms[key] = (s * (rho + fit_err), {"sensitivity": float(s.max()), "rounding": rho,
+                                             "fit_err": float(np.max(fit_err))})
+    return terms
+
+
+def _block_terms(cfg: Config, fn):
+    """(P, L, detail) of one block: endpoint amplification, local error bound, per-site.
+
+    ``L = max over samples of sum_q S_q(sample) (rho_q + fit_q(sample))``."""
+    a, b = _pairs(cfg.theta_max_deg)
+    _, out0 = _run(cfg, fn, a, b)
+    detail = {}
+    local = np.zeros(len(a))
+    for key, (term, d) in site_terms(cfg, fn, a, b).items():
+        detail[key] = dict(d, term=float(term.max()))
         local += term
     jac = np.zeros(out0.shape)
     for which in (0, 1):

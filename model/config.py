@@ -45,7 +45,7 @@ from functools import cached_property
 import numpy as np
 
 from .fit import CLAIMED_REL_ERR, domain, fit, poly_error, cheb_u
-from .fixed import Fmt, FormatError, MAX_WORD, fmt_for
+from .fixed import Fmt, FormatError, HARD_MAX_WORD, MAX_WORD, fmt_for
 
 __all__ = ["Config", "ConfigError", "Derived", "Poly", "preset", "PRESETS", "FORMS",
            "VARS", "FITS", "ARCHS", "ROUNDINGS", "OVERFLOWS", "W_CHOICES", "MAX_PIPELINE"]
@@ -346,8 +346,8 @@ class Derived:
         except FormatError as e:
             raise ConfigError(f"configuration {self.cfg.name!r}: {e} "
                               f"(normal_frac={self.cfg.normal_frac}, coef_frac="
-                              f"{self.cfg.coef_frac}, guard={self.cfg.guard}); the integer "
-                              f"words are limited to {MAX_WORD} bits") from None
+                              f"{self.cfg.coef_frac}, guard={self.cfg.guard}); exact intermediates "
+                              f"are limited to {HARD_MAX_WORD} bits") from None
 
     def to_json(self) -> dict:
         return {"formats": {k: v.to_json() for k, v in self.formats.items()},

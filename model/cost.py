@@ -15,11 +15,15 @@ from collections import Counter
 
 import numpy as np
 
-from .blocks import basic_block, dichotomy, processor
+from .blocks import basic_block, dichotomy, lerp_row, processor
 from .config import Config
-from .fixed import IntBackend
+from .fixed import IntBackend, _Val
 
 __all__ = ["CostBackend", "multipliers", "cost_summary"]
+
+
+class _Const(_Val):
+    __slots__ = ()
 
 
 class CostBackend(IntBackend):
@@ -29,10 +33,15 @@ class CostBackend(IntBackend):
         super().__init__(cfg.rounding, cfg.overflow)
         self.mults = Counter()
 
+    def const(self, raw, fmt):
+        return _Const(np.int64(raw), fmt)
+
+    def const_array(self, raws, fmt):
+        return _Const(np.asarray(raws, dtype=np.int64), fmt)
+
     def _count(self, a, b, n):
-        # constants are 0-d; every signal carries the (one-sample) batch axis
         wa, wb = a.fmt.width, b.fmt.width
-        key = (min(wa, wb), max(wa, wb), np.ndim(a.raw) == 0 or np.ndim(b.raw) == 0)
+        key = (min(wa, wb), max(wa, wb), isinstance(a, _Const) or isinstance(b, _Const))
         self.mults[key] += int(n)
 
     def mul(self, a, b):
@@ -64,8 +73,10 @@ def multipliers(cfg: Config, block: str = "processor") -> Counter:
         basic_block(be, cfg, vec, vec)
     elif block == "dichotomy":
         dichotomy(be, cfg, vec, vec)
+    elif block == "lerp_row":
+        lerp_row(be, cfg, vec, vec)
     else:
-        raise ValueError(f"no cost model for block {block!r}; use processor, basic_block or dichotomy")
+        raise ValueError(f"no cost model for block {block!r}; use processor, basic_block, dichotomy or lerp_row")
     return be.mults
 
 
@@ -81,6 +92,8 @@ def cost_summary(cfg: Config, block: str = "processor") -> dict:
         "variable_multipliers": var,
         "constant_multipliers": const,
         "max_width": max((b for (a, b, c) in m), default=0),
+        # area proxy: a w_a x w_b array multiplier has ~w_a w_b partial-product cells
+        "mult_bits": sum(n * a * b for (a, b, c), n in m.items()),
         "mult18_estimate": sum(n * math.ceil(a / 18) * math.ceil(b / 18) for (a, b, c), n in m.items()),
         "by_width": sorted([{"widths": [a, b], "constant": c, "count": n} for (a, b, c), n in m.items()],
                            key=lambda d: (-d["count"], d["widths"])),

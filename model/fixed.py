@@ -20,11 +20,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Fmt", "FormatError", "quantise_raw", "IntBackend", "MAX_WORD", "fmt_for"]
+__all__ = ["Fmt", "FormatError", "quantise_raw", "IntBackend", "MAX_WORD", "HARD_MAX_WORD", "fmt_for", "as_raw"]
 
-#: Widest exact intermediate the integer engine accepts (int64 with one bit of headroom for
-#: the half-ulp addition of ``half_up`` rounding).
+#: Widest word the integer engine keeps in numpy int64 (one bit of headroom for the half-ulp
+#: addition of ``half_up`` rounding); wider exact intermediates are computed on Python
+#: integers (numpy object arrays): exact, slower.
 MAX_WORD = 62
+#: Widest intermediate any engine accepts (a sanity limit on configurations).
+HARD_MAX_WORD = 160
 
 
 class FormatError(ValueError):
@@ -142,21 +145,31 @@ def quantise_raw(raw: np.ndarray, src: Fmt, dst: Fmt, rounding: str, overflow: s
     complement for signed formats).
     """
     shift = src.frac_bits - dst.frac_bits
-    r = np.asarray(raw, dtype=np.int64)
+    wide = src.width > MAX_WORD or dst.width - min(shift, 0) > MAX_WORD or \
+        np.asarray(raw).dtype == object
+    r = np.asarray(raw).astype(object if wide else np.int64)
+    k = (lambda v: v) if wide else np.int64            # constants in the array's kind
     if shift > 0:
         if rounding == "half_up":
-            r = r + np.int64(1 << (shift - 1))
-        r = r >> np.int64(shift)
+            r = r + k(1 << (shift - 1))
+        r = r >> k(shift)
     elif shift < 0:
-        r = r << np.int64(-shift)
+        r = r << k(-shift)
     if overflow == "saturate":
-        r = np.clip(r, dst.min_raw, dst.max_raw)
+        r = np.minimum(np.maximum(r, k(dst.min_raw)), k(dst.max_raw))
     else:
-        mask = np.int64((1 << dst.width) - 1)
-        r = r & mask
+        r = r & k((1 << dst.width) - 1)
         if dst.signed:
-            r = np.where(r >= (1 << (dst.width - 1)), r - np.int64(1 << dst.width), r)
-    return r
+            r = np.where(r >= k(1 << (dst.width - 1)), r - k(1 << dst.width), r)
+    return as_raw(r, dst)
+
+
+def as_raw(r, fmt: Fmt) -> np.ndarray:
+    """Raw integers in the engine's array kind for ``fmt``: int64 up to ``MAX_WORD`` bits,
+    Python integers (object arrays) beyond."""
+    if fmt.width > MAX_WORD:
+        return np.asarray(r).astype(object)          # elements become Python ints
+    return np.asarray(r).astype(np.int64)
 
 
 class _Val:
@@ -284,57 +297,62 @@ class Backend:
         return a
 
     def check_width(self, fmt: Fmt, what: str):
-        if fmt.width > MAX_WORD:
-            raise FormatError(f"exact intermediate {what} needs {fmt.width} bits > {MAX_WORD}; "
+        if fmt.width > HARD_MAX_WORD:
+            raise FormatError(f"exact intermediate {what} needs {fmt.width} bits > {HARD_MAX_WORD}; "
                               "reduce normal_frac, coef_frac or guard")
         return fmt
 
 
 class IntBackend(Backend):
-    """The fast engine: numpy int64 raw values (bit-identical to the fxpmath engine)."""
+    """The fast engine: numpy int64 raw values (bit-identical to the fxpmath engine); exact
+    intermediates wider than ``MAX_WORD`` bits are computed on Python integers."""
 
     def value(self, raw, fmt: Fmt) -> _Val:
-        return _Val(np.asarray(raw, dtype=np.int64), fmt)
+        return _Val(as_raw(raw, fmt), fmt)
 
     def const(self, raw: int, fmt: Fmt) -> _Val:
-        return _Val(np.int64(raw), fmt)
+        return _Val(np.int64(raw) if fmt.width <= MAX_WORD else raw, fmt)
 
     def raw_of(self, v: _Val) -> np.ndarray:
-        return np.asarray(v.raw, dtype=np.int64)
+        return as_raw(v.raw, v.fmt)
 
-    def _align(self, a: _Val, frac: int):
-        s = frac - a.fmt.frac_bits
-        return a.raw << np.int64(s) if s else a.raw
+    @staticmethod
+    def _kind(x, f: Fmt):
+        """Operand in the array kind the result format ``f`` needs."""
+        return np.asarray(x).astype(object) if f.width > MAX_WORD else x
+
+    def _align(self, a: _Val, f: Fmt):
+        s = f.frac_bits - a.fmt.frac_bits
+        r = self._kind(a.raw, f)
+        return r << (s if f.width > MAX_WORD else np.int64(s)) if s else r
 
     def mul(self, a: _Val, b: _Val) -> _Val:
         f = self.check_width(a.fmt.mul(b.fmt), "product")
-        return _Val(a.raw * b.raw, f)
+        return _Val(self._kind(a.raw, f) * self._kind(b.raw, f), f)
 
     def scale(self, vec: _Val, s: _Val) -> _Val:
         """Vector (..., 3) times scalar (...)."""
         f = self.check_width(vec.fmt.mul(s.fmt), "product")
-        return _Val(vec.raw * np.asarray(s.raw)[..., None], f)
+        return _Val(self._kind(vec.raw, f) * self._kind(np.asarray(s.raw)[..., None], f), f)
 
     def add(self, a: _Val, b: _Val) -> _Val:
         f = self.check_width(a.fmt.add(b.fmt), "sum")
-        return _Val(self._align(a, f.frac_bits) + self._align(b, f.frac_bits), f)
+        return _Val(self._align(a, f) + self._align(b, f), f)
 
     def sub(self, a: _Val, b: _Val) -> _Val:
         f = self.check_width(a.fmt.sub(b.fmt), "difference")
-        return _Val(self._align(a, f.frac_bits) - self._align(b, f.frac_bits), f)
+        return _Val(self._align(a, f) - self._align(b, f), f)
 
     def shl(self, a: _Val, k: int) -> _Val:
         f = self.check_width(a.fmt.shl(k), "shift")
-        return _Val(a.raw << np.int64(k), f)
+        return _Val(self._kind(a.raw, f) << (k if f.width > MAX_WORD else np.int64(k)), f)
 
     def dot(self, a: _Val, b: _Val) -> _Val:
-        p = self.mul(a, b)
-        f = self.check_width(p.fmt.sum_of(3), "dot product")
-        return _Val(p.raw.sum(axis=-1), f)
+        f = self.check_width(a.fmt.mul(b.fmt).sum_of(3), "dot product")
+        p = self._kind(a.raw, f) * self._kind(b.raw, f)
+        return _Val(p.sum(axis=-1), f)
 
     def quant(self, a: _Val, fmt: Fmt, name: str, level: int = 3) -> _Val:
         v = _Val(quantise_raw(a.raw, a.fmt, fmt, self.rounding, self.overflow), fmt)
         self._record(name, v)
         return v
-
-

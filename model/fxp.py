@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from fxpmath import Fxp
 
-from .fixed import Backend, Fmt, FormatError
+from .fixed import MAX_WORD, Backend, Fmt, FormatError, as_raw
 
 __all__ = ["FxpBackend"]
 
@@ -32,7 +32,20 @@ class _FV:
 
 
 class FxpBackend(Backend):
-    """Block arithmetic on ``fxpmath.Fxp`` objects."""
+    """Block arithmetic on ``fxpmath.Fxp`` objects.
+
+    Words are limited to ``MAX_WORD`` (62) bits: fxpmath 0.4.10 computes wider products in
+    overflowing int64 and rounds words over 64 bits through floats (measured: ``floor`` of
+    ``-(2^69 + 7) / 2^36`` gives ``-2^33`` instead of ``-2^33 - 1``), so it cannot serve as the
+    reference there.  The fast engine handles wider words exactly on Python integers.
+    """
+
+    def check_width(self, fmt: Fmt, what: str):
+        if fmt.width > MAX_WORD:
+            raise FormatError(f"the fxpmath engine cannot hold the exact {what} of {fmt.width} "
+                              f"bits (> {MAX_WORD}: fxpmath rounds wider words through floats); "
+                              "use the fast engine for this configuration")
+        return fmt
 
     def template(self, fmt: Fmt, overflow: str | None = None) -> Fxp:
         return Fxp(None, signed=fmt.signed, n_word=fmt.width, n_frac=fmt.frac_bits,
@@ -40,9 +53,9 @@ class FxpBackend(Backend):
                    shifting="expand", op_sizing="optimal", op_method="raw")
 
     def value(self, raw, fmt: Fmt) -> _FV:
-        raw = np.asarray(raw)
+        raw = as_raw(raw, fmt)
         fx = self.template(fmt, overflow="wrap")
-        fx.set_val(raw.astype(np.int64), raw=True)
+        fx.set_val(raw, raw=True)
         fx.val = np.asarray(fx.val).reshape(raw.shape)
         return _FV(fx, fmt)
 
@@ -50,7 +63,7 @@ class FxpBackend(Backend):
         return self.value(np.int64(raw), fmt)
 
     def raw_of(self, v: _FV) -> np.ndarray:
-        return np.asarray(v.fx.val, dtype=np.int64)
+        return as_raw(v.fx.val, v.fmt)
 
     def _exact(self, fx: Fxp, fmt: Fmt, what: str) -> _FV:
         """Adopt fxpmath's exact result as format ``fmt`` (same scale, value in range)."""
@@ -60,7 +73,7 @@ class FxpBackend(Backend):
             raise FormatError(f"fxpmath {what} has {fx.n_frac} fraction bits, expected {fmt}")
         if np.size(raw) and (np.min(raw) < fmt.min_raw or np.max(raw) > fmt.max_raw):
             raise FormatError(f"exact {what} does not fit its format {fmt}")
-        return self.value(np.asarray(raw, dtype=np.int64), fmt)
+        return self.value(raw, fmt)
 
     def _bcast(self, a: _FV, shape) -> _FV:
         r = self.raw_of(a)
@@ -68,35 +81,37 @@ class FxpBackend(Backend):
             return a
         return self.value(np.broadcast_to(r, shape), a.fmt)
 
-    def _pair(self, a: _FV, b: _FV):
+    def _pair(self, a: _FV, b: _FV, out: Fmt):
         shape = np.broadcast_shapes(self.raw_of(a).shape, self.raw_of(b).shape)
+        self.check_width(out, "result")
         return self._bcast(a, shape).fx, self._bcast(b, shape).fx
 
     def mul(self, a: _FV, b: _FV) -> _FV:
-        x, y = self._pair(a, b)
-        return self._exact(x * y, a.fmt.mul(b.fmt), "product")
+        f = a.fmt.mul(b.fmt)
+        x, y = self._pair(a, b, f)
+        return self._exact(x * y, f, "product")
 
     def scale(self, vec: _FV, s: _FV) -> _FV:
         sb = self.value(self.raw_of(s)[..., None], s.fmt)
         return self.mul(vec, sb)
 
     def add(self, a: _FV, b: _FV) -> _FV:
-        x, y = self._pair(a, b)
-        return self._exact(x + y, a.fmt.add(b.fmt), "sum")
+        f = a.fmt.add(b.fmt)
+        x, y = self._pair(a, b, f)
+        return self._exact(x + y, f, "sum")
 
     def sub(self, a: _FV, b: _FV) -> _FV:
-        x, y = self._pair(a, b)
-        return self._exact(x - y, a.fmt.sub(b.fmt), "difference")
+        f = a.fmt.sub(b.fmt)
+        x, y = self._pair(a, b, f)
+        return self._exact(x - y, f, "difference")
 
     def shl(self, a: _FV, k: int) -> _FV:
-        two_k = self.value(np.int64(1 << k), Fmt(False, k + 1, 0))
-        return self._exact((a.fx * two_k.fx), a.fmt.shl(k), "shift")
+        return self.mul(a, self.value(np.int64(1 << k), Fmt(False, k + 1, 0)))
 
     def dot(self, a: _FV, b: _FV) -> _FV:
         p = self.mul(a, b)
         comp = [self.take(p, i, axis=-1) for i in range(3)]
-        s01 = comp[0].fx + comp[1].fx
-        return self._exact(s01 + comp[2].fx, p.fmt.sum_of(3), "dot product")
+        return self.add(self.add(comp[0], comp[1]), comp[2])
 
     def quant(self, a: _FV, fmt: Fmt, name: str, level: int = 3) -> _FV:
         """``Fxp.equal`` into a template of ``fmt``: fxpmath's own rounding and its own

@@ -72,3 +72,28 @@ def test_represent_saturates_and_rounds():
     f = Fmt(True, 2, 4)
     assert f.represent(1.0) == 16 and f.represent(5.0) == f.max_raw and f.represent(-9) == f.min_raw
     assert f.represent(0.03125) == 1 and f.represent(0.03125, "floor") == 0
+
+
+@pytest.mark.parametrize("rounding", ["floor", "half_up"])
+@pytest.mark.parametrize("overflow", ["saturate", "wrap"])
+def test_quantise_wide_words_exactly(rounding, overflow):
+    # words over 62 bits are computed on Python integers: still exact
+    rng = np.random.default_rng(1)
+    src, dst = Fmt(True, 12, 70), Fmt(True, 3, 30)
+    raws = [int(v) for v in rng.integers(-2**62, 2**62, 200)]
+    raws = [r * (1 << 19) + int(rng.integers(0, 1 << 19)) for r in raws] + [-(2**69) - 7, 2**80 - 1]
+    got = quantise_raw(np.array(raws, dtype=object), src, dst, rounding, overflow)
+    assert got.dtype == np.int64
+    assert got.tolist() == [exact_quant(r, src, dst, rounding, overflow) for r in raws]
+
+
+def test_wide_configuration_runs_in_the_fast_engine_only():
+    from model import preset
+    from model.api import quantise_inputs, run_raw
+    from model.triangles import random_triangles
+    cfg = preset("default").replace(normal_frac=24, coef_frac=28, guard=4)
+    raw = quantise_inputs(random_triangles(20, 90.0, seed=1), cfg)
+    out = run_raw(raw, cfg, "fast")
+    assert out.normals.dtype == np.int64
+    with pytest.raises(FormatError, match="fxpmath engine cannot hold"):
+        run_raw(raw, cfg, "fxpmath")

@@ -1,0 +1,316 @@
+"""``chebyshade sweep``: the speed-accuracy trade over widths, degrees, forms, variables and
+the lerp-and-normalise baseline.
+
+Writes to ``-o DIR`` (default ``build/sweep``):
+
+- ``sweep.csv``: one row per configuration; every knob (``cfg_*``) and metric as a column
+  (errors against the equal-angle reference; ``own_*`` against the architecture's own exact
+  maths, which differs only for the baseline; multipliers of the row unit and the processor;
+  with ``--synth`` LUT4/MULT18X18D/FF/Fmax of the row unit);
+- ``summary.json``: the Pareto fronts and, for each accuracy target, the cheapest
+  configuration of each form and of the baseline;
+- ``pareto.png``, ``error_vs_width.png`` and, with ``--stability``, ``stability.png``;
+- ``report.md``: the tables and plots in Markdown;
+- ``cache/``: one JSON per evaluated configuration (a re-run or an extended grid reuses it).
+
+Grid: ``--set FIELD=V1,V2,...`` (repeatable) replaces the default grid
+(``model.sweep.DEFAULT_GRID`` plus ``BASELINE_GRID`` unless ``--no-baseline``).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+from pathlib import Path
+
+from .cli import add_config_args, config_from_args
+
+#: accuracy targets of the summary: (max normal angle in degrees, max diffuse LSB)
+TARGETS = ((0.2, 2.0), (0.05, 1.0), (0.01, 1.0))
+
+
+def add_parser(sub):
+    p = sub.add_parser("sweep", help="sweep configurations: error vs cost, Pareto fronts, plots",
+                       description=__doc__)
+    add_config_args(p)
+    p.add_argument("-o", "--out", default="build/sweep", help="output directory")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=V1,V2",
+                   help="a grid axis (repeatable); replaces the default grid")
+    p.add_argument("--no-baseline", action="store_true", help="leave out the lerp baseline")
+    p.add_argument("-n", "--triangles", type=int, default=300,
+                   help="random triangles per configuration besides the extremes (default 300)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--synth", action="store_true",
+                   help="also synthesise each row unit (yosys + nextpnr-ecp5): slow")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on a Dask distributed scheduler (e.g. tcp://127.0.0.1:8786)")
+    p.add_argument("--stability", action="store_true",
+                   help="also scan error vs theta (0 .. 1.1 theta_max) per form and width")
+    p.add_argument("--max", type=int, default=None, help="evaluate at most this many configurations")
+
+
+def _parse_value(field, text, base):
+    cur = getattr(base, field, None)
+    try:
+        if isinstance(cur, bool):
+            return text.lower() in ("1", "true", "yes")
+        if isinstance(cur, int):
+            return int(text)
+        if isinstance(cur, float):
+            return float(text)
+    except ValueError:
+        raise SystemExit(f"chebyshade sweep: error: --set {field}: {text!r} is not a number") from None
+    return text
+
+
+def grids_from_args(args, base):
+    from model.sweep import BASELINE_GRID, DEFAULT_GRID, SweepError
+    if not args.set:
+        return [DEFAULT_GRID] + ([] if args.no_baseline else [BASELINE_GRID])
+    grid = {}
+    for item in args.set:
+        if "=" not in item:
+            raise SweepError(f"--set takes FIELD=V1,V2,..., not {item!r}")
+        field, vals = item.split("=", 1)
+        grid[field.strip()] = [_parse_value(field.strip(), v.strip(), base) for v in vals.split(",") if v.strip()]
+    grids = [grid]
+    if not args.no_baseline and "arch" not in grid:
+        bl = {k: v for k, v in grid.items() if k not in ("form", "var", "deg_cos", "deg_recip", "deg_dich", "fit")}
+        bl.update({"arch": ["lerp"]})
+        bl.setdefault("deg_rsqrt", BASELINE_GRID["deg_rsqrt"])
+        bl.setdefault("newton", BASELINE_GRID["newton"])
+        grids.append(bl)
+    return grids
+
+
+def write_csv(rows, path):
+    from model.sweep import row_columns
+    cols = row_columns(rows)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+
+
+def _label(r) -> str:
+    if r["cfg_arch"] == "lerp":
+        return f"lerp F={r['cfg_normal_frac']} rsqrt{r['cfg_deg_rsqrt']} newton{r['cfg_newton']}"
+    return (f"{r['cfg_form']} {r['cfg_var']} F={r['cfg_normal_frac']} C={r['cfg_coef_frac']} "
+            f"deg {r['cfg_deg_cos']}/{r['cfg_deg_recip']}/{r['cfg_deg_dich']}")
+
+
+def summarise(rows) -> dict:
+    from model.sweep import cheapest, pareto
+    out = {"configurations": len(rows), "targets": []}
+    for ang, lsb in TARGETS:
+        best = cheapest(rows, ang, lsb)
+        best_own = cheapest([r for r in rows if r["cfg_arch"] == "lerp"], ang, lsb, err_prefix="own_")
+        entry = {"max_angle_deg": ang, "max_diffuse_lsb": lsb, "cheapest": {}, "baseline_own_arith": None}
+        for g, r in sorted(best.items()):
+            entry["cheapest"][g] = {"label": _label(r), **{k: r.get(k) for k in (
+                "max_angle_deg", "diffuse_max_lsb", "proc_multipliers", "proc_mult_bits",
+                "unit_multipliers", "unit_mult_bits", "synth_lut4", "synth_mult18", "synth_fmax_mhz")},
+                "config": {k[4:]: v for k, v in r.items() if k.startswith("cfg_")}}
+        if "baseline_own_arith" in entry and best_own:
+            r = best_own["baseline (lerp)"]
+            entry["baseline_own_arith"] = {"label": _label(r), "own_max_angle_deg": r["own_max_angle_deg"],
+                                           "max_angle_deg_vs_equal_angle": r["max_angle_deg"],
+                                           "proc_mult_bits": r["proc_mult_bits"],
+                                           "proc_multipliers": r["proc_multipliers"]}
+        out["targets"].append(entry)
+    fronts = pareto(rows)
+    out["pareto"] = {g: [{"label": _label(r), "max_angle_deg": r["max_angle_deg"],
+                          "proc_mult_bits": r["proc_mult_bits"]} for r in front]
+                     for g, front in fronts.items()}
+    return out
+
+
+def plots(rows, outdir, stability=None) -> list:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from model.sweep import pareto
+    made = []
+    colours = {"paper": "tab:red", "orthogonal": "tab:blue", "recurrence": "tab:green",
+               "baseline (lerp)": "tab:gray"}
+    # Pareto: error vs processor multiplier bits
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    for g, front in pareto(rows).items():
+        pts = [r for r in rows if (r["cfg_arch"] == "lerp") == (g == "baseline (lerp)") and
+               (g == "baseline (lerp)" or r["cfg_form"] == g)]
+        ax.scatter([r["proc_mult_bits"] for r in pts], [r["max_angle_deg"] for r in pts], s=8,
+                   alpha=0.25, color=colours.get(g))
+        ax.plot([r["proc_mult_bits"] for r in front], [r["max_angle_deg"] for r in front], "-o",
+                ms=3, color=colours.get(g), label=f"{g} (Pareto front)")
+    ax.axhline(0.05, ls=":", color="k", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("processor multiplier area (sum of operand width products, bits^2)")
+    ax.set_ylabel("max normal angle error vs equal-angle reference (deg)")
+    ax.set_title("chebyshade: error vs cost (17x17 processor)")
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    p = Path(outdir) / "pareto.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    made.append(p)
+    # error vs width, best per (group, width)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    groups = {}
+    for r in rows:
+        g = "baseline (lerp), own maths" if r["cfg_arch"] == "lerp" else r["cfg_form"]
+        e = r["own_max_angle_deg"] if r["cfg_arch"] == "lerp" else r["max_angle_deg"]
+        d = groups.setdefault(g, {})
+        d[r["cfg_normal_frac"]] = min(d.get(r["cfg_normal_frac"], 1e9), e)
+    for g, d in groups.items():
+        xs = sorted(d)
+        ax.plot(xs, [d[x] for x in xs], "-o", ms=3, label=g,
+                color=colours.get(g.split(",")[0] if "lerp" not in g else "baseline (lerp)"))
+    ax.set_yscale("log")
+    ax.set_xlabel("normal fraction bits F")
+    ax.set_ylabel("best max angle error (deg)")
+    ax.set_title("error vs width (best configuration per width)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = Path(outdir) / "error_vs_width.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    made.append(p)
+    if stability:
+        widths = sorted({int(k.split("F=")[1].split()[0]) for k in stability})
+        fig, axes = plt.subplots(1, len(widths), figsize=(5 * len(widths), 4.5), sharey=True,
+                                 squeeze=False)
+        tm = stability_theta_max(stability)
+        for ax, F in zip(axes[0], widths):
+            for name, scan in stability.items():
+                if f"F={F}" not in name:
+                    continue
+                form = name.split()[0]
+                g = "baseline (lerp)" if form == "lerp" else form
+                ls = "--" if " c " in name else "-"
+                ax.plot([s["theta_deg"] for s in scan], [max(s["own_max_angle_deg"], 1e-6) for s in scan],
+                        ls, color=colours.get(g), lw=1.2, label=name.replace(f" F={F}", ""))
+            ax.axvline(tm, ls=":", color="k")
+            ax.set_yscale("log")
+            ax.set_title(f"F = {F} fraction bits")
+            ax.set_xlabel("theta between the row's end normals (deg)")
+            ax.grid(True, which="both", alpha=0.3)
+        axes[0][0].set_ylabel("max angle error of the row (deg)")
+        axes[0][-1].legend(fontsize=7)
+        fig.suptitle("stability: row error vs theta (solid: s variable, dashed: c; dotted: theta_max)")
+        fig.tight_layout()
+        p = Path(outdir) / "stability.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        made.append(p)
+    return made
+
+
+def stability_theta_max(stability) -> float:
+    return max(s["theta_deg"] for scan in stability.values() for s in scan) / 1.1
+
+
+def stability_scan(base, widths=(12, 16, 20)):
+    import numpy as np
+    from model import ConfigError
+    from model.stability import theta_scan
+    thetas = np.concatenate([[0.0, 0.01, 0.1], np.linspace(1, base.theta_max_deg * 1.1, 23)])
+    out = {}
+    for form in ("paper", "orthogonal", "recurrence"):
+        for var in ("c", "s"):
+            for F in widths:
+                try:
+                    cfg = base.replace(name="stab", form=form, var=var, normal_frac=F,
+                                       coef_frac=F + 4,
+                                       fit="minimax" if base.fit == "printed" else base.fit)
+                except ConfigError as e:
+                    print(f"stability: skipping {form} {var} F={F}: {e}", file=sys.stderr)
+                    continue
+                out[f"{form} {var} F={F}"] = theta_scan(cfg, thetas)
+    for F in widths:
+        cfg = base.replace(name="stab", arch="lerp", normal_frac=F, coef_frac=F + 4,
+                           fit="minimax" if base.fit == "printed" else base.fit)
+        out[f"lerp F={F} (own maths)"] = theta_scan(cfg, thetas)
+    return out
+
+
+def report_md(summary, made, stability=None) -> str:
+    lines = ["# chebyshade sweep", "",
+             f"{summary['configurations']} configurations. Errors are against the exact "
+             "equal-angle (slerp) reference on the same seeded triangles and extremes; cost is "
+             "the processor's multiplier area (sum over multipliers of operand width products) "
+             "and count, from the datapath (`model.cost`).", ""]
+    for t in summary["targets"]:
+        lines += [f"## Target: max angle <= {t['max_angle_deg']} deg, diffuse <= {t['max_diffuse_lsb']} LSB", "",
+                  "| group | cheapest configuration | max angle (deg) | diffuse (LSB) | multipliers | mult. area | LUT4 | MULT18 | Fmax (MHz) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for g, r in t["cheapest"].items():
+            fmt = lambda v: "" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))  # noqa: E731
+            lines.append(f"| {g} | {r['label']} | {r['max_angle_deg']:.4f} | {r['diffuse_max_lsb']:.2f} | "
+                         f"{r['proc_multipliers']} | {r['proc_mult_bits']} | {fmt(r.get('synth_lut4'))} | "
+                         f"{fmt(r.get('synth_mult18'))} | {fmt(r.get('synth_fmax_mhz'))} |")
+        b = t.get("baseline_own_arith")
+        if b:
+            lines += ["", f"The lerp baseline meets it on its *own* maths with {b['label']} "
+                      f"({b['proc_multipliers']} multipliers, area {b['proc_mult_bits']}), but its "
+                      f"normals differ from equal-angle interpolation by {b['max_angle_deg_vs_equal_angle']:.2f} deg."]
+        lines.append("")
+    for p in made:
+        lines += [f"![{p.stem}]({p.name})", ""]
+    if stability:
+        lines += ["## Stability at the extremes", "",
+                  "| configuration | error at 0 deg | at theta_max | just over (+5%) | flag just over | signal that loses the bits near theta_max | near 0 |",
+                  "|---|---|---|---|---|---|---|"]
+        tm = stability_theta_max(stability)
+        for name, scan in stability.items():
+            at = min(scan, key=lambda s: abs(s["theta_deg"] - tm))
+            over = min(scan, key=lambda s: abs(s["theta_deg"] - 1.05 * tm))
+            lines.append(f"| {name} | {scan[0]['own_max_angle_deg']:.4f} | {at['own_max_angle_deg']:.4f} | "
+                         f"{over['own_max_angle_deg']:.4f} | {over['flag_rate']:.0%} | {at['dominant_site']} | {scan[1]['dominant_site']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from model.sweep import expand, run as run_sweep
+    base = config_from_args(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    configs, skipped = expand(grids_from_args(args, base), base)
+    if args.max:
+        configs = configs[: args.max]
+    print(f"chebyshade sweep: {len(configs)} configurations ({len(skipped)} invalid combinations "
+          f"skipped), {args.triangles} triangles each, on "
+          f"{args.scheduler or f'{args.workers or os.cpu_count()} local processes'}", file=sys.stderr)
+    rows = run_sweep(configs, out / "cache", args.triangles, args.seed, args.synth,
+                     args.workers, args.scheduler)
+    write_csv(rows, out / "sweep.csv")
+    summary = summarise(rows)
+    summary["skipped"] = [{"knobs": k, "reason": r} for k, r in skipped[:50]]
+    stab = None
+    if args.stability:
+        print("stability scan ...", file=sys.stderr)
+        stab = stability_scan(base)
+        summary["stability"] = stab
+    made = plots(rows, out, stab)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    (out / "report.md").write_text(report_md(summary, made, stab))
+    print(f"{len(rows)} configurations ({sum(1 for r in rows if r.get('cached'))} from cache)")
+    for t in summary["targets"]:
+        print(f"target <= {t['max_angle_deg']} deg and <= {t['max_diffuse_lsb']} LSB diffuse:")
+        for g, r in t["cheapest"].items():
+            print(f"  {g:16s} {r['label']:44s} {r['max_angle_deg']:.4f} deg  "
+                  f"{r['proc_multipliers']} mults  area {r['proc_mult_bits']}")
+        b = t.get("baseline_own_arith")
+        if b:
+            print(f"  {'lerp (own maths)':16s} {b['label']:44s} {b['own_max_angle_deg']:.4f} deg  "
+                  f"{b['proc_multipliers']} mults  area {b['proc_mult_bits']}  "
+                  f"({b['max_angle_deg_vs_equal_angle']:.2f} deg from equal-angle)")
+    print(f"wrote {out / 'sweep.csv'}, {out / 'summary.json'}, {out / 'report.md'} and "
+          f"{', '.join(p.name for p in made)}")
+    return 0

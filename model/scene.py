@@ -1,0 +1,842 @@
+"""Scene-driven sizing: a mesh in, the smallest processor configuration that shades it to a
+given accuracy out (issue 6).
+
+Pipeline (each step a plain function, tested on its own):
+
+1. :func:`load_mesh` -- an OBJ/PLY/STL/OFF file (through ``trimesh``'s loaders) or a built-in
+   example made from ``trimesh.creation`` primitives (:data:`BUILTINS`).
+2. :func:`prepare` -- validation and repair.  Errors (:class:`SceneError`, an
+   ``InputError``): no triangles, non-finite vertex positions, non-manifold edges (unless
+   allowed), antiparallel normals on an edge.  Repairs, each reported with a warning that
+   says what was done: degenerate triangles (repeated vertex, zero area) and duplicate
+   triangles removed; missing, non-finite or zero vertex normals computed from the faces;
+   non-unit file normals normalised; a vertex whose computed normal vanishes (its faces
+   cancel) gets each incident triangle's own face normal at that corner.  Vertices with
+   the same position are merged before the vertex normals are computed, so that UV seams
+   do not become shading seams.
+3. Vertex normals (:func:`vertex_normals`): trimesh's rule -- the face normals of the
+   incident triangles weighted by the triangle's angle at the vertex -- computed with numpy
+   from ``trimesh.triangles`` helpers (trimesh's own ``vertex_normals`` needs scipy).
+4. Per-triangle normal spread (:func:`spread_deg`, the widest of the three edges: every row
+   of the block spans at most that) and screen-space size for a camera
+   (:func:`screen_sizes`).
+5. :func:`split_triangles` -- 1-to-4 midpoint subdivision of the triangles whose spread
+   exceeds ``theta_max``, repeated until none does; the new vertex normals are the
+   normalised edge midpoints, i.e. exactly the processor's dichotomy, so the shading of a
+   split triangle lies on the same equal-angle rows as the original's (no seam against an
+   unsplit neighbour, up to rounding).
+6. :func:`search` -- the minimal configuration (see its docstring for the cost metric and
+   the order of the knobs) and the proof that every next-cheaper step fails.
+
+Accuracy metric (:func:`evaluate`): max |model - float reference| of diffuse and specular in
+output LSBs over the valid lattice points of every scene triangle under the scene light (and
+``probe_lights`` extra seeded lights), the float reference being ``model.reference``'s
+equal-angle block and exact shading, saturated at the top output code as in
+``model.errors.compare`` (the tests check that the two agree).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .api import InputError, Light, edge_angles, quantise_inputs, run_raw
+from .config import Config, ConfigError, preset
+
+__all__ = ["SceneError", "Mesh", "Prepared", "BUILTINS", "builtin_names", "load_mesh",
+           "prepare", "vertex_normals", "spread_deg", "Camera", "auto_camera", "project",
+           "screen_sizes", "split_triangles", "split_count", "scene_light", "probe_lights",
+           "Target", "Evaluator", "cost_of", "cheaper", "THETA_LADDER", "KNOBS",
+           "SearchResult", "search", "choose_theta", "choose_w"]
+
+
+class SceneError(InputError):
+    """A mesh that cannot be used; the message names the vertex, triangle or edge."""
+
+
+# --- meshes ---------------------------------------------------------------------------------
+@dataclass
+class Mesh:
+    """Vertex positions (V, 3), triangles (F, 3) of vertex indices (A, B, C), vertex normals
+    from the file (V, 3) or None, a name and where it came from."""
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray | None = None
+    source: str = ""
+    builtin: bool = False
+
+
+def _icosphere(sub):
+    import trimesh
+    return lambda: trimesh.creation.icosphere(subdivisions=sub, radius=1.0)
+
+
+def _torus():
+    import trimesh
+    return trimesh.creation.torus(major_radius=1.0, minor_radius=0.35,
+                                  major_sections=64, minor_sections=32)
+
+
+def _capsule():
+    import trimesh
+    return trimesh.creation.capsule(height=1.2, radius=0.5, count=(32, 32))
+
+
+#: built-in examples: name -> (constructor, description)
+BUILTINS = {
+    "icosphere-1": (_icosphere(1), "icosphere, 1 subdivision (80 triangles, 36 deg spread)"),
+    "icosphere-2": (_icosphere(2), "icosphere, 2 subdivisions (320 triangles)"),
+    "icosphere-3": (_icosphere(3), "icosphere, 3 subdivisions (1,280 triangles)"),
+    "icosphere-4": (_icosphere(4), "icosphere, 4 subdivisions (5,120 triangles)"),
+    "torus": (_torus, "torus R = 1, r = 0.35, 64 x 32 sections (4,096 triangles)"),
+    "capsule": (_capsule, "capsule h = 1.2, r = 0.5, 32 x 32 (long cylinder triangles)"),
+}
+
+
+def builtin_names() -> list:
+    return list(BUILTINS)
+
+
+def _loader_parts(result) -> list:
+    """Mesh keyword dicts from a trimesh loader's result (one per geometry)."""
+    if isinstance(result, dict) and "geometry" in result:
+        parts = []
+        for g in result["geometry"].values():
+            if isinstance(g, dict):
+                parts.append(g)
+            elif hasattr(g, "faces"):
+                parts.append({"vertices": np.asarray(g.vertices), "faces": np.asarray(g.faces)})
+        return parts
+    if isinstance(result, dict):
+        return [result]
+    return [{"vertices": np.asarray(result.vertices), "faces": np.asarray(result.faces)}]
+
+
+def load_mesh(spec: str) -> Mesh:
+    """A built-in example by name (:data:`BUILTINS`) or a mesh file (OBJ, PLY, STL, OFF, ...
+    through trimesh's loaders, with the file's vertex normals where it has them)."""
+    if spec in BUILTINS:
+        m = BUILTINS[spec][0]()
+        return Mesh(spec, np.asarray(m.vertices, dtype=np.float64),
+                    np.asarray(m.faces, dtype=np.int64), None, f"trimesh.creation ({spec})", True)
+    if not os.path.exists(spec):
+        raise FileNotFoundError(f"mesh {spec!r}: no such file, and not a built-in example "
+                                f"(built-ins: {', '.join(BUILTINS)})")
+    import trimesh
+    from trimesh.exchange.load import mesh_loaders
+    ext = os.path.splitext(spec)[1].lower().lstrip(".")
+    try:
+        if ext in mesh_loaders:
+            with open(spec, "rb") as f:
+                parts = _loader_parts(mesh_loaders[ext](f, file_type=ext))
+        else:
+            parts = _loader_parts(trimesh.load(spec, force="mesh", process=False))
+    except Exception as e:                                   # noqa: BLE001 (loader errors vary)
+        raise SceneError(f"mesh {spec!r}: cannot be read ({type(e).__name__}: {e})") from None
+    verts, faces, norms, off, have_n = [], [], [], 0, True
+    for p in parts:
+        v = np.asarray(p.get("vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+        fc = np.asarray(p.get("faces", np.zeros((0, 3))), dtype=np.int64)
+        if fc.size and (fc.ndim != 2 or fc.shape[1] != 3):
+            raise SceneError(f"mesh {spec!r}: faces of shape {fc.shape}; only triangles are "
+                             f"supported after the loader's triangulation")
+        fc = fc.reshape(-1, 3)
+        vn = p.get("vertex_normals")
+        if vn is None or np.asarray(vn).shape != v.shape:
+            have_n = False
+        else:
+            norms.append(np.asarray(vn, dtype=np.float64))
+        verts.append(v)
+        faces.append(fc + off)
+        off += len(v)
+    V = np.concatenate(verts) if verts else np.zeros((0, 3))
+    Fc = np.concatenate(faces) if faces else np.zeros((0, 3), dtype=np.int64)
+    N = np.concatenate(norms) if (have_n and norms) else None
+    return Mesh(os.path.splitext(os.path.basename(spec))[0], V, Fc, N, spec, False)
+
+
+# --- validation and repair -------------------------------------------------------------------
+@dataclass
+class Prepared:
+    """A usable mesh: positions ``tri_pos`` (F, 3, 3) and corner normals ``tri_nrm``
+    (F, 3, 3, unit) per triangle [triangle][A, B, C][xyz], with what was repaired."""
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    tri_pos: np.ndarray
+    tri_nrm: np.ndarray
+    normals_source: str
+    warnings: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+
+
+def face_normals_angles(vertices, faces):
+    """Unit face normals (F, 3) (zero for degenerate faces), doubled areas (F,) and the
+    corner angles (F, 3), by trimesh's own helpers."""
+    from trimesh.triangles import angles, cross
+    tri = vertices[faces]
+    cr = cross(tri) if len(tri) else np.zeros((0, 3))
+    area2 = np.linalg.norm(cr, axis=-1)
+    fn = np.where(area2[:, None] > 0, cr / np.where(area2 > 0, area2, 1)[:, None], 0.0)
+    ang = np.nan_to_num(angles(tri)) if len(tri) else np.zeros((0, 3))
+    return fn, area2, ang
+
+
+def vertex_normals(vertices, faces):
+    """Angle-weighted vertex normals (trimesh's ``weighted_vertex_normals`` rule): the sum
+    over incident triangles of the unit face normal times the triangle's angle at the
+    vertex, normalised.  Returns ``(normals (V, 3), ok (V,))``; ``ok`` is False where the
+    sum vanishes (no incident face, or faces that cancel)."""
+    fn, _, ang = face_normals_angles(vertices, faces)
+    acc = np.zeros((len(vertices), 3))
+    for k in range(3):
+        np.add.at(acc, faces[:, k], fn * ang[:, k:k + 1])
+    ln = np.linalg.norm(acc, axis=-1)
+    ok = ln > 1e-12
+    return np.where(ok[:, None], acc / np.where(ok, ln, 1)[:, None], 0.0), ok
+
+
+def _plural(n, word):
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def prepare(mesh: Mesh, normals: str = "auto", allow_nonmanifold: bool = False) -> Prepared:
+    """Validate and repair ``mesh`` (see the module docstring); ``normals``: ``auto`` (the
+    file's where present and usable, else computed), ``file`` (the file's, an error if
+    absent) or ``compute``."""
+    if normals not in ("auto", "file", "compute"):
+        raise ValueError(f"normals must be auto, file or compute, not {normals!r}")
+    name = mesh.name
+    warn, notes, stats = [], [], {"input_vertices": int(len(mesh.vertices)),
+                                  "input_triangles": int(len(mesh.faces))}
+    V = np.asarray(mesh.vertices, dtype=np.float64)
+    Fc = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    if len(Fc) == 0:
+        raise SceneError(f"mesh {name!r} is empty: it has no triangles "
+                         f"({len(V)} vertices)")
+    if Fc.min() < 0 or Fc.max() >= len(V):
+        t = int(np.argmax((Fc < 0).any(1) | (Fc >= len(V)).any(1)))
+        raise SceneError(f"mesh {name!r}: triangle {t} refers to vertex {Fc[t].tolist()} but "
+                         f"the mesh has {len(V)} vertices")
+    bad = ~np.isfinite(V).all(axis=1)
+    used = np.zeros(len(V), dtype=bool)
+    used[Fc.ravel()] = True
+    if (bad & used).any():
+        v = int(np.flatnonzero(bad & used)[0])
+        t = int(np.flatnonzero((Fc == v).any(axis=1))[0])
+        raise SceneError(f"mesh {name!r}: vertex {v} has non-finite coordinates "
+                         f"{V[v].tolist()} (used by triangle {t}; "
+                         f"{_plural(int((bad & used).sum()), 'such vertex')} in all)")
+    file_n = None
+    if normals == "file" and mesh.normals is None:
+        raise SceneError(f"mesh {name!r} has no vertex normals in the file (use --normals "
+                         f"auto or compute)")
+    if normals != "compute" and mesh.normals is not None:
+        file_n = np.asarray(mesh.normals, dtype=np.float64)
+    # merge vertices with identical positions (and identical file normals, if used): UV
+    # seams of OBJ files would otherwise become shading seams and open edges
+    keyv = V if file_n is None else np.concatenate([V, np.nan_to_num(file_n, nan=9.0)], axis=1)
+    ukey, first, inv = np.unique(keyv, axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    if len(ukey) < len(V):
+        notes.append(f"merged {len(V) - len(ukey)} vertices with identical positions"
+                     + (" and normals" if file_n is not None else "")
+                     + " (texture/normal seams), so that they share one normal")
+    V2 = V[first]
+    F2 = inv[Fc]
+    N2 = file_n[first] if file_n is not None else None
+    # position-only topology for the manifold and winding checks
+    _, pos_inv = np.unique(V2, axis=0, return_inverse=True)
+    pos_inv = pos_inv.reshape(-1)
+    # degenerate triangles: a repeated vertex or (numerically) zero area
+    Fp = pos_inv[F2]
+    rep = (Fp[:, 0] == Fp[:, 1]) | (Fp[:, 1] == Fp[:, 2]) | (Fp[:, 0] == Fp[:, 2])
+    _, area2, _ = face_normals_angles(V2, F2)
+    scale = float(np.ptp(V2[F2.ravel()], axis=0).max()) if len(F2) else 1.0
+    tiny = area2 <= (1e-12 * scale * scale)
+    degen = rep | tiny
+    if degen.any():
+        idx = np.flatnonzero(degen)
+        warn.append(f"removed {_plural(len(idx), 'degenerate triangle')} (repeated vertex or "
+                    f"zero area): {_list(idx)}")
+    # duplicate triangles (same three vertices, any order)
+    keep = ~degen
+    srt = np.sort(Fp, axis=1)
+    _, firstf = np.unique(np.where(keep[:, None], srt, -1 - np.arange(len(srt))[:, None]),
+                          axis=0, return_index=True)
+    dup = np.ones(len(Fp), dtype=bool)
+    dup[firstf] = False
+    dup &= keep
+    if dup.any():
+        idx = np.flatnonzero(dup)
+        warn.append(f"removed {_plural(len(idx), 'duplicate triangle')} (same three vertices "
+                    f"as an earlier one): {_list(idx)}")
+    keep &= ~dup
+    kept_index = np.flatnonzero(keep)
+    F2, Fp = F2[keep], Fp[keep]
+    stats["removed_degenerate"] = int(degen.sum())
+    stats["removed_duplicate"] = int(dup.sum())
+    if len(F2) == 0:
+        raise SceneError(f"mesh {name!r}: no triangle is left after removing "
+                         f"{_plural(int(degen.sum()), 'degenerate triangle')}")
+    # edges: non-manifold (> 2 triangles) and winding (a shared edge must be traversed in
+    # opposite directions by its two triangles)
+    e = np.concatenate([Fp[:, [0, 1]], Fp[:, [1, 2]], Fp[:, [2, 0]]])
+    ef = np.tile(np.arange(len(Fp)), 3)
+    es = np.sort(e, axis=1)
+    uniq, einv, cnt = np.unique(es, axis=0, return_inverse=True, return_counts=True)
+    einv = einv.reshape(-1)
+    nm = np.flatnonzero(cnt > 2)
+    stats["nonmanifold_edges"] = int(len(nm))
+    stats["boundary_edges"] = int((cnt == 1).sum())
+    if len(nm):
+        k = nm[0]
+        tris = kept_index[ef[einv == k]].tolist()
+        msg = (f"mesh {name!r} is non-manifold: {_plural(len(nm), 'edge')} shared by more "
+               f"than two triangles (first: between vertices {uniq[k].tolist()}, triangles "
+               f"{tris})")
+        if not allow_nonmanifold:
+            raise SceneError(msg + "; pass --allow-nonmanifold to shade it anyway (the "
+                             "vertex normals there average every incident triangle)")
+        warn.append(msg + "; kept (allowed): the vertex normals there average every "
+                    "incident triangle")
+    two = np.flatnonzero(cnt == 2)
+    if len(two):
+        order = np.argsort(einv, kind="stable")
+        starts = np.searchsorted(einv[order], two)
+        a, b = order[starts], order[starts + 1]
+        same_dir = (e[a] == e[b]).all(axis=1)
+        stats["inconsistent_winding_edges"] = int(same_dir.sum())
+        if same_dir.any():
+            warn.append(f"{_plural(int(same_dir.sum()), 'edge')} joins triangles of opposite "
+                        f"winding: the face normals there point opposite ways (not repaired;"
+                        f" check the mesh's orientation)")
+    # vertex normals
+    comp, ok = vertex_normals(V2, F2)
+    src = "computed"
+    if N2 is not None:
+        ln = np.linalg.norm(N2, axis=-1)
+        usable = np.isfinite(N2).all(axis=1) & (ln > 1e-6)
+        used_v = np.zeros(len(V2), dtype=bool)
+        used_v[F2.ravel()] = True
+        badn = used_v & ~usable
+        if badn.any():
+            idx = np.flatnonzero(badn)
+            warn.append(f"{_plural(len(idx), 'file vertex normal')} non-finite or zero "
+                        f"(vertices {_list(idx)}): replaced by normals computed from the faces")
+        nonunit = used_v & usable & (np.abs(ln - 1) > 1e-3)
+        if nonunit.any():
+            warn.append(f"normalised {_plural(int(nonunit.sum()), 'file vertex normal')} "
+                        f"that were not unit (lengths {ln[nonunit].min():.4g} .. "
+                        f"{ln[nonunit].max():.4g})")
+        vn = np.where(usable[:, None], N2 / np.where(usable, ln, 1)[:, None], comp)
+        okv = usable | ok
+        src = "file"
+    else:
+        if normals != "compute":
+            if mesh.builtin:
+                notes.append("vertex normals computed from the faces (angle-weighted)")
+            else:
+                warn.append(f"mesh {name!r} has no vertex normals in the file: computed "
+                            f"angle-weighted normals from the faces")
+        vn, okv = comp, ok
+    tri_nrm = vn[F2]
+    cancel = ~okv[F2]
+    if cancel.any():
+        fn, _, _ = face_normals_angles(V2, F2)
+        tri_nrm = np.where(cancel[..., None], fn[:, None, :], tri_nrm)
+        verts = np.unique(F2[cancel])
+        warn.append(f"{_plural(len(verts), 'vertex')} without a defined normal (incident face "
+                    f"normals cancel: vertices {_list(verts)}): used each incident triangle's "
+                    f"face normal at that corner ({_plural(int(cancel.sum()), 'corner')})")
+    stats["vertices"] = int(len(V2))
+    stats["triangles"] = int(len(F2))
+    return Prepared(name, V2, F2, V2[F2], tri_nrm, src, warn, notes, stats)
+
+
+def _list(idx, n=8):
+    idx = [int(i) for i in idx]
+    return ", ".join(map(str, idx[:n])) + (f", ... ({len(idx)} in all)" if len(idx) > n else "")
+
+
+# --- spread, camera, screen size --------------------------------------------------------------
+def spread_deg(tri_nrm) -> np.ndarray:
+    """Normal spread per triangle (degrees): the widest of the three vertex-normal angles."""
+    return np.degrees(edge_angles(tri_nrm).max(axis=-1)) if len(tri_nrm) else np.zeros(0)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera: ``eye`` looking at ``target`` with ``up``, vertical field of view
+    ``fov_deg``, image ``width`` x ``height`` pixels (pixel centres at +0.5)."""
+
+    eye: tuple
+    target: tuple
+    up: tuple = (0.0, 1.0, 0.0)
+    fov_deg: float = 35.0
+    width: int = 384
+    height: int = 384
+
+    def basis(self):
+        eye, tgt = np.asarray(self.eye, float), np.asarray(self.target, float)
+        f = tgt - eye
+        f /= np.linalg.norm(f)
+        r = np.cross(f, np.asarray(self.up, float))
+        if np.linalg.norm(r) < 1e-9:                 # looking along up: pick another up
+            r = np.cross(f, np.array([0.0, 0.0, 1.0]) if abs(f[2]) < 0.9 else np.array([1.0, 0, 0]))
+        r /= np.linalg.norm(r)
+        u = np.cross(r, f)
+        return eye, r, u, f
+
+    @property
+    def focal(self) -> float:
+        return 0.5 * self.height / math.tan(math.radians(self.fov_deg) / 2)
+
+    def to_json(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in
+                dataclasses.asdict(self).items()}
+
+
+def auto_camera(vertices, view_dir=(0.3, 0.35, 1.0), up=(0.0, 1.0, 0.0), fov_deg=35.0,
+                width=384, height=384) -> Camera:
+    """A camera on ``view_dir`` from the centre of the bounding box, far enough for the
+    bounding sphere to fill the view."""
+    v = np.asarray(vertices, dtype=np.float64)
+    c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    rad = float(np.linalg.norm(v - c, axis=1).max()) or 1.0
+    d = np.asarray(view_dir, dtype=np.float64)
+    if not np.isfinite(d).all() or np.linalg.norm(d) == 0:
+        raise InputError(f"view direction must be a non-zero finite vector, not {list(view_dir)}")
+    d /= np.linalg.norm(d)
+    half = math.radians(fov_deg) / 2 * min(1.0, width / height)
+    dist = rad / math.sin(half) * 1.08
+    return Camera(tuple((c + d * dist).tolist()), tuple(c.tolist()), tuple(map(float, up)),
+                  float(fov_deg), int(width), int(height))
+
+
+def project(cam: Camera, pts) -> tuple:
+    """Pixel coordinates (..., 2) (x right, y down) and view depth (...) of points."""
+    eye, r, u, f = cam.basis()
+    p = np.asarray(pts, dtype=np.float64) - eye
+    x, y, z = p @ r, p @ u, p @ f
+    zs = np.where(z > 1e-12, z, 1e-12)
+    px = 0.5 * cam.width + cam.focal * x / zs
+    py = 0.5 * cam.height - cam.focal * y / zs
+    return np.stack([px, py], axis=-1), z
+
+
+def screen_sizes(cam: Camera, tri_pos) -> dict:
+    """Per triangle: ``max_edge_px`` (longest projected edge), ``area_px`` and ``in_view``
+    (in front of the camera and overlapping the image)."""
+    xy, z = project(cam, tri_pos)
+    e = np.linalg.norm(xy - np.roll(xy, 1, axis=1), axis=-1)
+    d1, d2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 0]
+    area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    front = (z > 0).all(axis=1)
+    lo, hi = xy.min(axis=1), xy.max(axis=1)
+    inside = (hi[:, 0] >= 0) & (lo[:, 0] <= cam.width) & (hi[:, 1] >= 0) & (lo[:, 1] <= cam.height)
+    return {"max_edge_px": e.max(axis=1), "area_px": area, "in_view": front & inside}
+
+
+# --- splitting --------------------------------------------------------------------------------
+def _midnormal(a, b, where):
+    m = a + b
+    ln = np.linalg.norm(m, axis=-1, keepdims=True)
+    if (ln < 1e-9).any():
+        t = int(where[np.flatnonzero(ln[..., 0] < 1e-9)[0]])
+        raise SceneError(f"triangle {t}: two vertex normals are antiparallel; the triangle "
+                         f"cannot be split (fix the mesh's normals)")
+    return m / ln
+
+
+def split_triangles(tri_pos, tri_nrm, theta_max_deg: float, max_levels: int = 10):
+    """Subdivide (1 -> 4 at the edge midpoints, normals by the normalised midpoint) every
+    triangle whose spread exceeds ``theta_max_deg``, until none does.  Returns
+    ``(pos, nrm, parent, levels)``: the new triangles, the index of the input triangle each
+    comes from and the subdivision depth of each."""
+    pos, nrm = np.asarray(tri_pos, float), np.asarray(tri_nrm, float)
+    parent = np.arange(len(pos))
+    depth = np.zeros(len(pos), dtype=np.int64)
+    out = [], [], [], []
+    lim = theta_max_deg * (1 + 1e-12)
+    for level in range(max_levels + 1):
+        bad = spread_deg(nrm) > lim
+        for o, v in zip(out, (pos[~bad], nrm[~bad], parent[~bad], depth[~bad])):
+            o.append(v)
+        if not bad.any():
+            break
+        if level == max_levels:
+            t = int(parent[bad][0])
+            raise SceneError(f"triangle {t}: spread still above theta_max = {theta_max_deg} deg "
+                             f"after {max_levels} levels of subdivision")
+        p, n, par = pos[bad], nrm[bad], parent[bad]
+        pa, pb, pc = p[:, 0], p[:, 1], p[:, 2]
+        na, nb, nc = n[:, 0], n[:, 1], n[:, 2]
+        pab, pac, pbc = (pa + pb) / 2, (pa + pc) / 2, (pb + pc) / 2
+        nab, nac, nbc = _midnormal(na, nb, par), _midnormal(na, nc, par), _midnormal(nb, nc, par)
+        kids_p = [(pa, pab, pac), (pab, pb, pbc), (pac, pbc, pc), (pab, pbc, pac)]
+        kids_n = [(na, nab, nac), (nab, nb, nbc), (nac, nbc, nc), (nab, nbc, nac)]
+        pos = np.concatenate([np.stack(k, axis=1) for k in kids_p])
+        nrm = np.concatenate([np.stack(k, axis=1) for k in kids_n])
+        parent = np.tile(par, 4)
+        depth = np.full(len(pos), level + 1)
+    return tuple(np.concatenate(o) for o in out)
+
+
+def split_count(tri_nrm, theta_max_deg: float, max_levels: int = 10, limit: int | None = None) -> int:
+    """Number of triangles after :func:`split_triangles` (normals only); stops early and
+    returns a number above ``limit`` once the count exceeds it."""
+    nrm = np.asarray(tri_nrm, float)
+    total = 0
+    lim = theta_max_deg * (1 + 1e-12)
+    for level in range(max_levels + 1):
+        bad = spread_deg(nrm) > lim
+        total += int((~bad).sum())
+        if not bad.any():
+            return total
+        if limit is not None and total + 4 * int(bad.sum()) > limit:
+            return total + 4 * int(bad.sum())
+        if level == max_levels:
+            raise SceneError(f"spread still above theta_max = {theta_max_deg} deg after "
+                             f"{max_levels} levels of subdivision")
+        n = nrm[bad]
+        na, nb, nc = n[:, 0], n[:, 1], n[:, 2]
+        idx = np.flatnonzero(bad)
+        nab, nac, nbc = _midnormal(na, nb, idx), _midnormal(na, nc, idx), _midnormal(nb, nc, idx)
+        nrm = np.concatenate([np.stack(k, axis=1) for k in
+                              [(na, nab, nac), (nab, nb, nbc), (nac, nbc, nc), (nab, nbc, nac)]])
+    return total
+
+
+# --- lights -----------------------------------------------------------------------------------
+def scene_light(cam: Camera, tri_pos, L=None, I_l=1.0, k_a=0.1, k_d=0.7, k_s=0.3) -> Light:
+    """The scene's light per triangle: directional ``L`` (world space; default upper left of
+    the viewer) and ``H = (L + V)/|L + V|`` with ``V`` towards the eye from the centroid."""
+    eye, r, u, f = cam.basis()
+    if L is None:
+        L = -0.45 * r + 0.6 * u - 0.65 * f
+    L = np.asarray(L, dtype=np.float64)
+    if not np.isfinite(L).all() or np.linalg.norm(L) == 0:
+        raise InputError(f"light direction must be a non-zero finite vector, not {L.tolist()}")
+    L = L / np.linalg.norm(L)
+    V = eye - np.asarray(tri_pos).mean(axis=1)
+    V /= np.linalg.norm(V, axis=-1, keepdims=True)
+    H = L + V
+    hn = np.linalg.norm(H, axis=-1, keepdims=True)
+    H = np.where(hn > 1e-9, H / np.where(hn > 1e-9, hn, 1), V)
+    n = len(tri_pos)
+    return Light(L=np.broadcast_to(L, (n, 3)).copy(), H=H, I_l=I_l, k_a=k_a, k_d=k_d, k_s=k_s)
+
+
+def probe_lights(tri_nrm, base: Light, k: int, seed: int = 1) -> list:
+    """``k`` extra seeded lights per triangle (the scene's material): ``L`` and the viewer
+    within 80 deg of the triangle's mean normal, ``H`` their half vector -- lights that
+    move over the surface, so that the size does not hinge on one light position."""
+    from .triangles import random_unit, rotate_towards
+    rng = np.random.default_rng(seed)
+    n = len(tri_nrm)
+    mean = tri_nrm.sum(axis=1)
+    mean /= np.linalg.norm(mean, axis=-1, keepdims=True)
+    out = []
+    for _ in range(k):
+        L = rotate_towards(mean, random_unit(rng, n), rng.uniform(0, math.radians(80), n))
+        V = rotate_towards(mean, random_unit(rng, n), rng.uniform(0, math.radians(80), n))
+        H = L + V
+        H /= np.linalg.norm(H, axis=-1, keepdims=True)
+        out.append(Light(L=L, H=H, I_l=base.I_l, k_a=base.k_a, k_d=base.k_d, k_s=base.k_s))
+    return out
+
+
+# --- accuracy ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Target:
+    """Accuracy target in output LSBs (max |model - float reference|)."""
+
+    diffuse_lsb: float = 1.0
+    specular_lsb: float = 2.0
+
+    def met(self, m: dict) -> bool:
+        return m["diffuse_lsb"] <= self.diffuse_lsb and m["specular_lsb"] <= self.specular_lsb
+
+
+class Evaluator:
+    """Max diffuse/specular error of configurations on fixed scene triangles and lights.
+
+    The float reference depends only on ``w`` (and the light, exponent and output width,
+    fixed per scene), so it is computed once per ``w`` and reused.  Triangles are taken
+    widest spread first in chunks, and an evaluation stops at the first chunk that misses
+    the target (``early_exit``): a failing configuration is rejected cheaply, a passing one
+    is checked on every triangle.
+    """
+
+    def __init__(self, tris, lights: list, spec_exp: int, out_bits: int, target: Target,
+                 chunk: int = 1024):
+        order = np.argsort(-spread_deg(tris), kind="stable")
+        self.tris = np.asarray(tris)[order]
+        self.lights = [_take_light(l, order, len(tris)) for l in lights]
+        self.spec_exp, self.out_bits, self.target, self.chunk = spec_exp, out_bits, target, chunk
+        self._ref = {}
+        self.cache = {}
+        self.evaluations = 0
+        self.seconds = 0.0
+
+    def _chunks(self):
+        n = len(self.tris)
+        return [(i, min(n, i + self.chunk)) for i in range(0, n, self.chunk)]
+
+    def reference(self, w: int, li: int, c: int):
+        key = (w, li, c)
+        if key not in self._ref:
+            from .render import reference_textures
+            a, b = self._chunks()[c]
+            lt = _take_light(self.lights[li], np.arange(a, b), len(self.tris))
+            d, s = reference_textures(self.tris[a:b], w, lt, self.spec_exp, self.out_bits)
+            self._ref[key] = (d, s)
+        return self._ref[key]
+
+    def __call__(self, cfg: Config, early_exit: bool = True) -> dict:
+        key = (cfg.to_json(sort_keys=True), early_exit)
+        if key in self.cache:
+            return self.cache[key]
+        full = (cfg.to_json(sort_keys=True), False)
+        if full in self.cache:
+            return self.cache[full]
+        t0 = time.perf_counter()
+        from .blocks import lattice_map
+        valid = lattice_map(cfg.w)[3]
+        scale = 2.0 ** self.out_bits
+        dmax = smax = 0.0
+        done = 0
+        for c, (a, b) in enumerate(self._chunks()):
+            for li, light in enumerate(self.lights):
+                lt = _take_light(light, np.arange(a, b), len(self.tris))
+                raw = run_raw(quantise_inputs(self.tris[a:b], cfg, lt), cfg)
+                rd, rs = self.reference(cfg.w, li, c)
+                dmax = max(dmax, float(np.abs(raw.diffuse[:, valid] - rd[:, valid] * scale).max()))
+                smax = max(smax, float(np.abs(raw.specular[:, valid] - rs[:, valid] * scale).max()))
+            done = b
+            if early_exit and not self.target.met({"diffuse_lsb": dmax, "specular_lsb": smax}):
+                break
+        m = {"diffuse_lsb": dmax, "specular_lsb": smax, "triangles_checked": int(done),
+             "triangles": int(len(self.tris)), "lights": len(self.lights)}
+        m["meets_target"] = self.target.met(m) and done == len(self.tris)
+        if done < len(self.tris):
+            m["early_exit"] = True
+        self.cache[key] = m
+        self.evaluations += 1
+        self.seconds += time.perf_counter() - t0
+        return m
+
+
+def _take_light(light: Light, idx, n: int) -> Light:
+    def t(v, shape):
+        return np.broadcast_to(np.asarray(v, dtype=np.float64), (n,) + shape)[idx]
+    return Light(L=t(light.L, (3,)), H=t(light.H, (3,)), I_l=t(light.I_l, ()),
+                 k_a=t(light.k_a, ()), k_d=t(light.k_d, ()), k_s=t(light.k_s, ()))
+
+
+# --- cost -------------------------------------------------------------------------------------
+def cost_of(cfg: Config) -> dict:
+    """The cost metric: ``model.cost.cost_summary(cfg, 'processor')`` plus ``operand_bits``
+    = sum over multipliers of (width_a + width_b).  Configurations are ordered by the pair
+    ``(multipliers, operand_bits)``, lexicographically (:func:`cheaper`)."""
+    from .cost import cost_summary
+    c = cost_summary(cfg, "processor")
+    c = dict(c)
+    c["operand_bits"] = int(sum(d["count"] * (d["widths"][0] + d["widths"][1])
+                                for d in c["by_width"]))
+    c["bit_product"] = int(sum(d["count"] * d["widths"][0] * d["widths"][1]
+                               for d in c["by_width"]))
+    c["key"] = [c["multipliers"], c["operand_bits"]]
+    return c
+
+
+def cheaper(a: dict, b: dict) -> bool:
+    """Is cost ``a`` strictly cheaper than cost ``b`` (lexicographic multipliers, bits)?"""
+    return tuple(a["key"]) < tuple(b["key"])
+
+
+# --- the search -------------------------------------------------------------------------------
+#: theta_max candidates (degrees), widest first
+THETA_LADDER = (90.0, 60.0, 45.0, 30.0, 20.0, 15.0, 10.0, 7.5, 5.0, 3.0, 2.0, 1.0)
+#: integer knobs searched by coordinate descent, in this order, each stepped down by 1
+KNOBS = ("deg_cos", "deg_recip", "deg_dich", "normal_frac", "coef_frac", "guard")
+
+
+def choose_theta(tri_nrm, split_budget: float, ladder=THETA_LADDER, forced=None) -> dict:
+    """The smallest ladder value whose splitting adds at most ``split_budget`` x the
+    triangles (a narrower theta_max narrows every polynomial's domain, so it can only keep
+    or lower the cost at equal accuracy; the budget bounds the extra triangles, i.e. the
+    throughput lost).  Returns the choice, the counts for every ladder value and the
+    next-smaller value with why it was not taken."""
+    n = len(tri_nrm)
+    sp = spread_deg(tri_nrm)
+    maxsp = float(sp.max())
+    limit = int(math.floor(n * (1 + split_budget))) + 1
+    if forced is not None:
+        cnt = split_count(tri_nrm, forced)
+        ch = {"theta_max_deg": float(forced), "triangles": cnt, "extra": (cnt - n) / n,
+              "split_input_triangles": int((sp > forced * (1 + 1e-12)).sum())}
+        return {"chosen": ch, "ladder": [ch], "next": None, "forced": True,
+                "max_spread_deg": maxsp, "budget": split_budget}
+    rows = []
+    for th in ladder:                    # widest first; the count only grows as theta falls
+        cnt = split_count(tri_nrm, th, limit=limit)
+        r = {"theta_max_deg": th, "triangles": cnt, "extra": (cnt - n) / n,
+             "split_input_triangles": int((sp > th * (1 + 1e-12)).sum()),
+             "within_budget": cnt <= n * (1 + split_budget) + 1e-9}
+        if r["extra"] > split_budget and cnt >= limit:
+            r["triangles_at_least"] = True
+        rows.append(r)
+        if not r["within_budget"]:
+            break
+    ok = [r for r in rows if r["within_budget"]]
+    if ok:
+        ch, nxt = ok[-1], (rows[len(ok)] if len(rows) > len(ok) else None)
+    else:                                 # even the widest theta_max exceeds the budget
+        ch, nxt = dict(rows[0]), None
+        ch["triangles"] = split_count(tri_nrm, ch["theta_max_deg"])
+        ch["extra"] = (ch["triangles"] - n) / n
+        ch.pop("triangles_at_least", None)
+    return {"chosen": ch, "ladder": rows, "next": nxt, "forced": False, "max_spread_deg": maxsp,
+            "budget": split_budget, "over_budget": not ok}
+
+
+def choose_w(cam: Camera, tri_pos, max_texel_px: float, choices=(5, 9), forced=None,
+             percentile: float = 95.0) -> dict:
+    """The smallest ``w`` whose lattice spacing on screen -- the longest projected edge over
+    the ``2(w-1)`` lattice steps along it -- is at most ``max_texel_px`` pixels for
+    ``percentile`` % of the triangles in view (coarser, the lighting texture is magnified
+    and highlights blur; the model's accuracy is checked at the lattice points either way).
+    Falls back to the largest choice, with ``magnified`` set, when none qualifies."""
+    sz = screen_sizes(cam, tri_pos)
+    e = sz["max_edge_px"][sz["in_view"]]
+    pe = float(np.percentile(e, percentile)) if len(e) else 0.0
+    rows = [{"w": w, "S": 2 * w - 1, "texel_px": pe / (2 * (w - 1)),
+             "ok": pe / (2 * (w - 1)) <= max_texel_px} for w in sorted(choices)]
+    if forced is not None:
+        r = next((r for r in rows if r["w"] == forced),
+                 {"w": forced, "S": 2 * forced - 1, "texel_px": pe / (2 * (forced - 1))})
+        return {"chosen": r, "rows": rows, "edge_px_percentile": pe, "forced": True,
+                "in_view": int(len(e))}
+    ok = [r for r in rows if r["ok"]]
+    ch = ok[0] if ok else rows[-1]
+    i = rows.index(ch)
+    return {"chosen": ch, "rows": rows, "prev": rows[i - 1] if i > 0 else None,
+            "edge_px_percentile": pe, "percentile": percentile, "max_texel_px": max_texel_px,
+            "magnified": not ok, "forced": False, "in_view": int(len(e))}
+
+
+@dataclass
+class SearchResult:
+    cfg: Config
+    metrics: dict
+    cost: dict
+    checks: list
+    path: list
+    theta: dict
+    w: dict
+    evaluations: int
+    seconds: float
+
+
+def _try(base: Config, **kw):
+    try:
+        return base.replace(**kw), None
+    except ConfigError as e:
+        return None, str(e)
+
+
+def search(ev: Evaluator, w: int, theta_max_deg: float, spec_exp: int, out_bits: int,
+           start: Config | None = None, knobs=KNOBS, log=None, name: str = "scene") -> SearchResult:
+    """Coordinate descent for the cheapest configuration meeting ``ev.target``, at fixed
+    ``w`` and ``theta_max`` (chosen from the scene: :func:`choose_w`, :func:`choose_theta`).
+
+    Start: the ``default`` preset's form (orthogonal), variable (``s``), fit (minimax),
+    rounding and degrees/widths, with the scene's ``w``, ``theta_max``, ``spec_exp`` and
+    ``out_bits``.  If that misses the target, the widths (F, C) and then the degrees are
+    raised until it meets it.  Then, repeatedly, each knob of :data:`KNOBS` is stepped down
+    by one while the target is still met; the loop ends when a full pass changes nothing,
+    so every single next-cheaper step (knob - 1) of the result fails the target (or is
+    outside the configuration's range), which ``checks`` records with the cost and error of
+    each step.
+    """
+    log = log or (lambda s: None)
+    t0 = time.perf_counter()
+    base = preset("default").replace(name=name, w=w, theta_max_deg=float(theta_max_deg),
+                                     spec_exp=spec_exp, out_bits=out_bits)
+    cur = start or base
+    path = []
+    m = ev(cur)
+    path.append({"step": "start", "config": _knobs(cur), "metrics": m})
+    raises = 0
+    while not m["meets_target"]:
+        raises += 1
+        if raises > 12:
+            raise SceneError(f"no configuration of the search space meets the target "
+                             f"(diffuse <= {ev.target.diffuse_lsb} LSB, specular <= "
+                             f"{ev.target.specular_lsb} LSB) at w = {w}, theta_max = "
+                             f"{theta_max_deg} deg; last tried {_knobs(cur)}: {m}")
+        kw = {"normal_frac": min(28, cur.normal_frac + 2), "coef_frac": min(32, cur.coef_frac + 2)}
+        if raises > 3:
+            kw.update(deg_cos=min(6, cur.deg_cos + 1), deg_recip=min(6, cur.deg_recip + 1),
+                      deg_dich=min(6, cur.deg_dich + 1), guard=min(8, cur.guard + 1))
+        nxt, err = _try(cur, **kw)
+        if nxt is None:
+            raise SceneError(f"cannot widen the configuration to meet the target: {err}")
+        cur = nxt
+        m = ev(cur)
+        path.append({"step": f"raise {kw}", "config": _knobs(cur), "metrics": m})
+        log(f"  start misses the target; raised to {_knobs(cur)}: diffuse "
+            f"{m['diffuse_lsb']:.3f}, specular {m['specular_lsb']:.3f} LSB")
+    changed = True
+    while changed:
+        changed = False
+        for k in knobs:
+            while True:
+                v = getattr(cur, k)
+                cand, err = _try(cur, **{k: v - 1})
+                if cand is None:
+                    break
+                mc = ev(cand)
+                ok = mc["meets_target"]
+                path.append({"step": f"{k} {v} -> {v - 1}", "config": _knobs(cand),
+                             "metrics": mc, "accepted": ok})
+                log(f"  {k:11s} {v:2d} -> {v - 1:2d}: diffuse {mc['diffuse_lsb']:.3f}, "
+                    f"specular {mc['specular_lsb']:.3f} LSB"
+                    f"{' (early exit)' if mc.get('early_exit') else ''} -> "
+                    f"{'accept' if ok else 'fails'}")
+                if not ok:
+                    break
+                cur, m, changed = cand, mc, True
+    m = ev(cur, early_exit=False)
+    cost = cost_of(cur)
+    checks = []
+    for k in knobs:
+        v = getattr(cur, k)
+        cand, err = _try(cur, **{k: v - 1})
+        row = {"knob": k, "value": v, "step": v - 1}
+        if cand is None:
+            row.update(result="outside the configuration's range", error=err)
+        else:
+            mc = ev(cand)         # an early exit already proves the failure (max >= target)
+            cc = cost_of(cand)
+            row.update(metrics=mc, cost={"multipliers": cc["multipliers"],
+                                         "operand_bits": cc["operand_bits"]},
+                       cheaper=cheaper(cc, cost), fails=not mc["meets_target"])
+            row["result"] = "fails the target" if row["fails"] else "MEETS the target"
+        checks.append(row)
+    return SearchResult(cur, m, cost, checks, path, {}, {}, ev.evaluations,
+                        time.perf_counter() - t0)
+
+
+def _knobs(cfg: Config) -> dict:
+    return {k: getattr(cfg, k) for k in ("w", "theta_max_deg") + KNOBS}
