@@ -247,14 +247,15 @@ def report_md(summary, made, stability=None) -> str:
              "and count, from the datapath (`model.cost`).", ""]
     for t in summary["targets"]:
         lines += [f"## Target: max angle <= {t['max_angle_deg']} deg, diffuse <= {t['max_diffuse_lsb']} LSB", "",
-                  "| group | cheapest configuration | max angle (deg) | diffuse (LSB) | multipliers | mult. area | LUT4 | MULT18 | Fmax (MHz) |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| group | cheapest configuration | max angle (deg) | diffuse (LSB) | multipliers | mult. area | area / baseline | LUT4 | MULT18 | Fmax (MHz) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        b = t.get("baseline_own_arith")
         for g, r in t["cheapest"].items():
             fmt = lambda v: "" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))  # noqa: E731
+            ratio = f"{r['proc_mult_bits'] / b['proc_mult_bits']:.2f}" if b else ""
             lines.append(f"| {g} | {r['label']} | {r['max_angle_deg']:.4f} | {r['diffuse_max_lsb']:.2f} | "
-                         f"{r['proc_multipliers']} | {r['proc_mult_bits']} | {fmt(r.get('synth_lut4'))} | "
+                         f"{r['proc_multipliers']} | {r['proc_mult_bits']} | {ratio} | {fmt(r.get('synth_lut4'))} | "
                          f"{fmt(r.get('synth_mult18'))} | {fmt(r.get('synth_fmax_mhz'))} |")
-        b = t.get("baseline_own_arith")
         if b:
             lines += ["", f"The lerp baseline meets it on its *own* maths with {b['label']} "
                       f"({b['proc_multipliers']} multipliers, area {b['proc_mult_bits']}), but its "

@@ -22,7 +22,7 @@ import numpy as np
 
 from .blocks import lattice_map, processor
 from .config import Config
-from .fixed import IntBackend, quantise_raw, Fmt
+from .fixed import IntBackend, Fmt
 
 __all__ = ["Light", "InputError", "Result", "RawResult", "quantise_inputs", "validate_triangles",
            "run_raw", "shade_triangles", "ENGINES", "edge_angles"]

@@ -39,13 +39,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 
 from .fit import CLAIMED_REL_ERR, domain, fit, poly_error, cheb_u
-from .fixed import Fmt, FormatError, HARD_MAX_WORD, MAX_WORD, fmt_for
+from .fixed import Fmt, FormatError, HARD_MAX_WORD, fmt_for
 
 __all__ = ["Config", "ConfigError", "Derived", "Poly", "preset", "PRESETS", "FORMS",
            "VARS", "FITS", "ARCHS", "ROUNDINGS", "OVERFLOWS", "W_CHOICES", "MAX_PIPELINE"]

@@ -12,7 +12,6 @@ Metrics, over the valid lattice points of every triangle:
 """
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np

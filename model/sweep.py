@@ -142,8 +142,11 @@ def evaluate(cfg: Config, n_triangles: int = 300, seed: int = 1, synth: bool = F
     if synth:
         from gen.synth import synth_block
         s = synth_block(cfg, unit)
-        for k in ("lut4", "mult18", "ff", "fmax_mhz"):
-            row[f"synth_{k}"] = s.get(k)
+        area = s.get("area", {})
+        row.update({"synth_lut4": area.get("lut4_equiv", area.get("LUT4")),
+                    "synth_mult18": area.get("MULT18X18D"), "synth_ff": area.get("FF"),
+                    "synth_fmax_mhz": s.get("fmax_mhz"), "synth_latency": s.get("latency"),
+                    "synth_error": s.get("error")})
         if s.get("fmax_mhz"):
             row["synth_normals_per_second"] = s["fmax_mhz"] * 1e6 * cfg.w
     row["eval_seconds"] = time.perf_counter() - t0

@@ -4,7 +4,6 @@ import math
 import numpy as np
 import pytest
 
-import model
 from model import InputError, Light, preset, shade_triangles
 from model.triangles import extreme_triangles, random_triangles
 

@@ -44,7 +44,6 @@ def test_lerp_baseline_within_bound_against_its_own_exact_maths(name):
 
 
 def test_lerp_weights_are_exact_and_convex():
-    import numpy as np
     from model.blocks import lerp_weights, lattice_map
     for w in (3, 5, 9, 17):
         a, b, c, k = lerp_weights(w)
