@@ -45,14 +45,18 @@ def test_unknown_preset_and_fields():
         Config.from_json("{w: 9")
 
 
-def test_formats_too_wide_for_the_integer_engine_are_rejected():
-    with pytest.raises(ConfigError, match="normal_frac=28, coef_frac=32"):
-        preset("default").replace(normal_frac=28, coef_frac=32, guard=8)
-
-
-def test_widest_and_narrowest_supported_build():
-    preset("default").replace(normal_frac=24, coef_frac=24, guard=4)
-    preset("default").replace(normal_frac=6, coef_frac=6, guard=0, out_bits=1)
+def test_widest_and_narrowest_supported_build_run():
+    import numpy as np
+    from model.api import quantise_inputs, run_raw
+    from model.triangles import random_triangles
+    tri = random_triangles(3, 90.0, seed=4)
+    for cfg in (preset("default").replace(normal_frac=28, coef_frac=32, guard=8, out_bits=16),
+                preset("paper").replace(normal_frac=28, coef_frac=32, guard=8),
+                preset("default").replace(normal_frac=6, coef_frac=6, guard=0, out_bits=1)):
+        out = run_raw(quantise_inputs(tri, cfg), cfg)
+        fn = cfg.derived.formats["normal"]
+        assert out.normals.min() >= fn.min_raw and out.normals.max() <= fn.max_raw
+        assert np.isfinite(out.normals.astype(float)).all()
 
 
 def test_derived_formats_follow_the_rules():
