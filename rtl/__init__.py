@@ -1,0 +1,17 @@
+"""chebyshade RTL: Amaranth 0.5 components of the processor's blocks, built by running the
+model's block functions (:mod:`model.blocks`) on :class:`rtl.fixed.AmaranthBackend`, and a
+simulator harness (:mod:`rtl.sim`) that checks them bit for bit against the fast model.
+
+>>> from model import preset
+>>> from rtl.blocks import Processor
+>>> p = Processor(cfg=preset("default").replace(pipeline=3))
+>>> p.latency            # cycles from i_valid to o_valid (42 for this configuration)
+42
+"""
+from .blocks import (BLOCKS, BasicBlock, Cheb, CosPhi, Dichotomy, Elements, LerpBlock, LerpRow,
+                     MatrixBlock, N2, Nk, Normalise, NormalBlock, Processor, Recip, Shade)
+from .fixed import AmaranthBackend
+
+__all__ = ["AmaranthBackend", "BLOCKS", "Elements", "CosPhi", "Recip", "Cheb", "N2", "Nk",
+           "BasicBlock", "Dichotomy", "MatrixBlock", "NormalBlock", "Shade", "Processor",
+           "Normalise", "LerpRow", "LerpBlock"]

@@ -35,7 +35,8 @@ from model.fixed import Fmt, IntBackend
 from .fixed import AmaranthBackend, AVal
 
 __all__ = ["Elements", "CosPhi", "Recip", "Cheb", "N2", "Nk", "BasicBlock", "Dichotomy",
-           "MatrixBlock", "NormalBlock", "Shade", "Processor", "BLOCKS"]
+           "MatrixBlock", "NormalBlock", "Shade", "Processor", "Normalise", "LerpRow",
+           "LerpBlock", "BLOCKS"]
 
 
 @dataclass(frozen=True)
@@ -58,12 +59,25 @@ class Elements:
 class _Block(wiring.Component):
     """Common machinery: ports from the formats, one build, latency, software model."""
 
+    #: the processor architectures (``cfg.arch``) the block belongs to
+    ARCHS = ("cheb",)
+
     def __init__(self, *, cfg: Config):
         if not isinstance(cfg, Config):
+            self._MustUse__silence = True     # a failed construction is not an unused design
             raise TypeError(f"cfg must be a model.Config, not {cfg!r}")
+        arch = getattr(cfg, "arch", "cheb")
+        if arch not in self.ARCHS:
+            self._MustUse__silence = True
+            raise ValueError(f"{type(self).__name__} is a block of arch {' or '.join(self.ARCHS)}"
+                             f"; configuration {cfg.name!r} has arch {arch!r}")
         self._cfg = cfg
         ins = {name: Elements(fmt, tuple(shape)) for name, fmt, shape in self._inputs()}
         outs = self._dry_run(ins)
+        if not outs:
+            self._MustUse__silence = True
+            raise ValueError(f"{type(self).__name__}: configuration {cfg.name!r} (form "
+                             f"{cfg.form!r}) computes nothing in this block")
         self._elements = {**ins, **outs}
         sig = {"i_valid": In(1)}
         sig.update({n: In(e.width) for n, e in ins.items()})
@@ -71,6 +85,8 @@ class _Block(wiring.Component):
         sig.update({n: Out(e.width) for n, e in outs.items()})
         super().__init__(sig)
         self._module, self._latency = self._build()
+        # built eagerly for `latency`; an unused component is reported by its own warning
+        self._module._MustUse__silence = True
 
     # --- to be provided by each block ---------------------------------------------------
     def _inputs(self):
@@ -151,7 +167,7 @@ class _Block(wiring.Component):
         for name, v in res.items():
             e = self._elements[name]
             v = be.delay(v, lat)
-            if v.fmt != e.fmt or v.raw.shape != e.shape:
+            if v.raw.shape != e.shape:        # e.g. a constant output: broadcast it
                 v = AVal(np.broadcast_to(v.raw, e.shape), v.fmt, v.lat)
             m.d.comb += getattr(self, name).eq(be.pack(v))
         m.d.comb += self.o_valid.eq(be.delay_valid(self.i_valid, lat))
@@ -239,8 +255,10 @@ class Nk(_Block):
 
     def __init__(self, *, cfg: Config, k: int):
         if not isinstance(cfg, Config):
+            self._MustUse__silence = True
             raise TypeError(f"cfg must be a model.Config, not {cfg!r}")
         if not isinstance(k, int) or isinstance(k, bool) or not 3 <= k <= cfg.w - 1:
+            self._MustUse__silence = True
             raise ValueError(f"Nk point index k must be an integer in [3, {cfg.w - 1}] for "
                              f"w = {cfg.w}, not {k!r}")
         self._k = k
@@ -333,9 +351,55 @@ class NormalBlock(_Block):
         return {"o_normals": normals, "o_flag": flag}
 
 
+class Normalise(_Block):
+    """Baseline (``arch = lerp``) normalisation: ``i_p`` (3 x ``p``) -> ``o_n`` (3 x
+    ``normal``) = ``p y`` with ``y ~ 1/|p|`` by the ``rsqrt`` polynomial and ``newton`` steps."""
+
+    ARCHS = ("lerp",)
+
+    def _inputs(self):
+        return [("i_p", _f(self.cfg, "p"), (3,))]
+
+    def _datapath(self, be, i_p):
+        return {"o_n": mb.normalise(be, self.cfg, i_p)}
+
+
+class LerpRow(_Block):
+    """Baseline row unit (``arch = lerp``): ``i_a``, ``i_b`` -> ``o_normals`` (w x 3, ``[t][xyz]``)
+    = normalised linear interpolation, ``o_flag`` as the basic block's."""
+
+    ARCHS = ("lerp",)
+
+    def _inputs(self):
+        fn = _f(self.cfg, "normal")
+        return [("i_a", fn, (3,)), ("i_b", fn, (3,))]
+
+    def _datapath(self, be, i_a, i_b):
+        normals, flag = mb.lerp_row(be, self.cfg, i_a, i_b)
+        return {"o_normals": normals, "o_flag": flag}
+
+
+class LerpBlock(_Block):
+    """Baseline ``S x S`` block (``arch = lerp``): ``i_na``, ``i_nb``, ``i_nc`` ->
+    ``o_normals`` (``[j][i][xyz]``, 0 outside the triangle), ``o_flag`` (an edge out of
+    range)."""
+
+    ARCHS = ("lerp",)
+
+    def _inputs(self):
+        fn = _f(self.cfg, "normal")
+        return [(n, fn, (3,)) for n in ("i_na", "i_nb", "i_nc")]
+
+    def _datapath(self, be, i_na, i_nb, i_nc):
+        normals, flag = mb.lerp_block(be, self.cfg, i_na, i_nb, i_nc)
+        return {"o_normals": normals, "o_flag": flag}
+
+
 class Shade(_Block):
     """Phong/Blinn terms of one normal: ``i_n``, ``i_l``, ``i_h`` (3 x ``normal``), ``i_il``,
     ``i_ka``, ``i_kd``, ``i_ks`` (``light``) -> ``o_diffuse``, ``o_specular`` (``out``)."""
+
+    ARCHS = ("cheb", "lerp")
 
     def _inputs(self):
         fn, fl = _f(self.cfg, "normal"), _f(self.cfg, "light")
@@ -355,8 +419,11 @@ class Processor(_Block):
     ``i_ks`` (``light``).  Outputs: ``o_normals`` (S x S x 3 ``normal``, ``[j][i][xyz]``),
     ``o_diffuse``, ``o_specular`` (S x S ``out``, ``[j][i]``), 0 outside the triangle, and
     ``o_flag`` (an edge or row wider than ``theta_max``).  ``o_valid`` follows ``i_valid``
-    after :attr:`latency` cycles.
+    after :attr:`latency` cycles.  With ``cfg.arch == "lerp"`` the normals come from the
+    baseline (:class:`LerpBlock`) instead of the three matrix blocks; the ports are the same.
     """
+
+    ARCHS = ("cheb", "lerp")
 
     def _inputs(self):
         fn, fl = _f(self.cfg, "normal"), _f(self.cfg, "light")
@@ -372,4 +439,5 @@ class Processor(_Block):
 #: CLI/test names of the blocks (the model function names).
 BLOCKS = {"cos_phi": CosPhi, "recip": Recip, "cheb": Cheb, "n2": N2, "nk": Nk,
           "basic_block": BasicBlock, "dichotomy": Dichotomy, "matrix_block": MatrixBlock,
-          "normal_block": NormalBlock, "shade": Shade, "processor": Processor}
+          "normal_block": NormalBlock, "shade": Shade, "processor": Processor,
+          "normalise": Normalise, "lerp_row": LerpRow, "lerp_block": LerpBlock}

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from amaranth.hdl import Cat, Const, Module, Mux, Signal, Value, signed, unsigned
 
-from model.fixed import Backend, Fmt
+from model.fixed import Backend, Fmt, FormatError, quantise_raw
 
 __all__ = ["AmaranthBackend", "AVal", "shape_of"]
 
@@ -40,8 +40,10 @@ def shape_of(fmt: Fmt):
 
 
 def _fit(e: Value, fmt: Fmt) -> Value:
-    """``e`` (whose value the format rules guarantee to be in ``fmt``'s range) as exactly
-    ``shape_of(fmt)``: extended by its own signedness if narrower, low bits if wider."""
+    """``e`` as exactly ``shape_of(fmt)``: extended by its own signedness if narrower, its low
+    ``fmt.width`` bits reinterpreted in ``fmt``'s signedness if wider.  Exact when the value
+    is in ``fmt``'s range (which the growth rules guarantee for exact results); otherwise it
+    is the two's-complement wrap."""
     shape = e.shape()
     w = fmt.width
     if shape.width == w and shape.signed == fmt.signed:
@@ -108,7 +110,8 @@ class AmaranthBackend(Backend):
         self.cfg = cfg
         self.m = m
         self.pipeline = cfg.pipeline
-        self._delays: dict[tuple[int, int], Value] = {}
+        self._delays: dict[tuple[int, int], Value] = {}     # (id(origin), cycles) -> register
+        self._origin: dict[int, tuple] = {}                 # id(register) -> (origin, cycles)
         self._keep: list = []          # keeps delayed expressions alive (memo keyed by id)
         self._names: dict[str, int] = {}
 
@@ -150,17 +153,23 @@ class AmaranthBackend(Backend):
 
     # --- latency ----------------------------------------------------------------------
     def _delay_elem(self, e: Value, d: int) -> Value:
+        """``e`` delayed by ``d`` cycles.  One register chain per original value: delaying
+        a delayed value extends its origin's chain, so no register is ever duplicated."""
         if d == 0 or _is_const(e):
             return e
+        origin = self._origin.get(id(e))
+        if origin is not None:
+            e, d = origin[0], origin[1] + d
         cur = e
         for step in range(1, d + 1):
             key = (id(e), step)
             nxt = self._delays.get(key)
             if nxt is None:
-                base = e.name if isinstance(e, Signal) else "_".join(self._scope + ["t"])
+                base = e.name if isinstance(e, Signal) else "__".join(self._scope + ["t"])
                 nxt = Signal(e.shape(), name=f"{base}_d{step}", reset_less=True)
                 self.m.d.sync += nxt.eq(cur)
                 self._delays[key] = nxt
+                self._origin[id(nxt)] = (e, step)
                 self._keep.append(e)
             cur = nxt
         return cur
@@ -289,12 +298,13 @@ class AmaranthBackend(Backend):
                 e = Mux(e > dst.max_raw, dst.max_raw, e)
             elif under:
                 e = Mux(e < dst.min_raw, dst.min_raw, e)
-        # saturate: now in range, so the low bits are the value; wrap: low bits by definition
-        return _fit_wrap(e, dst)
+        # saturate: now in range, so the low bits are the value; wrap: the low bits (two's
+        # complement) by definition
+        return _fit(e, dst)
 
     def _quant_const(self, raw: int, src: Fmt, dst: Fmt) -> int:
-        from model.fixed import quantise_raw
-        return int(quantise_raw(np.int64(raw), src, dst, self.rounding, self.overflow))
+        r = np.array(int(raw), dtype=object) if abs(int(raw)) >> 62 else np.int64(raw)
+        return int(quantise_raw(r, src, dst, self.rounding, self.overflow))
 
     def quant(self, a: AVal, fmt: Fmt, name: str, level: int = 3) -> AVal:
         register = self.pipeline >= level
@@ -355,10 +365,29 @@ class AmaranthBackend(Backend):
         mask, raw = np.broadcast_arrays(np.asarray(mask, dtype=bool), a.raw)
         return AVal(_map(lambda k, x: x if k else zero, mask, raw), a.fmt, a.lat)
 
+    def select(self, mask: np.ndarray, a: AVal, b: AVal) -> AVal:
+        """``a`` where the static boolean mask is true, else ``b`` (a wiring choice)."""
+        if a.fmt != b.fmt:
+            raise FormatError(f"select of different formats {a.fmt}, {b.fmt}")
+        (a, b), lat = self._aligned(a, b)
+        mask, ra, rb = np.broadcast_arrays(np.asarray(mask, dtype=bool), a.raw, b.raw)
+        return AVal(_map(lambda k, x, y: x if k else y, mask, ra, rb), a.fmt, lat)
+
+    def const_array(self, raws, fmt: Fmt) -> AVal:
+        """An array of constants (no latency)."""
+        raws = np.asarray(raws, dtype=np.int64)
+        return AVal(_map(lambda r: _const(r, fmt), raws.astype(object)), fmt, 0)
+
+    def value_as(self, v: AVal, fmt: Fmt) -> AVal:
+        """The same raw bits in another format of equal width and signedness (a rescaling
+        by a power of two: no logic)."""
+        if fmt.width != v.fmt.width or fmt.signed != v.fmt.signed:
+            raise FormatError(f"cannot reinterpret {v.fmt} as {fmt}")
+        return AVal(v.raw, fmt, v.lat)
+
     def stack(self, vals, axis: int) -> AVal:
         fmts = {v.fmt for v in vals}
         if len(fmts) != 1:
-            from model.fixed import FormatError
             raise FormatError(f"stacking values of different formats {sorted(map(str, fmts))}")
         vals, lat = self._aligned(*vals)
         shape = np.broadcast_shapes(*(v.raw.shape for v in vals))
@@ -390,12 +419,6 @@ class AmaranthBackend(Backend):
 
     def check_width(self, fmt: Fmt, what: str) -> Fmt:
         return fmt          # Amaranth values have no word limit
-
-
-def _fit_wrap(e: Value, fmt: Fmt) -> Value:
-    """Low ``fmt.width`` bits of ``e`` reinterpreted in ``fmt``'s signedness (two's
-    complement wrap); ``e`` is sign/zero-extended first if it is narrower."""
-    return _fit(e, fmt)
 
 
 def _obj0(x) -> np.ndarray:

@@ -2,21 +2,25 @@
 
 :func:`simulate` feeds a batch of raw input words to a component back to back (one per
 clock, ``i_valid`` high), collects each output ``latency`` cycles later and checks that
-``o_valid`` is high exactly in those cycles.  :func:`compare` checks the outputs against the
-fast model bit for bit and describes the first mismatch.
+``o_valid`` is high exactly in those cycles.  :func:`expected` is the fast model's answer
+(:func:`model.api.run_raw` for the processor, the block's own :meth:`model` otherwise),
+:func:`compare` checks the two bit for bit and describes the first mismatch, and
+:func:`stimulus` makes seeded inputs for any block from random triangles
+(:mod:`model.triangles`), optionally mixed with uniformly random raw words.
 """
 from __future__ import annotations
 
 import contextlib
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-from amaranth.hdl import Cat
+from amaranth.hdl import Cat, ClockDomain, Module
 from amaranth.sim import Simulator
 
-__all__ = ["SimRun", "Mismatch", "simulate", "compare", "pack", "unpack"]
+__all__ = ["SimRun", "Mismatch", "simulate", "compare", "expected", "stimulus", "random_raw",
+           "pack", "unpack"]
 
 _PERIOD = 1e-6
 
@@ -24,7 +28,7 @@ _PERIOD = 1e-6
 def pack(raw: np.ndarray, width: int) -> list:
     """Pack raw words ``(N, *shape)`` into one Python int per item (element k at bits
     ``[k*width, (k+1)*width)``, C order, two's complement)."""
-    flat = np.asarray(raw, dtype=np.int64).reshape(len(raw), -1)
+    flat = np.asarray(raw).reshape(len(raw), -1)      # int64 or Python ints (wide words)
     mask = (1 << width) - 1
     out = []
     for row in flat.tolist():
@@ -36,11 +40,12 @@ def pack(raw: np.ndarray, width: int) -> list:
 
 
 def unpack(words, shape, width: int, signed: bool) -> np.ndarray:
-    """Inverse of :func:`pack`: ``(N, *shape)`` int64 raw words."""
+    """Inverse of :func:`pack`: ``(N, *shape)`` raw words (int64; Python ints beyond 62
+    bits)."""
     count = int(np.prod(shape)) if shape else 1
     mask = (1 << width) - 1
     half = 1 << (width - 1)
-    out = np.empty((len(words), count), dtype=np.int64)
+    out = np.empty((len(words), count), dtype=np.int64 if width <= 62 else object)
     for n, v in enumerate(words):
         for k in range(count):
             e = (v >> (k * width)) & mask
@@ -67,9 +72,10 @@ class SimRun:
         return len(next(iter(self.outputs.values()))) / self.seconds if self.seconds else 0.0
 
 
-def simulate(dut, inputs: dict, *, vcd: str | None = None) -> SimRun:
+def simulate(dut, inputs: dict, *, vcd: str | None = None, progress=None) -> SimRun:
     """Simulate ``dut`` on ``inputs`` (``{input port: raw array (N, *shape)}``), one item per
-    clock, and return its outputs.  With ``vcd``, write a VCD trace to that file."""
+    clock, and return its outputs.  With ``vcd``, write a VCD trace to that file;
+    ``progress(done, total)`` is called now and then with the number of items out."""
     el = dut.elements
     n = None
     for name in dut.inputs:
@@ -100,6 +106,7 @@ def simulate(dut, inputs: dict, *, vcd: str | None = None) -> SimRun:
     outs = [getattr(dut, name) for name in dut.outputs]
     got = {name: [] for name in dut.outputs}
     valid_errors = []
+    step = max(1, n // 20)
 
     async def testbench(ctx):
         for c in range(n + lat + 1):
@@ -111,15 +118,17 @@ def simulate(dut, inputs: dict, *, vcd: str | None = None) -> SimRun:
             if expect:
                 for name, port in zip(dut.outputs, outs):
                     got[name].append(ctx.get(port))
-            if lat:
-                await ctx.tick()
-            else:
-                await ctx.delay(_PERIOD)
+                done = c - lat + 1
+                if progress is not None and (done % step == 0 or done == n):
+                    progress(done, n)
+            await ctx.tick()
 
+    top = Module()                    # the bench owns the clock domain, as a platform would
+    top.domains.sync = ClockDomain("sync")
+    top.submodules.dut = dut
     with _wide_ints():
-        sim = Simulator(dut)
-        if lat:
-            sim.add_clock(_PERIOD)
+        sim = Simulator(top)
+        sim.add_clock(_PERIOD)
         sim.add_testbench(testbench)
         t0 = time.perf_counter()
         with (sim.write_vcd(vcd) if vcd else contextlib.nullcontext()):
@@ -178,7 +187,7 @@ def compare(run: SimRun, expected: dict) -> Mismatch | None:
     first = None
     for port, want in expected.items():
         have = run.outputs[port]
-        want = np.asarray(want, dtype=np.int64)
+        want = np.asarray(want)
         if have.shape != want.shape:
             raise ValueError(f"{port}: RTL gave shape {have.shape}, model {want.shape}")
         bad = np.argwhere(have != want)
@@ -189,3 +198,89 @@ def compare(run: SimRun, expected: dict) -> Mismatch | None:
     if first is not None:
         first.count = total
     return first
+
+
+def expected(dut, inputs: dict) -> dict:
+    """The fast model's outputs for ``inputs``, keyed by output port: for the processor
+    through the public batch API (:func:`model.api.run_raw`), for other blocks through the
+    block's :meth:`model` (the same :mod:`model.blocks` function on numpy integers)."""
+    from .blocks import Processor
+    if isinstance(dut, Processor):
+        from model.api import run_raw
+        res = run_raw({k[2:]: np.asarray(v) for k, v in inputs.items()}, dut.cfg)
+        return {"o_normals": res.normals, "o_diffuse": res.diffuse,
+                "o_specular": res.specular, "o_flag": res.flag.astype(np.int64)}
+    return dut.model(inputs)
+
+
+def random_raw(dut, n: int, rng: np.random.Generator) -> dict:
+    """``n`` items of uniformly random raw words over each input's full format range (non-unit
+    normals, out-of-range light words: exercises saturation/wrap and the flag)."""
+    out = {}
+    for name in dut.inputs:
+        e = dut.elements[name]
+        out[name] = rng.integers(e.fmt.min_raw, e.fmt.max_raw, size=(n,) + e.shape,
+                                 endpoint=True, dtype=np.int64)
+    return out
+
+
+def stimulus(dut, n: int, seed: int = 0, raw_fraction: float = 0.0) -> dict:
+    """Seeded inputs for ``n`` items of ``dut``: from ``n`` random triangles within
+    ``theta_max`` and random lights (``model.triangles``): the processor and the normal
+    block (and the baseline's lerp block) get the triangle, the basic block, the dichotomy and
+    the lerp row its edge AB, the matrix block the corners (A, B, C, mid(B, C)), the shading
+    unit vertex A and the light; the polynomial, Chebyshev, ``n2`` and ``nk`` units get the
+    signals the model computes for edge AB (its trace), the baseline's normalisation one
+    interpolated point of that edge.  A fraction ``raw_fraction`` of the items (at the end) are
+    replaced by :func:`random_raw` words."""
+    from model.api import quantise_inputs
+    from model.fixed import IntBackend
+    from model import blocks as mb
+    from model.triangles import random_lights, random_triangles
+    cfg = dut.cfg
+    tris = random_triangles(n, cfg.theta_max_deg, seed=seed)
+    light = random_lights(tris, seed=seed)
+    q = quantise_inputs(tris, cfg, light)
+    name = type(dut).__name__
+    if name == "Processor":
+        ins = {f"i_{k}": v for k, v in q.items()}
+    elif name in ("NormalBlock", "LerpBlock"):
+        ins = {"i_na": q["na"], "i_nb": q["nb"], "i_nc": q["nc"]}
+    elif name in ("BasicBlock", "Dichotomy", "LerpRow"):
+        ins = {"i_a": q["na"], "i_b": q["nb"]}
+    elif name == "MatrixBlock":
+        mid = tris[:, 1] + tris[:, 2]
+        mid /= np.linalg.norm(mid, axis=-1, keepdims=True)
+        br = quantise_inputs(np.stack([mid, mid, mid], axis=1), cfg)["na"]
+        ins = {"i_tl": q["na"], "i_tr": q["nb"], "i_bl": q["nc"], "i_br": br}
+    elif name == "Shade":
+        ins = {"i_n": q["na"], "i_l": q["l"], "i_h": q["h"], "i_il": q["il"],
+               "i_ka": q["ka"], "i_kd": q["kd"], "i_ks": q["ks"]}
+    elif name == "Normalise":
+        be = IntBackend(cfg.rounding, cfg.overflow, trace=True)
+        fn = cfg.derived.formats["normal"]
+        mb.lerp_row(be, cfg, be.value(q["na"], fn), be.value(q["nb"], fn))
+        p = be.trace["p"]                                  # (n, w, 3): every row point
+        ins = {"i_p": p.reshape(-1, 3)[np.arange(n) * p.shape[1] + np.arange(n) % p.shape[1]]}
+    else:
+        be = IntBackend(cfg.rounding, cfg.overflow, trace=True)
+        fn = cfg.derived.formats["normal"]
+        mb.basic_block(be, cfg, be.value(q["na"], fn), be.value(q["nb"], fn))
+        t = dict(be.trace)
+        t.update(a=q["na"], b=q["nb"])
+        k = getattr(dut, "k", None)
+        if name == "Nk" and cfg.form == "orthogonal":
+            ports = {"i_a": "a", "i_d": "D", "i_t": f"T{k - 1}", "i_u": f"U{k - 2}"}
+        else:
+            ports = {"i_a": "a", "i_b": "b", "i_x": "x", "i_u": "u", "i_c": "c", "i_s": "s",
+                     "i_r": "r", "i_n2i": "n2", "i_d": "D"}
+            if k is not None:
+                ports.update(i_uh=f"U{k - 2}", i_ul=f"U{k - 3}")
+        ins = {p: t[ports[p]] for p in dut.inputs}
+    ins = {p: np.array(v, dtype=np.int64) for p, v in ins.items()}
+    m = int(round(n * raw_fraction))
+    if m:
+        rnd = random_raw(dut, m, np.random.default_rng(seed + 104729))
+        for p in ins:
+            ins[p][n - m:] = rnd[p]
+    return ins

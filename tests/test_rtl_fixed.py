@@ -1,0 +1,151 @@
+"""The Amaranth engine's arithmetic against the integer engine, exhaustively on narrow
+formats: every exact operation, ``quant`` for every rounding x overflow and both shift
+directions, flags, masks and latency alignment."""
+import itertools
+
+import numpy as np
+import pytest
+
+from model import preset
+from model.fixed import Fmt
+from rtl.blocks import _Block
+from rtl.sim import compare, simulate
+
+
+class Op(_Block):
+    """A test block: inputs ``ins`` = [(port, Fmt, shape)], datapath ``fn(be, **inputs)``."""
+
+    def __init__(self, *, cfg, ins, fn):
+        self._ins, self._fn = ins, fn
+        super().__init__(cfg=cfg)
+
+    def _inputs(self):
+        return self._ins
+
+    def _datapath(self, be, **v):
+        return self._fn(be, **v)
+
+
+def _all_raw(*fmts):
+    """Every combination of raw values of the given scalar formats: arrays (N,)."""
+    ranges = [range(f.min_raw, f.max_raw + 1) for f in fmts]
+    combos = np.array(list(itertools.product(*ranges)), dtype=np.int64)
+    return [combos[:, k] for k in range(len(fmts))]
+
+
+def _check(dut, ins):
+    run = simulate(dut, ins)
+    mm = compare(run, dut.model(ins))
+    assert mm is None, mm.describe()
+    return run
+
+
+SRC = [Fmt(True, 3, 3), Fmt(False, 2, 3)]
+DST = [Fmt(True, 2, 1), Fmt(True, 1, 2), Fmt(False, 1, 1), Fmt(False, 2, 4), Fmt(True, 4, 5),
+       Fmt(True, -1, 4), Fmt(True, 4, -1), Fmt(False, 0, 2), Fmt(True, 3, 3), Fmt(False, 1, 0)]
+
+
+@pytest.mark.parametrize("rounding", ["floor", "half_up"])
+@pytest.mark.parametrize("overflow", ["saturate", "wrap"])
+@pytest.mark.parametrize("pipeline", [0, 3])
+@pytest.mark.parametrize("src", SRC, ids=str)
+def test_quant_exhaustive(rounding, overflow, pipeline, src):
+    """quant == model.fixed.quantise_raw for every raw value, into wider, narrower, finer,
+    coarser, signed and unsigned formats (shift right with rounding, shift left, clip/wrap)."""
+    cfg = preset("default").replace(rounding=rounding, overflow=overflow, pipeline=pipeline)
+
+    def fn(be, i_a):
+        return {f"o_q{k}": be.quant(i_a, f, f"q{k}") for k, f in enumerate(DST)}
+    dut = Op(cfg=cfg, ins=[("i_a", src, ())], fn=fn)
+    assert dut.latency == (1 if pipeline >= 3 else 0)
+    (a,) = _all_raw(src)
+    _check(dut, {"i_a": a})
+
+
+FMT_PAIRS = [(Fmt(True, 2, 2), Fmt(True, 1, 3)), (Fmt(True, 2, 1), Fmt(False, 2, 2)),
+             (Fmt(False, 1, 3), Fmt(True, 3, 0)), (Fmt(False, 2, 1), Fmt(False, 1, 2))]
+
+
+@pytest.mark.parametrize("fa,fb", FMT_PAIRS, ids=lambda f: str(f))
+def test_exact_ops_exhaustive(fa, fb):
+    """mul, add, sub, shl, max0, less, or_ and a quantised chain are exact for every pair of
+    raw values, with mixed signedness and fraction alignment."""
+    cfg = preset("paper").replace(pipeline=3)
+
+    def fn(be, i_a, i_b):
+        p = be.mul(i_a, i_b)
+        return {"o_mul": p, "o_add": be.add(i_a, i_b), "o_sub": be.sub(i_a, i_b),
+                "o_bsa": be.sub(i_b, i_a), "o_shl": be.shl(i_a, 2), "o_max0": be.max0(i_a),
+                "o_less": be.less(i_a, 1), "o_or": be.or_(be.less(i_a, 0), be.less(i_b, 2)),
+                "o_chain": be.quant(be.add(p, be.const(3, Fmt(True, 2, 1))), Fmt(True, 2, 2), "c"),
+                # exact results (whose Amaranth shape had to be fitted) feeding more exact ops
+                "o_chain2": be.mul(be.sub(i_b, i_a), be.sub(i_a, i_b)),
+                "o_chain3": be.sub(be.shl(be.add(i_a, i_b), 1), be.max0(be.sub(i_b, i_a)))}
+    dut = Op(cfg=cfg, ins=[("i_a", fa, ()), ("i_b", fb, ())], fn=fn)
+    a, b = _all_raw(fa, fb)
+    _check(dut, {"i_a": a, "i_b": b})
+
+
+def test_dot_scale_any_where_stack():
+    """Vector operations on random vectors (dot, scale, stack, take, where, any, max0)."""
+    cfg = preset("default").replace(pipeline=3)
+    fv, fs = Fmt(True, 2, 5), Fmt(False, 1, 4)
+    mask = np.array([[True, False, True], [False, True, True]])
+
+    def fn(be, i_u, i_v, i_s):
+        d = be.dot(i_u, i_v)
+        st = be.stack([i_u, be.quant(be.scale(i_v, i_s), fv, "sv")], axis=-2)   # (2, 3)
+        flags = be.less(be.take(st, 1, axis=-2), 0)                               # (3,)
+        return {"o_dot": d, "o_max0": be.max0(be.quant(d, Fmt(True, 3, 4), "d")),
+                "o_stack": be.where(mask, st), "o_any": be.any(flags, axis=-1)}
+    dut = Op(cfg=cfg, ins=[("i_u", fv, (3,)), ("i_v", fv, (3,)), ("i_s", fs, ())], fn=fn)
+    assert dut.elements["o_stack"].shape == (2, 3)
+    rng = np.random.default_rng(5)
+    n = 400
+    ins = {"i_u": rng.integers(fv.min_raw, fv.max_raw, (n, 3), endpoint=True),
+           "i_v": rng.integers(fv.min_raw, fv.max_raw, (n, 3), endpoint=True),
+           "i_s": rng.integers(fs.min_raw, fs.max_raw, (n,), endpoint=True)}
+    ins["i_u"][:3] = fv.min_raw          # extremes: every component at the bottom/top
+    ins["i_v"][:3] = fv.min_raw
+    ins["i_u"][3:6] = fv.max_raw
+    _check(dut, ins)
+
+
+@pytest.mark.parametrize("pipeline", [0, 1, 2, 3])
+def test_latency_alignment(pipeline):
+    """Operands of different latency are delayed to the later one: back-to-back items never
+    mix.  Registers appear exactly at the levels <= cfg.pipeline."""
+    cfg = preset("default").replace(pipeline=pipeline)
+    f = Fmt(True, 3, 2)
+
+    def fn(be, i_a, i_b):
+        a2 = be.reg(be.reg(i_a, 1), 2)                     # latency 0, 1 or 2
+        q = be.quant(be.mul(a2, i_b), Fmt(True, 4, 2), "q", level=3)
+        s = be.add(q, i_b)                                 # i_b must be delayed to match
+        return {"o_s": s, "o_b": i_b, "o_flag": be.less(i_a, 0)}
+    dut = Op(cfg=cfg, ins=[("i_a", f, ()), ("i_b", f, ())], fn=fn)
+    assert dut.latency == {0: 0, 1: 1, 2: 2, 3: 3}[pipeline]
+    rng = np.random.default_rng(pipeline)
+    ins = {k: rng.integers(f.min_raw, f.max_raw, 300, endpoint=True) for k in ("i_a", "i_b")}
+    _check(dut, ins)
+
+
+def test_delays_are_shared():
+    """Delaying one value to several latencies reuses one register chain."""
+    from amaranth.hdl import Fragment, Module, Signal
+    from rtl.fixed import AmaranthBackend
+    cfg = preset("default").replace(pipeline=3)
+    m = Module()
+    be = AmaranthBackend(cfg, m)
+    f = Fmt(True, 2, 3)
+    v = be.input(Signal(15), f, (3,))
+    d3 = be.delay(v, 3)
+    d5 = be.delay(v, 5)
+    assert len(be._delays) == 15                      # 3 elements x 5 stages, not 3 x 8
+    assert d3.lat == 3 and d5.lat == 5
+    d5b = be.delay(d3, 5)                             # delaying a delayed value: same chain
+    assert len(be._delays) == 15 and all(x is y for x, y in zip(d5b.raw, d5.raw))
+    assert be.reg(d5, 1).raw[0].name.endswith("_d6") and len(be._delays) == 18
+    c = be.delay(be.const(3, f), 4)                   # constants are never registered
+    assert len(be._delays) == 18 and c.lat == 4
+    Fragment.get(m, None)                             # elaborated: no UnusedElaboratable
