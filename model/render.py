@@ -82,10 +82,13 @@ class Fragments:
 
 
 def _resolve(pix, depth, *rest):
-    """Nearest fragment per pixel (ties: the lower triangle index, fragments come sorted)."""
+    """Nearest fragment per pixel: one sort on ``pix + depth / (max depth)`` (depth < 1 in
+    that key, so it orders within a pixel and never across pixels)."""
     if len(pix) == 0:
         return (pix, depth) + rest
-    order = np.lexsort((depth, pix))
+    dmax = float(depth.max()) * (1 + 1e-9) + 1e-300
+    key = pix + depth / dmax
+    order = np.argsort(key, kind="stable")
     ps = pix[order]
     first = np.ones(len(ps), dtype=bool)
     first[1:] = ps[1:] != ps[:-1]
@@ -93,67 +96,83 @@ def _resolve(pix, depth, *rest):
     return (pix[sel], depth[sel]) + tuple(r[sel] for r in rest)
 
 
-def rasterise(cam, tri_pos, max_pairs: int = 1 << 22) -> Fragments:
+def rasterise(cam, tri_pos, max_pairs: int = 1 << 21) -> Fragments:
     """Scan-convert triangles (N, 3, 3) world positions for camera ``cam``.
 
-    Every triangle's pixel bounding box is expanded into (triangle, pixel) pairs at once
-    (in batches of at most ``max_pairs``), edge functions test the pixel centres (a pixel
-    on an edge belongs to both triangles; the depth test picks one), and a sort-based
-    z-buffer keeps the nearest fragment.  Triangles with a vertex behind the camera are
-    culled (counted in ``culled``); both faces are drawn.
+    Vectorised scanline conversion: the screen-space barycentric weights of each triangle
+    are affine, ``l_k = A_k x + B_k y + C_k``; for every (triangle, pixel row) pair of the
+    bounding boxes the span of pixel centres where all three are >= 0 is solved for at
+    once, the spans are expanded into fragments (in batches of at most ``max_pairs``), and
+    a sort-based z-buffer keeps the nearest fragment per pixel.  Spans are widened by
+    1e-7 px so that a pixel centre on a shared edge is never lost to rounding (the depth
+    test picks one of the two triangles).  Barycentrics are perspective-correct.
+    Triangles with a vertex behind the camera are culled (counted in ``culled``); both
+    faces are drawn.
     """
     from .scene import project
     Wd, Ht = cam.width, cam.height
     tri_pos = np.asarray(tri_pos, dtype=np.float64)
     xy, z = project(cam, tri_pos)                                  # (N, 3, 2), (N, 3)
     near = (z > 1e-9).all(axis=1)
-    x0, y0 = xy[..., 0], xy[..., 1]
-    area = (x0[:, 1] - x0[:, 0]) * (y0[:, 2] - y0[:, 0]) - (x0[:, 2] - x0[:, 0]) * (y0[:, 1] - y0[:, 0])
-    lo = np.floor(xy.min(axis=1) - 0.5).astype(np.int64) + 1          # first centre >= min
-    hi = np.floor(xy.max(axis=1) - 0.5).astype(np.int64)               # last centre <= max
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, [Wd - 1, Ht - 1])
-    bw, bh = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
-    live = near & (bw > 0) & (bh > 0) & (np.abs(area) > 1e-12)
+    X, Y = xy[..., 0], xy[..., 1]
+    area = (X[:, 1] - X[:, 0]) * (Y[:, 2] - Y[:, 0]) - (X[:, 2] - X[:, 0]) * (Y[:, 1] - Y[:, 0])
+    ylo = np.maximum(np.floor(Y.min(axis=1) - 0.5).astype(np.int64) + 1, 0)
+    yhi = np.minimum(np.floor(Y.max(axis=1) - 0.5).astype(np.int64), Ht - 1)
+    xmin, xmax = X.min(axis=1), X.max(axis=1)
+    live = near & (yhi >= ylo) & (np.abs(area) > 1e-12) & (xmax >= 0.5) & (xmin <= Wd - 0.5)
     idx = np.flatnonzero(live)
-    npx = (bw * bh)[idx]
+    # affine barycentrics: l_k = A_k x + B_k y + C_k, vertex k opposite edge (k+1, k+2)
+    a = area[idx][:, None]
+    i1, i2 = [1, 2, 0], [2, 0, 1]
+    Xi, Yi = X[idx], Y[idx]
+    A = (Yi[:, i1] - Yi[:, i2]) / a
+    B = (Xi[:, i2] - Xi[:, i1]) / a
+    C = (Xi[:, i1] * Yi[:, i2] - Xi[:, i2] * Yi[:, i1]) / a
+    iz = 1.0 / z[idx]
+    rows = (yhi - ylo + 1)[idx]
     acc = [[] for _ in range(4)]
+    # (triangle, row) pairs, then spans
+    rt = np.repeat(np.arange(len(idx)), rows)
+    ry = ylo[idx][rt] + (np.arange(len(rt)) - np.repeat(np.cumsum(rows) - rows, rows))
+    cy = ry + 0.5
+    Ar = A[rt]
+    Kr = B[rt] * cy[:, None] + C[rt]                              # l_k = A_k x + K_k
+    eps = 1e-7
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = -Kr / Ar
+    lo_x = np.where(Ar > 0, bound, -np.inf).max(axis=1) - eps
+    hi_x = np.where(Ar < 0, bound, np.inf).min(axis=1) + eps
+    flat_bad = ((Ar == 0) & (Kr < 0)).any(axis=1)
+    x0 = np.maximum(np.ceil(lo_x - 0.5), 0)
+    x1 = np.minimum(np.floor(hi_x - 0.5), Wd - 1)
+    ok = ~flat_bad & (x1 >= x0)
+    rt, ry, x0, x1 = rt[ok], ry[ok], x0[ok].astype(np.int64), x1[ok].astype(np.int64)
+    span = x1 - x0 + 1
+    cum = np.cumsum(span)
     start = 0
-    cum = np.cumsum(npx)
-    while start < len(idx):
-        # batch of triangles whose pairs fit in max_pairs (at least one triangle)
+    while start < len(rt):
         base = cum[start - 1] if start else 0
         end = max(start + 1, int(np.searchsorted(cum, base + max_pairs, side="right")))
-        t = idx[start:end]
-        n = npx[start:end]
-        tt = np.repeat(t, n)
-        off = np.repeat(np.cumsum(n) - n, n)
-        loc = np.arange(len(tt)) - off
-        px = lo[tt, 0] + loc % bw[tt]
-        py = lo[tt, 1] + loc // bw[tt]
-        cx, cy = px + 0.5, py + 0.5
-        X, Y = x0[tt], y0[tt]
-        # edge functions: weight of vertex k = area of the sub-triangle opposite k
-        w0 = (X[:, 1] - cx) * (Y[:, 2] - cy) - (X[:, 2] - cx) * (Y[:, 1] - cy)
-        w1 = (X[:, 2] - cx) * (Y[:, 0] - cy) - (X[:, 0] - cx) * (Y[:, 2] - cy)
-        w2 = (X[:, 0] - cx) * (Y[:, 1] - cy) - (X[:, 1] - cx) * (Y[:, 0] - cy)
-        a = area[tt]
-        l0, l1, l2 = w0 / a, w1 / a, w2 / a
-        inside = (l0 >= 0) & (l1 >= 0) & (l2 >= 0)
-        tt, l0, l1, l2 = tt[inside], l0[inside], l1[inside], l2[inside]
-        pix = py[inside] * Wd + px[inside]
-        iz = 1.0 / z[tt]                                           # perspective correction
-        q = np.stack([l0 * iz[:, 0], l1 * iz[:, 1], l2 * iz[:, 2]], axis=-1)
-        qs = q.sum(axis=-1)
+        n = span[start:end]
+        ft = np.repeat(rt[start:end], n)
+        fx = np.repeat(x0[start:end], n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+        fy = np.repeat(ry[start:end], n)
+        cx, cyf = fx + 0.5, fy + 0.5
+        lam = np.clip(A[ft] * cx[:, None] + B[ft] * cyf[:, None] + C[ft], 0.0, None)
+        q = lam * iz[ft]                                          # perspective correction
+        qs = q.sum(axis=1)
         bary = q / qs[:, None]
         depth = 1.0 / qs
-        pix, depth, tt, bary = _resolve(pix, depth, tt, bary)
-        for lst, v in zip(acc, (pix, depth, tt, bary)):
+        pix = fy * Wd + fx
+        pix, depth, ft, bary = _resolve(pix, depth, ft, bary)
+        for lst, v in zip(acc, (pix, depth, ft, bary)):
             lst.append(v)
         start = end
     if acc[0]:
         pix, depth, tt, bary = (np.concatenate(v) for v in acc)
-        pix, depth, tt, bary = _resolve(pix, depth, tt, bary)
+        if len(acc[0]) > 1:
+            pix, depth, tt, bary = _resolve(pix, depth, tt, bary)
+        tt = idx[tt]
     else:
         pix = tt = np.zeros(0, dtype=np.int64)
         depth = np.zeros(0)

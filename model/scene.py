@@ -48,7 +48,7 @@ from .api import InputError, Light, edge_angles, quantise_inputs, run_raw
 from .config import Config, ConfigError, preset
 
 __all__ = ["SceneError", "Mesh", "Prepared", "BUILTINS", "builtin_names", "load_mesh",
-           "prepare", "vertex_normals", "spread_deg", "Camera", "auto_camera", "project",
+           "prepare", "vertex_normals", "face_normals_angles", "spread_deg", "Camera", "auto_camera", "project",
            "screen_sizes", "split_triangles", "split_count", "scene_light", "probe_lights",
            "Target", "Evaluator", "cost_of", "cheaper", "THETA_LADDER", "KNOBS",
            "SearchResult", "search", "choose_theta", "choose_w"]
@@ -85,7 +85,10 @@ def _torus():
 
 def _capsule():
     import trimesh
-    return trimesh.creation.capsule(height=1.2, radius=0.5, count=(32, 32))
+    m = trimesh.creation.capsule(height=1.2, radius=0.5, count=(32, 32))
+    # axis along y (trimesh builds it along z, which the default view would see end-on)
+    m.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1, 0, 0]))
+    return m
 
 
 #: built-in examples: name -> (constructor, description)
@@ -95,7 +98,8 @@ BUILTINS = {
     "icosphere-3": (_icosphere(3), "icosphere, 3 subdivisions (1,280 triangles)"),
     "icosphere-4": (_icosphere(4), "icosphere, 4 subdivisions (5,120 triangles)"),
     "torus": (_torus, "torus R = 1, r = 0.35, 64 x 32 sections (4,096 triangles)"),
-    "capsule": (_capsule, "capsule h = 1.2, r = 0.5, 32 x 32 (long cylinder triangles)"),
+    "capsule": (_capsule, "capsule h = 1.2, r = 0.5 along y, 32 x 32 (2,048 triangles, long "
+                           "cylinder triangles)"),
 }
 
 
@@ -244,18 +248,18 @@ def prepare(mesh: Mesh, normals: str = "auto", allow_nonmanifold: bool = False) 
     # merge vertices with identical positions (and identical file normals, if used): UV
     # seams of OBJ files would otherwise become shading seams and open edges
     keyv = V if file_n is None else np.concatenate([V, np.nan_to_num(file_n, nan=9.0)], axis=1)
-    ukey, first, inv = np.unique(keyv, axis=0, return_index=True, return_inverse=True)
-    inv = inv.reshape(-1)
-    if len(ukey) < len(V):
-        notes.append(f"merged {len(V) - len(ukey)} vertices with identical positions"
+    first, inv = _unique_rows(keyv)
+    if len(first) < len(V):
+        notes.append(f"merged {len(V) - len(first)} vertices with identical positions"
                      + (" and normals" if file_n is not None else "")
                      + " (texture/normal seams), so that they share one normal")
     V2 = V[first]
     F2 = inv[Fc]
     N2 = file_n[first] if file_n is not None else None
-    # position-only topology for the manifold and winding checks
-    _, pos_inv = np.unique(V2, axis=0, return_inverse=True)
-    pos_inv = pos_inv.reshape(-1)
+    # position-only topology for the manifold and winding checks; messages name the
+    # input's vertex indices (``first``: merged vertex -> first input vertex)
+    pfirst, pos_inv = _unique_rows(V2)
+    vname = lambda i: first[pfirst[i]] if np.ndim(i) == 0 else first[pfirst[np.asarray(i)]]  # noqa: E731
     # degenerate triangles: a repeated vertex or (numerically) zero area
     Fp = pos_inv[F2]
     rep = (Fp[:, 0] == Fp[:, 1]) | (Fp[:, 1] == Fp[:, 2]) | (Fp[:, 0] == Fp[:, 2])
@@ -301,7 +305,7 @@ def prepare(mesh: Mesh, normals: str = "auto", allow_nonmanifold: bool = False) 
         k = nm[0]
         tris = kept_index[ef[einv == k]].tolist()
         msg = (f"mesh {name!r} is non-manifold: {_plural(len(nm), 'edge')} shared by more "
-               f"than two triangles (first: between vertices {uniq[k].tolist()}, triangles "
+               f"than two triangles (first: between vertices {vname(uniq[k]).tolist()}, triangles "
                f"{tris})")
         if not allow_nonmanifold:
             raise SceneError(msg + "; pass --allow-nonmanifold to shade it anyway (the "
@@ -331,7 +335,8 @@ def prepare(mesh: Mesh, normals: str = "auto", allow_nonmanifold: bool = False) 
         if badn.any():
             idx = np.flatnonzero(badn)
             warn.append(f"{_plural(len(idx), 'file vertex normal')} non-finite or zero "
-                        f"(vertices {_list(idx)}): replaced by normals computed from the faces")
+                        f"(vertices {_list(first[idx])}): replaced by normals computed from the "
+                    f"faces")
         nonunit = used_v & usable & (np.abs(ln - 1) > 1e-3)
         if nonunit.any():
             warn.append(f"normalised {_plural(int(nonunit.sum()), 'file vertex normal')} "
@@ -355,11 +360,22 @@ def prepare(mesh: Mesh, normals: str = "auto", allow_nonmanifold: bool = False) 
         tri_nrm = np.where(cancel[..., None], fn[:, None, :], tri_nrm)
         verts = np.unique(F2[cancel])
         warn.append(f"{_plural(len(verts), 'vertex')} without a defined normal (incident face "
-                    f"normals cancel: vertices {_list(verts)}): used each incident triangle's "
+                    f"normals cancel: vertices {_list(first[verts])}): used each incident triangle's "
                     f"face normal at that corner ({_plural(int(cancel.sum()), 'corner')})")
     stats["vertices"] = int(len(V2))
     stats["triangles"] = int(len(F2))
     return Prepared(name, V2, F2, V2[F2], tri_nrm, src, warn, notes, stats)
+
+
+def _unique_rows(a):
+    """``(first, inverse)`` of the distinct rows of ``a``, numbered in order of first
+    occurrence (so a mesh without duplicates keeps its vertex numbers)."""
+    _, first, inv = np.unique(a, axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return first[order], rank[inv]
 
 
 def _list(idx, n=8):

@@ -1,0 +1,400 @@
+"""model.scene: mesh loading, validation and repair (a test per bad-mesh case), vertex
+normals, spread, camera and screen size, splitting, the theta/w choices, the evaluator and
+the configuration search."""
+import logging
+import math
+import os
+
+import numpy as np
+import pytest
+
+from model import preset
+from model import scene as sc
+from model import reference as ref
+from model.errors import compare
+from model.api import quantise_inputs, run_raw
+
+MESH_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..",
+                        "shared", "meshes")
+
+
+def write_obj(path, verts, faces, normals=None):
+    with open(path, "w") as f:
+        for v in verts:
+            f.write("v " + " ".join(repr(float(c)) for c in v) + "\n")
+        if normals is not None:
+            for n in normals:
+                f.write("vn " + " ".join(repr(float(c)) for c in n) + "\n")
+        for t in faces:
+            if normals is not None:
+                f.write("f " + " ".join(f"{i + 1}//{i + 1}" for i in t) + "\n")
+            else:
+                f.write("f " + " ".join(str(i + 1) for i in t) + "\n")
+    return str(path)
+
+
+def tetra():
+    v = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
+    f = np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]])
+    return v, f
+
+
+# --- loading and built-ins ----------------------------------------------------------------
+@pytest.mark.parametrize("name", sc.builtin_names())
+def test_builtins_load_and_are_clean(name):
+    p = sc.prepare(sc.load_mesh(name))
+    assert p.warnings == []
+    assert p.stats["nonmanifold_edges"] == 0 and p.stats["boundary_edges"] == 0
+    assert np.allclose(np.linalg.norm(p.tri_nrm, axis=-1), 1)
+    # closed and outward: the corner normals agree with the face normals
+    fn, _, _ = sc.face_normals_angles(p.vertices, p.faces)
+    assert (np.einsum("fx,fkx->fk", fn, p.tri_nrm) > 0).all()
+
+
+def test_vertex_normals_match_trimesh():
+    import trimesh
+    m = trimesh.creation.torus(1.0, 0.35, 24, 12)
+    vn, ok = sc.vertex_normals(np.asarray(m.vertices), np.asarray(m.faces))
+    logging.disable(logging.CRITICAL)           # trimesh logs its scipy fallback
+    try:
+        tn = np.asarray(m.vertex_normals)
+    finally:
+        logging.disable(logging.NOTSET)
+    assert ok.all()
+    assert np.allclose(vn, tn, atol=1e-9)
+
+
+def test_obj_file_normals_are_used(tmp_path):
+    v, f = tetra()
+    n = v + [0.2, 0.0, 0.1]                        # not the computed normals
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    p = sc.prepare(sc.load_mesh(write_obj(tmp_path / "t.obj", v, f, n)))
+    assert p.normals_source == "file" and p.warnings == []
+    assert np.allclose(p.tri_nrm, n[f], atol=1e-12)
+    assert not np.allclose(p.tri_nrm, sc.vertex_normals(p.vertices, p.faces)[0][p.faces])
+
+
+def test_spread_icosphere1():
+    p = sc.prepare(sc.load_mesh("icosphere-1"))
+    s = sc.spread_deg(p.tri_nrm)
+    assert s.shape == (80,)
+    assert abs(s.max() - 36.0) < 0.1 and s.min() > 30
+
+
+# --- bad meshes: one test per case -----------------------------------------------------------
+def test_missing_file():
+    with pytest.raises(FileNotFoundError, match="no such file.*built-in"):
+        sc.load_mesh("/nonexistent/mesh.obj")
+
+
+def test_unreadable_file(tmp_path):
+    p = tmp_path / "bad.ply"
+    p.write_bytes(b"this is not a ply file\x00\x01")
+    with pytest.raises(sc.SceneError, match="cannot be read"):
+        sc.load_mesh(str(p))
+
+
+def test_empty_mesh_is_an_error(tmp_path):
+    path = write_obj(tmp_path / "e.obj", [[0, 0, 0], [1, 0, 0]], [])
+    with pytest.raises(sc.SceneError, match="empty: it has no triangles"):
+        sc.prepare(sc.load_mesh(path))
+
+
+def test_nan_vertex_is_an_error_naming_it():
+    v, f = tetra()
+    v[2, 1] = np.nan
+    with pytest.raises(sc.SceneError, match=r"vertex 2 has non-finite coordinates"):
+        sc.prepare(sc.Mesh("nan", v, f))
+
+
+def test_bad_face_index_is_an_error():
+    v, f = tetra()
+    f = np.vstack([f, [0, 1, 7]])
+    with pytest.raises(sc.SceneError, match=r"triangle 4 refers to vertex \[0, 1, 7\]"):
+        sc.prepare(sc.Mesh("idx", v, f))
+
+
+def test_degenerate_triangles_are_removed_with_a_warning():
+    v, f = tetra()
+    v = np.vstack([v, [[0, 0, 0], [1, 0, 0], [2, 0, 0]]])       # collinear: zero area
+    f2 = np.vstack([f, [[0, 0, 1], [4, 5, 6]]])                   # repeated vertex; zero area
+    p = sc.prepare(sc.Mesh("deg", v, f2))
+    assert p.stats["removed_degenerate"] == 2 and len(p.faces) == 4
+    assert any("removed 2 degenerate triangles" in w and "4, 5" in w for w in p.warnings)
+
+
+def test_only_degenerate_triangles_is_an_error():
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]], dtype=float)
+    with pytest.raises(sc.SceneError, match="no triangle is left"):
+        sc.prepare(sc.Mesh("line", v, np.array([[0, 1, 2]])))
+
+
+def test_duplicate_triangles_are_removed_with_a_warning():
+    v, f = tetra()
+    p = sc.prepare(sc.Mesh("dup", v, np.vstack([f, f[1][::-1]])))
+    assert p.stats["removed_duplicate"] == 1 and len(p.faces) == 4
+    assert any("duplicate triangle" in w and ": 4" in w for w in p.warnings)
+
+
+def test_nonmanifold_is_an_error_or_allowed_with_a_warning():
+    v, f = tetra()
+    v = np.vstack([v, [[3, 3, 3]]])
+    f = np.vstack([f, [0, 1, 4]])                    # a fin on edge 0-1: three triangles
+    with pytest.raises(sc.SceneError, match=r"non-manifold: 1 edge.*vertices \[0, 1\].*"
+                                            r"--allow-nonmanifold"):
+        sc.prepare(sc.Mesh("nm", v, f))
+    p = sc.prepare(sc.Mesh("nm", v, f), allow_nonmanifold=True)
+    assert p.stats["nonmanifold_edges"] == 1
+    assert any("non-manifold" in w and "kept (allowed)" in w for w in p.warnings)
+
+
+def test_missing_normals_are_computed_with_a_warning(tmp_path):
+    v, f = tetra()
+    p = sc.prepare(sc.load_mesh(write_obj(tmp_path / "nn.obj", v, f)))
+    assert p.normals_source == "computed"
+    assert any("no vertex normals in the file: computed" in w for w in p.warnings)
+    with pytest.raises(sc.SceneError, match="no vertex normals in the file"):
+        sc.prepare(sc.load_mesh(str(tmp_path / "nn.obj")), normals="file")
+
+
+def test_bad_file_normals_are_replaced_with_a_warning(tmp_path):
+    v, f = tetra()
+    n = v / np.linalg.norm(v, axis=1, keepdims=True)
+    n[1] = 0.0                                      # zero
+    n[2] = [np.nan, 0, 1]                           # non-finite
+    p = sc.prepare(sc.Mesh("bn", v, f, n))
+    assert any("2 file vertex normals non-finite or zero" in w and "1, 2" in w for w in p.warnings)
+    comp, _ = sc.vertex_normals(p.vertices, p.faces)
+    # vertices 1 and 2 (by position) get computed normals, the others keep the file's
+    replaced = (np.isclose(p.tri_pos, v[1]).all(-1) | np.isclose(p.tri_pos, v[2]).all(-1))
+    filen = p.tri_pos / np.linalg.norm(p.tri_pos, axis=-1, keepdims=True)
+    assert replaced.sum() == 6
+    assert np.allclose(p.tri_nrm, np.where(replaced[..., None], comp[p.faces], filen))
+
+
+def test_nonunit_file_normals_are_normalised_with_a_warning():
+    v, f = tetra()
+    n = 3.0 * v / np.linalg.norm(v, axis=1, keepdims=True)
+    p = sc.prepare(sc.Mesh("nu", v, f, n))
+    assert any("normalised 4 file vertex normals" in w for w in p.warnings)
+    assert np.allclose(np.linalg.norm(p.tri_nrm, axis=-1), 1)
+
+
+def test_cancelling_normals_fall_back_to_face_normals():
+    # vertex 0 is shared by a +z triangle and a -z triangle with equal angles there: the
+    # angle-weighted sum vanishes
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], dtype=float)
+    f = np.array([[0, 1, 2], [0, 4, 3]])
+    fn, _, _ = sc.face_normals_angles(v, f)
+    assert np.allclose(fn, [[0, 0, 1], [0, 0, -1]])
+    p = sc.prepare(sc.Mesh("cancel", v, f))
+    assert any("1 vertex without a defined normal" in w and "vertices 0" in w for w in p.warnings)
+    assert np.allclose(p.tri_nrm[0, 0], fn[0]) and np.allclose(p.tri_nrm[1, 0], fn[1])
+    assert np.allclose(p.tri_nrm[:, 1:], fn[:, None, :])
+
+
+def test_inconsistent_winding_is_reported():
+    v, f = tetra()
+    f = f.copy()
+    f[3] = f[3][::-1]
+    p = sc.prepare(sc.Mesh("wind", v, f))
+    assert p.stats["inconsistent_winding_edges"] == 3
+    assert any("opposite winding" in w for w in p.warnings)
+
+
+def test_uv_seams_are_merged():
+    v, f = tetra()
+    v2 = np.vstack([v, v[0:1]])                     # vertex 4 duplicates vertex 0
+    f2 = f.copy()
+    f2[0, 0] = 4
+    p = sc.prepare(sc.Mesh("seam", v2, f2))
+    assert len(p.vertices) == 4 and p.stats["boundary_edges"] == 0
+    assert any("merged 1 vertices" in n for n in p.notes)
+
+
+# --- camera, screen size ----------------------------------------------------------------------
+def test_screen_size_of_a_known_triangle():
+    cam = sc.Camera(eye=(0, 0, 10), target=(0, 0, 0), fov_deg=90.0, width=200, height=200)
+    tri = np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0]]], dtype=float)
+    s = sc.screen_sizes(cam, tri)
+    f = 100 / math.tan(math.radians(45))            # focal length in px
+    assert np.isclose(s["max_edge_px"][0], math.sqrt(2) * f / 10)
+    assert np.isclose(s["area_px"][0], 0.5 * (f / 10) ** 2)
+    assert s["in_view"][0]
+    xy, z = sc.project(cam, tri[0])
+    assert np.allclose(xy[0], [100, 100]) and np.allclose(xy[2], [100, 100 - f / 10])
+
+
+def test_auto_camera_frames_the_mesh():
+    p = sc.prepare(sc.load_mesh("torus"))
+    cam = sc.auto_camera(p.vertices, width=128, height=96)
+    xy, z = sc.project(cam, p.vertices)
+    assert (z > 0).all()
+    assert xy[:, 0].min() >= 0 and xy[:, 0].max() <= 128
+    assert xy[:, 1].min() >= 0 and xy[:, 1].max() <= 96
+
+
+# --- splitting ---------------------------------------------------------------------------------
+def test_split_bounds_spread_and_keeps_area_and_edges():
+    p = sc.prepare(sc.load_mesh("icosphere-1"))
+    pos, nrm, parent, depth = sc.split_triangles(p.tri_pos, p.tri_nrm, 10.0)
+    assert (sc.spread_deg(nrm) <= 10.0 + 1e-9).all()
+    assert len(pos) == sc.split_count(p.tri_nrm, 10.0)
+    assert depth.max() == 2 and len(pos) == 80 * 16
+    area = lambda t: 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=-1)  # noqa
+    for k in range(80):
+        assert np.isclose(area(pos[parent == k]).sum(), area(p.tri_pos[k:k + 1])[0])
+    assert np.allclose(np.linalg.norm(nrm, axis=-1), 1)
+
+
+def test_split_child_edge_lies_on_parent_row():
+    """One level of splitting: the child (A, M_AB, M_AC) edge A->M_AB holds the parent's
+    equal-angle row A->B at twice the density (no seam against an unsplit neighbour)."""
+    p = sc.prepare(sc.load_mesh("icosphere-1"))
+    pos, nrm, parent, depth = sc.split_triangles(p.tri_pos[:1], p.tri_nrm[:1], 30.0)
+    child = nrm[(depth == 1)][0]                      # (A, M_AB, M_AC) comes first
+    w = 9
+    par = ref.normal_block(*p.tri_nrm[0], w)
+    kid = ref.normal_block(*child, w)
+    assert np.allclose(kid[0, 0:17:2], par[0, 0:9], atol=1e-12)
+    assert np.allclose(kid[0:17:2, 0], par[0:9, 0], atol=1e-12)
+
+
+def test_split_antiparallel_is_an_error():
+    tri_n = np.array([[[0, 0, 1], [0, 0, -1], [1, 0, 0]]], dtype=float)
+    with pytest.raises(sc.SceneError, match="triangle 0: two vertex normals are antiparallel"):
+        sc.split_triangles(np.zeros((1, 3, 3)), tri_n, 45.0)
+
+
+def test_choose_theta_smallest_within_budget():
+    p = sc.prepare(sc.load_mesh("icosphere-2"))      # spreads 17-18.4 deg
+    r = sc.choose_theta(p.tri_nrm, 0.10)
+    assert r["chosen"]["theta_max_deg"] == 20.0 and r["chosen"]["extra"] == 0
+    assert r["next"]["theta_max_deg"] == 15.0 and not r["next"]["within_budget"]
+    big = sc.choose_theta(p.tri_nrm, 100.0)          # a huge budget allows splitting
+    assert big["chosen"]["theta_max_deg"] < 15.0
+
+
+def test_choose_w_from_screen_size():
+    p = sc.prepare(sc.load_mesh("icosphere-3"))
+    small = sc.choose_w(sc.auto_camera(p.vertices, width=96, height=96), p.tri_pos, 2.0)
+    large = sc.choose_w(sc.auto_camera(p.vertices, width=1024, height=1024), p.tri_pos, 2.0)
+    assert small["chosen"]["w"] == 5 and not small["magnified"]
+    assert large["chosen"]["w"] == 9 and large["prev"]["w"] == 5 and not large["prev"]["ok"]
+    assert large["magnified"]
+
+
+# --- evaluator, cost, search -------------------------------------------------------------------
+def small_scene(name="icosphere-1", probes=1):
+    p = sc.prepare(sc.load_mesh(name))
+    cam = sc.auto_camera(p.vertices, width=64, height=64)
+    light = sc.scene_light(cam, p.tri_pos)
+    return p, cam, [light] + sc.probe_lights(p.tri_nrm, light, probes)
+
+
+def test_evaluator_agrees_with_errors_compare():
+    p, cam, lights = small_scene()
+    cfg = preset("default").replace(name="t", theta_max_deg=40.0, normal_frac=10, coef_frac=12)
+    ev = sc.Evaluator(p.tri_nrm, lights[:1], cfg.spec_exp, cfg.out_bits, sc.Target(), chunk=32)
+    m = ev(cfg, early_exit=False)
+    raw = run_raw(quantise_inputs(p.tri_nrm, cfg, lights[0]), cfg)
+    c = compare(cfg, p.tri_nrm, lights[0], raw)
+    assert m["diffuse_lsb"] == pytest.approx(c["diffuse"]["max_lsb"], abs=1e-9)
+    assert m["specular_lsb"] == pytest.approx(c["specular"]["max_lsb"], abs=1e-9)
+    assert m["triangles_checked"] == 80
+
+
+def test_evaluator_early_exit_is_a_lower_bound():
+    p, cam, lights = small_scene()
+    cfg = preset("default").replace(name="t", theta_max_deg=40.0, normal_frac=7, coef_frac=9)
+    ev = sc.Evaluator(p.tri_nrm, lights, cfg.spec_exp, cfg.out_bits, sc.Target(), chunk=16)
+    quick, full = ev(cfg), ev(cfg, early_exit=False)
+    assert not quick["meets_target"] and not full["meets_target"]
+    assert quick["triangles_checked"] < full["triangles_checked"] == 80
+    assert quick["specular_lsb"] <= full["specular_lsb"]
+    assert quick["diffuse_lsb"] <= full["diffuse_lsb"]
+
+
+def test_cost_order():
+    a = sc.cost_of(preset("default"))
+    b = sc.cost_of(preset("default").replace(normal_frac=12))
+    c = sc.cost_of(preset("default").replace(deg_cos=2))
+    assert sc.cheaper(b, a) and sc.cheaper(c, a) and not sc.cheaper(a, a)
+    assert b["multipliers"] == a["multipliers"] and b["operand_bits"] < a["operand_bits"]
+    assert c["multipliers"] < a["multipliers"]
+
+
+def test_search_is_locally_minimal():
+    p, cam, lights = small_scene()
+    th = sc.choose_theta(p.tri_nrm, 0.1)["chosen"]["theta_max_deg"]
+    ev = sc.Evaluator(p.tri_nrm, lights, 16, 8, sc.Target())
+    r = sc.search(ev, 9, th, 16, 8)
+    assert r.metrics["meets_target"] and r.metrics["triangles_checked"] == 80
+    assert sc.cheaper(r.cost, sc.cost_of(preset("default").replace(theta_max_deg=th)))
+    assert {c["knob"] for c in r.checks} == set(sc.KNOBS)
+    for c in r.checks:
+        if "metrics" in c:           # every in-range next-cheaper step is cheaper and fails
+            assert c["cheaper"] and c["fails"] and not c["metrics"]["meets_target"]
+        else:
+            assert "outside" in c["result"] and c["step"] < sc.Config.FIELDS[c["knob"]][0]
+    # the chosen one really is within the target on every triangle and light, fresh
+    ev2 = sc.Evaluator(p.tri_nrm, lights, 16, 8, sc.Target())
+    assert ev2(r.cfg, early_exit=False)["meets_target"]
+
+
+def test_search_raises_widths_when_the_start_misses():
+    p, cam, lights = small_scene(probes=0)
+    ev = sc.Evaluator(p.tri_nrm, lights, 16, 8, sc.Target(0.55, 0.6))
+    start = preset("default").replace(name="s", theta_max_deg=40.0, normal_frac=9, coef_frac=10)
+    r = sc.search(ev, 9, 40.0, 16, 8, start=start, knobs=("normal_frac",))
+    assert r.path[0]["step"] == "start" and not r.path[0]["metrics"]["meets_target"]
+    assert any(s["step"].startswith("raise") for s in r.path)
+    assert r.metrics["meets_target"]
+    assert r.checks[0]["fails"]
+
+
+def test_search_impossible_target_is_an_error():
+    p, cam, lights = small_scene(probes=0)
+    few = sc._take_light(lights[0], np.arange(4), len(p.tri_nrm))
+    ev = sc.Evaluator(p.tri_nrm[:4], [few], 16, 8, sc.Target(0.0, 0.0))
+    with pytest.raises(sc.SceneError, match="no configuration of the search space meets"):
+        sc.search(ev, 5, 40.0, 16, 8, knobs=())
+
+
+# --- the shared test meshes ------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["teapot", "spot", "suzanne"])
+def test_shared_meshes_load(name):
+    path = os.path.join(MESH_DIR, f"{name}.obj")
+    if not os.path.exists(path):
+        pytest.skip(f"{path} is absent (the shared test meshes are not on this machine)")
+    m = sc.load_mesh(path)
+    if name == "suzanne":                     # one edge carries a fin of three triangles
+        with pytest.raises(sc.SceneError, match="non-manifold"):
+            sc.prepare(m)
+    p = sc.prepare(m, allow_nonmanifold=True)
+    assert len(p.faces) > 400
+    assert np.isfinite(p.tri_nrm).all() and np.allclose(np.linalg.norm(p.tri_nrm, axis=-1), 1)
+    th = sc.choose_theta(p.tri_nrm, 0.10)
+    assert th["chosen"]["theta_max_deg"] <= 90
+
+
+def test_scene_and_probe_lights():
+    p = sc.prepare(sc.load_mesh("icosphere-1"))
+    cam = sc.auto_camera(p.vertices, width=64, height=64)
+    light = sc.scene_light(cam, p.tri_pos, L=(0, 0, 2.0), k_s=0.5)
+    L = np.asarray(light.L)
+    assert np.allclose(L, [0, 0, 1]) and light.k_s == 0.5
+    V = np.asarray(cam.eye) - p.tri_pos.mean(axis=1)
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    H = (L + V) / np.linalg.norm(L + V, axis=1, keepdims=True)
+    assert np.allclose(light.H, H)
+    probes = sc.probe_lights(p.tri_nrm, light, 2, seed=3)
+    mean = p.tri_nrm.sum(axis=1)
+    mean /= np.linalg.norm(mean, axis=1, keepdims=True)
+    for pl in probes:
+        assert np.allclose(np.linalg.norm(pl.L, axis=1), 1) and np.allclose(np.linalg.norm(pl.H, axis=1), 1)
+        assert (np.einsum("nx,nx->n", pl.L, mean) >= math.cos(math.radians(80)) - 1e-12).all()
+        assert pl.k_s == 0.5
+    assert not np.allclose(probes[0].L, probes[1].L)
+    with pytest.raises(sc.InputError, match="light direction"):
+        sc.scene_light(cam, p.tri_pos, L=(0, 0, 0))
