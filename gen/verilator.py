@@ -34,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["verilator_root", "tool_env", "run_tool", "verilator_version", "MODEL_AXES",
+__all__ = ["verilator_root", "tool_env", "run_tool", "verilator_version", "make_fixes", "MODEL_AXES",
            "model_vectors", "pack_port", "write_vectors", "harness_cpp", "build",
-           "run_harness", "run_verilator", "run_amaranth", "speed_compare"]
+           "run_harness", "run_verilator", "run_amaranth", "speed_compare", "run_cli"]
 
 
 # --- the tool -------------------------------------------------------------------------------
@@ -77,6 +77,29 @@ def run_tool(args, cwd=None, timeout=3600) -> subprocess.CompletedProcess:
     """Run ``verilator *args`` (captured)."""
     return subprocess.run([_exe(), *map(str, args)], cwd=cwd, env=tool_env(),
                           capture_output=True, text=True, timeout=timeout)
+
+
+def make_fixes() -> list:
+    """``-MAKEFLAGS`` arguments that repair the PyPI package's ``verilated.mk``, which is
+    configured with empty compiler settings: with GCC, precompiled headers need
+    ``CFG_CXXFLAGS_PCH_I=-include`` (else a large model, whose C++ is split into several
+    files, fails to compile with "linker input file not found: ...__pch.h.fast")."""
+    root = verilator_root() or (Path(os.environ["VERILATOR_ROOT"]) if "VERILATOR_ROOT" in os.environ else None)
+    if root is None:
+        return []
+    mk = root / "include" / "verilated.mk"
+    if not mk.exists() or not re.search(r"^CFG_CXXFLAGS_PCH_I\s*=\s*$", mk.read_text(), re.M):
+        return []
+    cxx = os.environ.get("CXX", "c++")
+    try:
+        ver = subprocess.run([cxx, "--version"], capture_output=True, text=True).stdout
+    except OSError:
+        return []
+    if "Free Software Foundation" in ver or "g++" in ver or "GCC" in ver:
+        return ["-MAKEFLAGS", "CFG_CXXFLAGS_PCH_I=-include"]
+    if "clang" in ver:
+        return ["-MAKEFLAGS", "CFG_CXXFLAGS_PCH_I=-include-pch", "-MAKEFLAGS", "CFG_GCH_IF_CLANG=.gch"]
+    return []
 
 
 def verilator_version() -> str:
@@ -474,7 +497,8 @@ def build(vdir, sc: dict, build_dir="build", log=None, jobs: int = 2) -> tuple:
         shutil.copy(vdir / f"{top}.{ext}", tmp / f"{top}.{ext}")
     args = ["--cc", "--exe", "--build", "-j", str(jobs), "--top-module", top,
             "-Mdir", "obj_dir", "-o", "Vsim", "--x-assign", "fast", "--x-initial", "fast",
-            "-Wno-fatal", "-CFLAGS", OPT, "-MAKEFLAGS", f"OPT_FAST={OPT} OPT_SLOW={OPT}",
+            "-Wno-fatal", "-MAKEFLAGS", f"OPT_FAST={OPT}", "-MAKEFLAGS", f"OPT_SLOW={OPT}",
+            *make_fixes(),
             f"{top}.vlt", f"{top}.v", "harness.cpp"]
     log(f"verilator --cc --exe --build {top}.v harness.cpp (in {d}) ...")
     t0 = time.perf_counter()
@@ -537,12 +561,12 @@ def run_verilator(cfg, block: str = "processor", n: int = 1000, seed: int = 0,
     t1 = time.perf_counter()
     vdir = Path(vdir)
     sc = json.loads((vdir / f"{top_name(block)}.json").read_text())
-    exe, build_s = build(vdir, sc, build_dir, log=log)
     log(f"{n} seeded items from the model (seed {seed}) ...")
     vec = model_vectors(cfg, block, n, seed)
     vpath = Path(build_dir) / "vectors" / f"{sc['top']}-{sc['config_hash']}-{n}-{seed}.hex"
     vpath.parent.mkdir(parents=True, exist_ok=True)
     write_vectors(sc, vec, vpath)
+    exe, build_s = build(vdir, sc, build_dir, log=log)
     log(f"running {exe} ...")
     r = run_harness(exe, vpath)
     r.update({"engine": "verilator", "top": sc["top"], "block": block,
@@ -581,7 +605,16 @@ def run_amaranth(cfg, block: str, vectors: dict, sc: dict) -> dict:
                         state["mismatches"] += 1
             await ctx.tick()
 
-    sim = Simulator(dut)
+    # Amaranth's simulator writes each signal's mask as a decimal literal: the processor's
+    # 15,606-bit output ports exceed Python's default 4,300-digit int/str conversion limit
+    limit = sys.get_int_max_str_digits() if hasattr(sys, "get_int_max_str_digits") else None
+    if limit is not None:
+        sys.set_int_max_str_digits(0)
+    try:
+        sim = Simulator(dut)
+    finally:
+        if limit is not None:
+            sys.set_int_max_str_digits(limit)
     if L > 0:
         sim.add_clock(1e-6)
         sim.add_testbench(bench)
@@ -621,3 +654,43 @@ def speed_compare(cfg, block: str = "processor", n: int = 20, seed: int = 0,
             "amaranth": {"sim_seconds": a["sim_seconds"], "items_per_second": ar,
                          "mismatches": a["mismatches"]},
             "ratio": vr / ar}
+
+
+# --- `chebyshade sim --engine verilator` ------------------------------------------------
+def run_cli(cfg, args) -> int:
+    """The Verilator engine of ``chebyshade sim`` (options ``--block``, ``-n``, ``--seed``,
+    ``--json`` as for the Amaranth engine; ``--build-dir`` if the parser has it)."""
+    from model import ConfigError
+    block = getattr(args, "block", "processor")
+    if block not in MODEL_AXES:
+        raise ConfigError(f"--engine verilator supports --block {sorted(MODEL_AXES)} (the "
+                          f"blocks with a published port contract), not {block!r}")
+    item = {"processor": "triangle", "basic_block": "row", "dichotomy": "edge"}[block]
+    n = int(args.n)
+    if n < 1:
+        raise ConfigError(f"-n must be a positive number of {item}s, not {n}")
+    log = lambda s: print(f"chebyshade sim (verilator): {s}", file=sys.stderr, flush=True)  # noqa: E731
+    r = run_verilator(cfg, block, n, int(args.seed), getattr(args, "build_dir", "build"), log=log)
+    if r["ok"]:
+        print(f"PASS: {n} {item}s, every output bit-exact with the model (Verilator, "
+              f"{r['top']}.v)")
+    else:
+        m = r["mismatch_reports"][0] if r["mismatch_reports"] else {}
+        where = (f"item {m.get('item')}, {m.get('port')} {m.get('index', '')}: verilog raw "
+                 f"{m.get('got')} != model raw {m.get('expected')}") if "item" in m else \
+            f"{m.get('port')} wrong in cycle {m.get('cycle')}"
+        print(f"FAIL: {where}; {r['mismatches']} element(s) differ in {r['bad_items']} "
+              f"{item}(s)")
+    ips = r["items_per_second"] or 0.0
+    print(f"latency {r['latency']} cycles, one {item} per clock; generate "
+          f"{r['generate_seconds']:.1f} s, build {r['build_seconds']:.1f} s (0: cached), "
+          f"simulation {r['sim_seconds']:.4f} s = {ips:.0f} {item}s/s")
+    if getattr(args, "json", None):
+        d = os.path.dirname(args.json)
+        if d:
+            os.makedirs(d, exist_ok=True)
+        rec = dict(r, config=cfg.to_dict(), items=n, **{"pass": r["ok"]})
+        with open(args.json, "w") as f:
+            json.dump(rec, f, indent=2)
+        print(f"wrote {args.json}")
+    return 0 if r["ok"] else 1

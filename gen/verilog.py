@@ -117,17 +117,17 @@ ITEMS = {"processor": "triangle", "basic_block": "row", "dichotomy": "edge"}
 #: ``.vlt`` configuration file; the harnesses are linted without them).  Each is a property
 #: of Yosys' ``write_verilog`` output of a correct design, not of the design:
 WAIVERS = {
-    "WIDTHEXPAND": "write_verilog emits `assign $n = $signed(a) + $signed(b)` with narrower "
-                   "operands than the result and relies on Verilog's context-determined "
-                   "sign extension, which is exactly the Amaranth semantics",
-    "WIDTHTRUNC": "the same in the other direction: an operand wider than the result "
-                  "(Amaranth slices it explicitly; the truncation is intended)",
-    "UNUSEDSIGNAL": "exact full-width intermediates (products, sums) of which the quantiser "
-                    "keeps a slice: the dropped low/high bits are unused by construction",
-    "PROCASSINIT": "registers are declared with their reset value as initial value "
-                   "(`reg x = 0;`, Amaranth's power-on state) and assigned in always blocks",
-    "UNUSEDPARAM": "yosys may leave localparams of folded constants",
-    "DECLFILENAME": "submodules of a hierarchical netlist share the top's file",
+    "WIDTHEXPAND": "write_verilog emits `assign $n = $signed(a) + $signed(b)` with operands "
+                   "narrower than the result and relies on Verilog's context-determined sign "
+                   "extension, which is exactly the Amaranth semantics (every such line is "
+                   "generated; none is hand-written)",
+    "UNUSEDSIGNAL": "(a) exact full-width intermediates (products, sums) of which the quantiser "
+                    "keeps a slice, so the dropped low/high bits are unused by construction; "
+                    "(b) named copies of internal signals (K_0, D_1, N3_2, ...) that Yosys keeps "
+                    "for waveform debugging.  gen.verilog.lint checks separately that no port "
+                    "of the top is unused",
+    "PROCASSINIT": "pipeline registers are declared with their reset value as initial value "
+                   "(`reg x = 0;`, Amaranth's power-on state) and assigned in an always block",
 }
 
 
@@ -443,17 +443,36 @@ def generate(cfg, block: str, build_dir="build", log=None) -> Path:
 
 
 def lint(vdir, top: str, waivers: bool = True) -> tuple:
-    """``verilator --lint-only -Wall`` of ``vdir/<top>.v`` (with the ``.vlt`` waivers).
-    Returns ``(ok, output)``."""
+    """``verilator --lint-only -Wall`` of ``vdir/<top>.v`` with the ``.vlt`` waivers: must
+    print nothing.  Also lints without the waivers and fails if any warning names a port of
+    the top as unused or undriven (an unused input bit is a design problem that no waiver
+    may hide) or uses
+    a rule outside :data:`WAIVERS`.  Returns ``(ok, report)``; ``report`` holds the
+    unwaived warning counts per rule."""
     from .verilator import run_tool
     vdir = Path(vdir)
-    args = ["--lint-only", "-Wall", "--top-module", top]
-    if waivers:
-        args.append(str(vdir / f"{top}.vlt"))
-    args.append(str(vdir / f"{top}.v"))
-    p = run_tool(args)
+    base = ["--lint-only", "-Wall", "--quiet", "--top-module", top]
+    v = str(vdir / f"{top}.v")
+    p = run_tool(base + ([str(vdir / f"{top}.vlt")] if waivers else []) + [v])
     out = (p.stdout + p.stderr).strip()
-    return p.returncode == 0 and "%Warning" not in out and "%Error" not in out, out
+    ok = p.returncode == 0 and "%Warning" not in out and "%Error" not in out
+    if not waivers:
+        return ok, out
+    raw = run_tool(base + [v])
+    text = raw.stdout + raw.stderr
+    counts = {}
+    for rule in re.findall(r"^%Warning-(\w+):", text, re.M):
+        counts[rule] = counts.get(rule, 0) + 1
+    ports = {n for n, _, _ in verilog_ports((vdir / f"{top}.v").read_text(), top)}
+    bad = [ln for ln in text.splitlines() if re.match(r"%Warning-(UNUSED|UNDRIVEN)", ln) and
+           any(f"'{n}'" in ln for n in ports)]
+    bad += [f"rule {r} is not a documented waiver" for r in counts if r not in WAIVERS]
+    report = "\n".join([out] if out else []) + ("\n" if out else "") + \
+        "unwaived -Wall warnings by rule: " + json.dumps(counts)
+    if bad:
+        ok = False
+        report += "\n" + "\n".join(bad[:20])
+    return ok, report
 
 
 # --- CLI -----------------------------------------------------------------------------------
@@ -481,8 +500,9 @@ def _summary(sc: dict) -> list:
         f"form={cfg['form']}, var={cfg['var']}, pipeline={cfg['pipeline']}",
         f"  widths: normal {fs('normal')} = {fm['normal']['width']} b, light {fs('light')}, "
         f"out {fs('out')}",
-        f"  latency {sc['latency']} clock(s), 1 {sc['throughput']['item']}/clock, clock "
-        f"{(sc['clock'] or {}).get('port')}, reset {(sc['reset'] or {}).get('port')}",
+        f"  latency {sc['latency']} clock(s), 1 {sc['throughput']['item']}/clock, " +
+        (f"clock {sc['clock']['port']} (posedge), reset {sc['reset']['port']} (sync, high)"
+         if sc["clock"] else "combinational (no clock, no reset)"),
         f"  ports: {len(sc['ports'])} ({len(ins)} in, {sum(p['width'] for p in ins)} bits; "
         f"{len(outs)} out, {sum(p['width'] for p in outs)} bits)",
     ]
