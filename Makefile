@@ -4,16 +4,25 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= build
 
-.PHONY: all error test test-slow bench clean
+MESHES ?= ../shared/meshes
 
-all: error
+.PHONY: all verilog synth error test test-slow bench bench-render sweep scene clean
+
+all: verilog
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-# main job (until the Verilog generator lands): error report of the default preset
+# main job: default processor -> Verilog, JSON sidecar, lint waivers, FuseSoC core; linted
+verilog: $(STAMP)
+	$(PY) -m gen verilog --preset default -o $(OUT)/verilog --lint
+
+synth: $(STAMP)
+	$(PY) -m gen synth --preset default --block basic_block --json $(OUT)/synth_basic_block.json
+
+# error report of the default preset against the float reference
 error: $(STAMP)
 	$(PY) -m gen error --preset default --json $(OUT)/error_default.json
 
@@ -26,6 +35,22 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/bench_model.py
+
+bench-render: $(STAMP)
+	$(PY) bench/bench_render.py
+
+# the speed-accuracy sweep (504 configurations, about a minute on 2 cores)
+sweep: $(STAMP)
+	$(PY) -m gen sweep -o $(OUT)/sweep --stability
+
+# scene-sized processors: built-in examples, then the shared meshes where present
+scene: $(STAMP)
+	$(PY) -m gen scene builtin -o $(OUT)/scene
+	@for m in teapot spot suzanne; do \
+	  if [ -f $(MESHES)/$$m.obj ]; then \
+	    $(PY) -m gen scene $(MESHES)/$$m.obj -o $(OUT)/scene/$$m --allow-nonmanifold || exit $$?; \
+	  else echo "scene: $(MESHES)/$$m.obj absent, skipped"; fi; \
+	done
 
 clean:
 	rm -rf $(OUT) .pytest_cache
