@@ -43,6 +43,8 @@ RTL_CLASSES = {
     "processor": "Processor", "basic_block": "BasicBlock", "dichotomy": "Dichotomy",
     "cos_phi": "CosPhi", "recip": "Recip", "n2": "N2", "cheb": "Cheb", "nk": "Nk",
     "matrix_block": "MatrixBlock", "normal_block": "NormalBlock", "shade": "Shade",
+    # the lerp-and-normalise baseline (cfg.arch = "lerp")
+    "lerp_row": "LerpRow", "normalise": "Normalise", "lerp_block": "LerpBlock",
 }
 
 #: the module the blocks are taken from (a test or a development script may point it at a

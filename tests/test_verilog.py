@@ -183,3 +183,15 @@ def test_verilog_ports_parser():
     assert gv.verilog_ports(text, "top") == [("a", "in", 18), ("clk", "in", 1), ("y", "out", 4)]
     with pytest.raises(ValueError):
         gv.verilog_ports(text, "other")
+
+
+@needs_verilator
+def test_lerp_baseline_row_unit_emits_and_lints(tmp_path):
+    cfg = model.preset("default").replace(name="lerp_narrow", arch="lerp", normal_frac=10,
+                                          coef_frac=12, guard=2)
+    sc = gv.emit(cfg, "lerp_row", tmp_path, error_triangles=50)
+    assert sc["top"] == "chebyshade_lerp_row" and sc["config"]["arch"] == "lerp"
+    names = {p["name"] for p in sc["ports"]}
+    assert {"i_a", "i_b", "o_normals", "o_flag"} <= names
+    ok, report = gv.lint(tmp_path, "chebyshade_lerp_row")
+    assert ok, report
