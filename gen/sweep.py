@@ -114,7 +114,7 @@ def summarise(rows) -> dict:
                 "max_angle_deg", "diffuse_max_lsb", "proc_multipliers", "proc_mult_bits",
                 "unit_multipliers", "unit_mult_bits", "synth_lut4", "synth_mult18", "synth_fmax_mhz")},
                 "config": {k[4:]: v for k, v in r.items() if k.startswith("cfg_")}}
-        if "baseline_own_arith" in entry and best_own:
+        if best_own:
             r = best_own["baseline (lerp)"]
             entry["baseline_own_arith"] = {"label": _label(r), "own_max_angle_deg": r["own_max_angle_deg"],
                                            "max_angle_deg_vs_equal_angle": r["max_angle_deg"],

@@ -22,7 +22,7 @@ import numpy as np
 
 from .blocks import lattice_map, processor
 from .config import Config
-from .fixed import IntBackend, Fmt
+from .fixed import IntBackend, quantise_real
 
 __all__ = ["Light", "InputError", "Result", "RawResult", "quantise_inputs", "validate_triangles",
            "run_raw", "shade_triangles", "ENGINES", "edge_angles"]
@@ -47,12 +47,6 @@ class Light:
     k_a: object = 0.1
     k_d: object = 0.7
     k_s: object = 0.3
-
-
-def _quant_float(v, fmt: Fmt) -> np.ndarray:
-    """Round half up and saturate real values into ``fmt`` (raw int64)."""
-    scaled = np.floor(np.asarray(v, dtype=np.float64) * (2.0 ** fmt.frac_bits) + 0.5)
-    return np.clip(scaled, fmt.min_raw, fmt.max_raw).astype(np.int64)
 
 
 def edge_angles(normals: np.ndarray) -> np.ndarray:
@@ -121,11 +115,11 @@ def quantise_inputs(normals, cfg: Config, light: Light | None = None) -> dict:
     fn = cfg.derived.formats["normal"]
     fl = cfg.derived.formats["light"]
     la = _light_arrays(light or Light(), n.shape[0])
-    return {"na": _quant_float(n[:, 0], fn), "nb": _quant_float(n[:, 1], fn),
-            "nc": _quant_float(n[:, 2], fn), "l": _quant_float(la["L"], fn),
-            "h": _quant_float(la["H"], fn), "il": _quant_float(la["I_l"], fl),
-            "ka": _quant_float(la["k_a"], fl), "kd": _quant_float(la["k_d"], fl),
-            "ks": _quant_float(la["k_s"], fl)}
+    return {"na": quantise_real(n[:, 0], fn), "nb": quantise_real(n[:, 1], fn),
+            "nc": quantise_real(n[:, 2], fn), "l": quantise_real(la["L"], fn),
+            "h": quantise_real(la["H"], fn), "il": quantise_real(la["I_l"], fl),
+            "ka": quantise_real(la["k_a"], fl), "kd": quantise_real(la["k_d"], fl),
+            "ks": quantise_real(la["k_s"], fl)}
 
 
 INPUT_ORDER = ("na", "nb", "nc", "l", "h", "il", "ka", "kd", "ks")

@@ -134,38 +134,35 @@ def fit(func: str, w: int, var: str, theta_max_deg: float, degree: int, method: 
     ndeg = degree - 1 if dom.zero_const else degree       # degree of q in s = u q(u)
     if ndeg < 0:
         raise ValueError(f"degree {degree} too small for {func}")
-    v = _grid(dom)
-    if dom.zero_const:
-        v = v[v > 0]
-        f = target(func, w, v, dom.var)
-        g = f / v                                          # q(u) = s(u)/u, smooth
-    else:
-        f = target(func, w, v, dom.var)
-        g = f
-    t = (v - mid) / half if half > 0 else np.zeros_like(v)
-    scale = 1.0 / np.abs(g)
-    vand = np.polynomial.chebyshev.chebvander(t, ndeg)
-    # start: least squares in relative error, then Lawson towards minimax
-    wts = np.ones_like(g) / len(g)
-    best, best_err = None, np.inf
-    iters = 1 if method == "chebyshev" else 200
-    for _ in range(iters):
-        sw = np.sqrt(wts) * scale
-        ch, *_ = np.linalg.lstsq(vand * sw[:, None], g * sw, rcond=None)
-        err = np.abs(vand @ ch - g) * scale
-        m = err.max()
-        if m < best_err:
-            best, best_err = ch, m
-        wts = wts * err
-        s = wts.sum()
-        if s == 0:
-            break
-        wts /= s
     if method == "chebyshev":
+        # interpolation at the ndeg + 1 Chebyshev nodes of the domain
         nodes = np.cos(np.pi * (np.arange(ndeg + 1) + 0.5) / (ndeg + 1))
         vv = mid + half * nodes
         gv = target(func, w, vv, dom.var) / (vv if dom.zero_const else 1.0)
         best = np.polynomial.chebyshev.chebfit(nodes, gv, ndeg)
+    else:
+        # minimax in relative error: weighted least squares, reweighted by Lawson's rule
+        v = _grid(dom)
+        if dom.zero_const:
+            v = v[v > 0]
+        g = target(func, w, v, dom.var)
+        if dom.zero_const:
+            g = g / v                                      # q(u) = s(u)/u, smooth
+        t = (v - mid) / half if half > 0 else np.zeros_like(v)
+        scale = 1.0 / np.abs(g)
+        vand = np.polynomial.chebyshev.chebvander(t, ndeg)
+        wts = np.ones_like(g) / len(g)
+        best, best_err = None, np.inf
+        for _ in range(200):
+            sw = np.sqrt(wts) * scale
+            ch, *_ = np.linalg.lstsq(vand * sw[:, None], g * sw, rcond=None)
+            err = np.abs(vand @ ch - g) * scale
+            if err.max() < best_err:
+                best, best_err = ch, err.max()
+            wts = wts * err
+            if wts.sum() == 0:
+                break
+            wts /= wts.sum()
     # Chebyshev series in t -> power series in v
     pt = np.polynomial.chebyshev.cheb2poly(best)            # in t
     # t = (v - mid)/half : substitute

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Fmt", "FormatError", "quantise_raw", "IntBackend", "MAX_WORD", "HARD_MAX_WORD", "fmt_for", "as_raw"]
+__all__ = ["Fmt", "FormatError", "quantise_raw", "IntBackend", "MAX_WORD", "HARD_MAX_WORD", "fmt_for", "as_raw",
+           "quantise_real"]
 
 #: Widest word the integer engine keeps in numpy int64 (one bit of headroom for the half-ulp
 #: addition of ``half_up`` rounding); wider exact intermediates are computed on Python
@@ -114,9 +115,7 @@ class Fmt:
 
     def represent(self, value: float, rounding: str = "half_up") -> int:
         """Raw integer of a real constant, rounded and saturated into this format."""
-        scaled = value * (1 << self.frac_bits) if self.frac_bits >= 0 else value / (1 << -self.frac_bits)
-        raw = math.floor(scaled + 0.5) if rounding == "half_up" else math.floor(scaled)
-        return max(self.min_raw, min(self.max_raw, raw))
+        return int(quantise_real(value, self, rounding))
 
 
 def fmt_for(bound: float, frac_significant: int, signed: bool = True) -> Fmt:
@@ -134,6 +133,19 @@ def fmt_for(bound: float, frac_significant: int, signed: bool = True) -> Fmt:
     int_bits = top + 1 if signed else top
     lz = max(0, (1 if signed else 0) - int_bits)
     return Fmt(signed, int_bits, frac_significant + lz)
+
+
+def quantise_real(values, fmt: Fmt, rounding: str = "half_up") -> np.ndarray:
+    """Raw integers of real values (float64) rounded into ``fmt`` (``half_up``: add half an
+    ulp, then floor; ``floor``) and saturated to its range; the one float-to-fixed
+    conversion (inputs of the processor, polynomial coefficients).  Scaling by a power of
+    two is exact in float64, so the rounding is exact too."""
+    scaled = np.asarray(values, dtype=np.float64) * (2.0 ** fmt.frac_bits)
+    raw = np.floor(scaled + 0.5) if rounding == "half_up" else np.floor(scaled)
+    raw = np.clip(raw, float(fmt.min_raw), float(fmt.max_raw))
+    if fmt.width > MAX_WORD:
+        return np.vectorize(lambda v: min(fmt.max_raw, max(fmt.min_raw, int(v))), otypes=[object])(raw)
+    return raw.astype(np.int64)
 
 
 def quantise_raw(raw: np.ndarray, src: Fmt, dst: Fmt, rounding: str, overflow: str) -> np.ndarray:

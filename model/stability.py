@@ -14,11 +14,10 @@ import math
 import numpy as np
 
 from . import reference as ref
-from .api import _quant_float
 from .blocks import basic_block, lerp_row
 from .bounds import site_terms
 from .config import Config
-from .fixed import IntBackend
+from .fixed import IntBackend, quantise_real
 from .triangles import random_unit, rotate_towards
 
 __all__ = ["theta_scan"]
@@ -40,7 +39,7 @@ def theta_scan(cfg: Config, thetas_deg) -> list:
     for th in thetas_deg:
         a, b = _pairs_at(math.radians(th))
         be = IntBackend(cfg.rounding, cfg.overflow)
-        na, nb = be.value(_quant_float(a, fm), fm), be.value(_quant_float(b, fm), fm)
+        na, nb = be.value(quantise_real(a, fm), fm), be.value(quantise_real(b, fm), fm)
         rows, flag = fn(be, cfg, na, nb)
         got = be.raw_of(rows) * fm.ulp
         exact = ref.slerp_row(a, b, cfg.w)

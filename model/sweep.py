@@ -55,13 +55,12 @@ class SweepError(ValueError):
 
 def _canonical(cfg: Config, base: Config) -> Config:
     """Collapse knobs that do not apply to the architecture to the base's values."""
-    kw = {}
     if cfg.arch == "lerp":
         kw = {k: getattr(Config(), k) for k in _LERP_IRRELEVANT}
         kw["fit"] = "minimax"
     else:
         kw = {k: getattr(base, k) for k in _CHEB_IRRELEVANT}
-    return dataclasses.replace(cfg, **kw) if kw else cfg
+    return dataclasses.replace(cfg, **kw)
 
 
 def expand(grids, base: Config) -> tuple:
