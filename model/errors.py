@@ -39,15 +39,8 @@ def compare(cfg: Config, tris: np.ndarray, light: Light, raw, own: bool = False)
     fm = cfg.derived.formats
     valid = lattice_map(cfg.w)[3]
     exact = exact_normals(cfg, tris, own)
-    n = len(tris)
-    L = np.broadcast_to(np.asarray(light.L, dtype=np.float64), (n, 3))
-    H = np.broadcast_to(np.asarray(light.H, dtype=np.float64), (n, 3))
-    sc = [np.broadcast_to(np.asarray(getattr(light, k), dtype=np.float64), (n,))
-          for k in ("I_l", "k_a", "k_d", "k_s")]
-    dif_ref, spe_ref = ref.shade(exact, L, H, *sc, cfg.spec_exp)
     # outputs saturate at the largest code (1 - 2^-O): so does the reference
-    top = fm["out"].max_value
-    dif_ref, spe_ref = np.minimum(dif_ref, top), np.minimum(spe_ref, top)
+    dif_ref, spe_ref = ref.shade_light(exact, light, cfg.spec_exp, cfg.out_bits)
     model_n = raw.normals * fm["normal"].ulp
     mv, ev = model_n[:, valid], exact[:, valid]
     ang = np.degrees(ref.angle(mv, ev))

@@ -16,7 +16,7 @@ from .blocks import lattice_map
 from .fit import cheb_u
 
 __all__ = ["angle", "slerp_row", "recurrence_row", "closed_form_row", "midpoint",
-           "normal_block", "shade", "lerp_normalise_block", "barycentric"]
+           "normal_block", "shade", "shade_light", "lerp_normalise_block", "barycentric"]
 
 
 def angle(a, b):
@@ -116,6 +116,21 @@ def shade(normals, L, H, I_l, k_a, k_d, k_s, n: int):
     diffuse = np.clip(ex(I_l) * (ex(k_a) + ex(k_d) * d), 0, 1)
     specular = np.clip(ex(I_l) * ex(k_s) * p, 0, 1)
     return diffuse, specular
+
+
+def shade_light(normals, light, spec_exp: int, out_bits: int):
+    """:func:`shade` of lattice normals (N, S, S, 3) under a ``model.Light`` (single or per
+    triangle), saturated at the processor's top output code ``1 - 2^-out_bits`` as the
+    processor saturates; 0 where the normals are 0 (outside the triangle)."""
+    n = normals.shape[0]
+    L = np.broadcast_to(np.asarray(light.L, dtype=np.float64), (n, 3))
+    H = np.broadcast_to(np.asarray(light.H, dtype=np.float64), (n, 3))
+    sc = [np.broadcast_to(np.asarray(getattr(light, k), dtype=np.float64), (n,))
+          for k in ("I_l", "k_a", "k_d", "k_s")]
+    d, s = shade(normals, L, H, *sc, spec_exp)
+    top = 1.0 - 2.0 ** -out_bits
+    inside = np.any(normals != 0, axis=-1)
+    return np.where(inside, np.minimum(d, top), 0.0), np.where(inside, np.minimum(s, top), 0.0)
 
 
 def barycentric(w: int):

@@ -29,7 +29,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import reference as ref
-from .blocks import lattice_map
 from .api import Light, shade_triangles
 from .config import Config
 
@@ -38,24 +37,12 @@ __all__ = ["bit_true_textures", "reference_textures", "Fragments", "rasterise",
            "image_metrics", "to_png_codes", "write_png", "diff_image", "render_scene"]
 
 
-def _light_arrays(light: Light, n: int):
-    L = np.broadcast_to(np.asarray(light.L, dtype=np.float64), (n, 3))
-    H = np.broadcast_to(np.asarray(light.H, dtype=np.float64), (n, 3))
-    sc = [np.broadcast_to(np.asarray(getattr(light, k), dtype=np.float64), (n,))
-          for k in ("I_l", "k_a", "k_d", "k_s")]
-    return L, H, sc
-
-
 def reference_textures(tris, w: int, light: Light, spec_exp: int, out_bits: int):
     """Float reference textures ``(diffuse, specular)`` (N, S, S) of triangles ``tris``
     (N, 3, 3), saturated at the top output code ``1 - 2^-out_bits``; 0 outside."""
     tris = np.asarray(tris, dtype=np.float64)
     exact = ref.normal_block(tris[:, 0], tris[:, 1], tris[:, 2], w)
-    L, H, sc = _light_arrays(light, len(tris))
-    d, s = ref.shade(exact, L, H, *sc, spec_exp)
-    top = 1.0 - 2.0 ** -out_bits
-    valid = lattice_map(w)[3]
-    return np.where(valid, np.minimum(d, top), 0.0), np.where(valid, np.minimum(s, top), 0.0)
+    return ref.shade_light(exact, light, spec_exp, out_bits)
 
 
 def bit_true_textures(tris, cfg: Config, light: Light, strict: bool = True):
