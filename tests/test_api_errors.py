@@ -67,4 +67,4 @@ def test_api_result_layout(tris):
     assert (res.normals_raw[:, 0, 0] == res.inputs_raw["na"]).all()
     assert (res.normals_raw[:, 0, 16] == res.inputs_raw["nb"]).all()
     assert (res.normals_raw[:, 16, 0] == res.inputs_raw["nc"]).all()
-    assert np.allclose(res.normals, res.normals_raw / 2.0 ** 16)
+    assert np.array_equal(res.normals, res.normals_raw / 2.0 ** 16)         # exact scaling
