@@ -6,7 +6,8 @@ Writes to ``-o DIR`` (default ``build/sweep``):
 - ``sweep.csv``: one row per configuration; every knob (``cfg_*``) and metric as a column
   (errors against the equal-angle reference; ``own_*`` against the architecture's own exact
   maths, which differs only for the baseline; multipliers of the row unit and the processor;
-  with ``--synth`` LUT4/MULT18X18D/FF/Fmax of the row unit);
+  with ``--synth`` LUT4/MULT18X18D/FF/Fmax/latency of the row unit of the synthesised rows
+  and empty cells elsewhere);
 - ``summary.json``: the Pareto fronts and, for each accuracy target, the cheapest
   configuration of each form and of the baseline;
 - ``pareto.png``, ``error_vs_width.png`` and, with ``--stability``, ``stability.png``;
@@ -15,6 +16,14 @@ Writes to ``-o DIR`` (default ``build/sweep``):
 
 Grid: ``--set FIELD=V1,V2,...`` (repeatable) replaces the default grid
 (``model.sweep.DEFAULT_GRID`` plus ``BASELINE_GRID`` unless ``--no-baseline``).
+
+Synthesis (``--synth``) runs after the error sweep, on the rows chosen by ``--synth-select``
+(``targets``: the cheapest row of each form and of the baseline at each accuracy target, at
+most 15; ``pareto``: those plus every Pareto-front row; ``all``), each row unit at pipeline
+level ``--synth-pipeline`` (default 3: every multiplier registered; the arithmetic is the
+same at every level).  A row unit needing more MULT18X18D than the LFE5U-85F's 156 has no
+Fmax; its sub-units are then placed alone and the slowest gives an upper bound
+(``synth_fmax_units_mhz``) unless ``--no-unit-fmax``.  About 2-4 minutes per row unit.
 """
 from __future__ import annotations
 
@@ -26,8 +35,7 @@ from pathlib import Path
 
 from .cli import add_config_args, config_from_args
 
-#: accuracy targets of the summary: (max normal angle in degrees, max diffuse LSB)
-TARGETS = ((0.2, 2.0), (0.05, 1.0), (0.01, 1.0))
+from model.sweep import TARGETS
 
 
 def add_parser(sub):
@@ -42,7 +50,21 @@ def add_parser(sub):
                    help="random triangles per configuration besides the extremes (default 300)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--synth", action="store_true",
-                   help="also synthesise each row unit (yosys + nextpnr-ecp5): slow")
+                   help="also synthesise the selected row units (yosys + nextpnr-ecp5): slow")
+    p.add_argument("--synth-select", default="targets", choices=["targets", "pareto", "all"],
+                   help="which rows --synth synthesises (default: targets, the cheapest of each "
+                        "form and of the baseline per accuracy target)")
+    p.add_argument("--synth-pipeline", type=int, default=3, choices=[0, 1, 2, 3, 4],
+                   help="pipeline level of the synthesised row units (default 3)")
+    p.add_argument("--dsp-fit", dest="dsp_fit", action="store_true",
+                   help="place row units that need more DSPs than the device has with some "
+                        "multipliers in LUTs (very slow; see chebyshade synth --dsp-fit)")
+    p.add_argument("--no-unit-fmax", dest="unit_fmax", action="store_false",
+                   help="no sub-unit Fmax bound for row units that cannot be placed")
+    p.add_argument("--synth-timeout", type=float, default=3600, metavar="S",
+                   help="per yosys / nextpnr run (default 3600 s)")
+    p.add_argument("--build-dir", default="build",
+                   help="where the synthesised netlists go (default build)")
     p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on a Dask distributed scheduler (e.g. tcp://127.0.0.1:8786)")
@@ -97,13 +119,35 @@ def write_csv(rows, path):
 
 def _label(r) -> str:
     if r["cfg_arch"] == "lerp":
-        return f"lerp F={r['cfg_normal_frac']} rsqrt{r['cfg_deg_rsqrt']} newton{r['cfg_newton']}"
-    return (f"{r['cfg_form']} {r['cfg_var']} F={r['cfg_normal_frac']} C={r['cfg_coef_frac']} "
+        return (f"lerp F={r['cfg_normal_frac']} C={r['cfg_coef_frac']} G={r['cfg_guard']} "
+                f"rsqrt{r['cfg_deg_rsqrt']} newton{r['cfg_newton']}")
+    return (f"{r['cfg_form']} {r['cfg_var']} F={r['cfg_normal_frac']} C={r['cfg_coef_frac']} G={r['cfg_guard']} "
             f"deg {r['cfg_deg_cos']}/{r['cfg_deg_recip']}/{r['cfg_deg_dich']}")
 
 
+#: synthesis columns carried into the summary
+SYNTH_KEYS = ("synth_lut4", "synth_mult18", "synth_ff", "synth_fmax_mhz", "synth_fmax_units_mhz",
+              "synth_slowest_unit", "synth_latency", "synth_pipeline", "synth_normals_per_second")
+
+
+def fmax_text(r) -> str:
+    """Fmax of a summary entry for tables: the placed row unit's, or the sub-unit bound."""
+    if r.get("synth_fmax_mhz"):
+        return f"{r['synth_fmax_mhz']:.1f}"
+    if r.get("synth_fmax_units_mhz"):
+        return f"<= {r['synth_fmax_units_mhz']:.1f} (does not fit: slowest sub-unit alone)"
+    return ""
+
+
+def _synth_text(r) -> str:
+    if r.get("synth_lut4") is None:
+        return ""
+    return (f"  | row unit {r['synth_lut4']} LUT4 {r['synth_mult18']} DSP "
+            f"{fmax_text(r) or '-'} MHz")
+
+
 def summarise(rows) -> dict:
-    from model.sweep import cheapest, pareto
+    from model.sweep import cheapest, choose_default, pareto
     out = {"configurations": len(rows), "targets": []}
     for ang, lsb in TARGETS:
         best = cheapest(rows, ang, lsb)
@@ -112,15 +156,24 @@ def summarise(rows) -> dict:
         for g, r in sorted(best.items()):
             entry["cheapest"][g] = {"label": _label(r), **{k: r.get(k) for k in (
                 "max_angle_deg", "diffuse_max_lsb", "proc_multipliers", "proc_mult_bits",
-                "unit_multipliers", "unit_mult_bits", "synth_lut4", "synth_mult18", "synth_fmax_mhz")},
+                "unit_multipliers", "unit_mult_bits") + SYNTH_KEYS},
                 "config": {k[4:]: v for k, v in r.items() if k.startswith("cfg_")}}
         if best_own:
             r = best_own["baseline (lerp)"]
             entry["baseline_own_arith"] = {"label": _label(r), "own_max_angle_deg": r["own_max_angle_deg"],
                                            "max_angle_deg_vs_equal_angle": r["max_angle_deg"],
+                                           "own_diffuse_max_lsb": r["own_diffuse_max_lsb"],
                                            "proc_mult_bits": r["proc_mult_bits"],
-                                           "proc_multipliers": r["proc_multipliers"]}
+                                           "proc_multipliers": r["proc_multipliers"],
+                                           **{k: r.get(k) for k in SYNTH_KEYS}}
         out["targets"].append(entry)
+    dc = choose_default(rows)
+    out["default_choice"] = {"rule": dc["rule"], **{
+        k: None if r is None else {"label": _label(r), **{c: r.get(c) for c in (
+            "max_angle_deg", "diffuse_max_lsb", "specular_max_lsb", "proc_multipliers",
+            "proc_mult_bits") + SYNTH_KEYS},
+            "config": {c[4:]: v for c, v in r.items() if c.startswith("cfg_")}}
+        for k, r in dc.items() if k != "rule"}}
     fronts = pareto(rows)
     out["pareto"] = {g: [{"label": _label(r), "max_angle_deg": r["max_angle_deg"],
                           "proc_mult_bits": r["proc_mult_bits"]} for r in front]
@@ -245,21 +298,52 @@ def report_md(summary, made, stability=None) -> str:
              "equal-angle (slerp) reference on the same seeded triangles and extremes; cost is "
              "the processor's multiplier area (sum over multipliers of operand width products) "
              "and count, from the datapath (`model.cost`).", ""]
+    fmt = lambda v: "" if v is None else (f"{v:,.4g}" if isinstance(v, float) else f"{v:,}")  # noqa: E731
     for t in summary["targets"]:
         lines += [f"## Target: max angle <= {t['max_angle_deg']} deg, diffuse <= {t['max_diffuse_lsb']} LSB", "",
-                  "| group | cheapest configuration | max angle (deg) | diffuse (LSB) | multipliers | mult. area | area / baseline | LUT4 | MULT18 | Fmax (MHz) |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| group | cheapest configuration | max angle (deg) | diffuse (LSB) | multipliers | "
+                  "mult. area | area / baseline | LUT4 + 2 CCU2C | MULT18X18D | FF | Fmax (MHz) | "
+                  "latency | normals/s |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         b = t.get("baseline_own_arith")
-        for g, r in t["cheapest"].items():
-            fmt = lambda v: "" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))  # noqa: E731
-            ratio = f"{r['proc_mult_bits'] / b['proc_mult_bits']:.2f}" if b else ""
-            lines.append(f"| {g} | {r['label']} | {r['max_angle_deg']:.4f} | {r['diffuse_max_lsb']:.2f} | "
-                         f"{r['proc_multipliers']} | {r['proc_mult_bits']} | {ratio} | {fmt(r.get('synth_lut4'))} | "
-                         f"{fmt(r.get('synth_mult18'))} | {fmt(r.get('synth_fmax_mhz'))} |")
+        entries = list(t["cheapest"].items())
         if b:
-            lines += ["", f"The lerp baseline meets it on its *own* maths with {b['label']} "
-                      f"({b['proc_multipliers']} multipliers, area {b['proc_mult_bits']}), but its "
-                      f"normals differ from equal-angle interpolation by {b['max_angle_deg_vs_equal_angle']:.2f} deg."]
+            entries.append(("baseline (lerp), own maths", dict(b, max_angle_deg=b["own_max_angle_deg"],
+                                                              diffuse_max_lsb=b.get("own_diffuse_max_lsb"))))
+        for g, r in entries:
+            ratio = f"{r['proc_mult_bits'] / b['proc_mult_bits']:.2f}" if b else ""
+            nps = r.get("synth_normals_per_second")
+            lines.append(f"| {g} | {r['label']} | {r['max_angle_deg']:.4f} | {fmt(r['diffuse_max_lsb'])} | "
+                         f"{r['proc_multipliers']} | {r['proc_mult_bits']} | {ratio} | {fmt(r.get('synth_lut4'))} | "
+                         f"{fmt(r.get('synth_mult18'))} | {fmt(r.get('synth_ff'))} | {fmax_text(r)} | "
+                         f"{fmt(r.get('synth_latency'))} | {'' if not nps else f'{nps / 1e6:.0f} M'} |")
+        if b:
+            lines += ["", f"The lerp baseline meets the target on its *own* maths (against exact "
+                      f"lerp-and-normalise); its normals differ from equal-angle interpolation by "
+                      f"{b['max_angle_deg_vs_equal_angle']:.2f} deg by construction."]
+        lines.append("")
+    if any(t["cheapest"] and any(r.get("synth_lut4") for r in t["cheapest"].values())
+           for t in summary["targets"]):
+        lines += ["Synthesis: the row unit (basic block, or the baseline's 9-point lerp-and-normalise "
+                  "row) with registered ports, yosys `synth_ecp5` + `nextpnr-ecp5 --85k "
+                  "--out-of-context`; `normals/s` = 9 x Fmax.  `<=` marks a row unit needing more "
+                  "than the device's 156 MULT18X18D: the Fmax of its slowest sub-unit placed alone, "
+                  "an upper bound.", ""]
+    dc = summary.get("default_choice") or {}
+    if dc.get("chosen") or dc.get("without_specular"):
+        rule = dc["rule"]
+        lines += [f"## The default preset's rule: F = {rule['normal_frac']}, max angle <= "
+                  f"{rule['max_angle_deg']} deg, diffuse <= {rule['diffuse_max_lsb']} LSB, "
+                  f"specular <= {rule['specular_max_lsb']} LSB", "",
+                  "| rule | cheapest configuration | max angle (deg) | diffuse (LSB) | specular (LSB) | "
+                  "multipliers | mult. area | LUT4 + 2 CCU2C | MULT18X18D | Fmax (MHz) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for k, what in (("chosen", "every bound"), ("without_specular", "angle and diffuse only")):
+            r = dc.get(k)
+            if r:
+                lines.append(f"| {what} | {r['label']} | {r['max_angle_deg']:.4f} | {r['diffuse_max_lsb']:.2f} | "
+                             f"{r['specular_max_lsb']:.2f} | {r['proc_multipliers']} | {r['proc_mult_bits']} | "
+                             f"{fmt(r.get('synth_lut4'))} | {fmt(r.get('synth_mult18'))} | {fmax_text(r)} |")
         lines.append("")
     for p in made:
         lines += [f"![{p.stem}]({p.name})", ""]
@@ -278,7 +362,7 @@ def report_md(summary, made, stability=None) -> str:
 
 
 def run(args) -> int:
-    from model.sweep import expand, run as run_sweep
+    from model.sweep import expand, run as run_sweep, run_synth, select_for_synth
     base = config_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -288,8 +372,14 @@ def run(args) -> int:
     print(f"chebyshade sweep: {len(configs)} configurations ({len(skipped)} invalid combinations "
           f"skipped), {args.triangles} triangles each, on "
           f"{args.scheduler or f'{args.workers or os.cpu_count()} local processes'}", file=sys.stderr)
-    rows = run_sweep(configs, out / "cache", args.triangles, args.seed, args.synth,
-                     args.workers, args.scheduler)
+    rows = run_sweep(configs, out / "cache", args.triangles, args.seed, args.workers, args.scheduler)
+    if args.synth:
+        pick = select_for_synth(rows, args.synth_select)
+        print(f"synthesising {len(pick)} row units ({args.synth_select}) at pipeline "
+              f"{args.synth_pipeline} ...", file=sys.stderr)
+        run_synth(rows, configs, pick, out / "cache", pipeline=args.synth_pipeline,
+                  dsp_fit=args.dsp_fit, unit_fmax=args.unit_fmax, build_dir=args.build_dir,
+                  timeout=args.synth_timeout, workers=args.workers, scheduler=args.scheduler)
     write_csv(rows, out / "sweep.csv")
     summary = summarise(rows)
     summary["skipped"] = [{"knobs": k, "reason": r} for k, r in skipped[:50]]
@@ -306,12 +396,17 @@ def run(args) -> int:
         print(f"target <= {t['max_angle_deg']} deg and <= {t['max_diffuse_lsb']} LSB diffuse:")
         for g, r in t["cheapest"].items():
             print(f"  {g:16s} {r['label']:44s} {r['max_angle_deg']:.4f} deg  "
-                  f"{r['proc_multipliers']} mults  area {r['proc_mult_bits']}")
+                  f"{r['proc_multipliers']} mults  area {r['proc_mult_bits']}{_synth_text(r)}")
         b = t.get("baseline_own_arith")
         if b:
             print(f"  {'lerp (own maths)':16s} {b['label']:44s} {b['own_max_angle_deg']:.4f} deg  "
                   f"{b['proc_multipliers']} mults  area {b['proc_mult_bits']}  "
-                  f"({b['max_angle_deg_vs_equal_angle']:.2f} deg from equal-angle)")
+                  f"({b['max_angle_deg_vs_equal_angle']:.2f} deg from equal-angle){_synth_text(b)}")
+    for k, what in (("chosen", "default-preset rule"), ("without_specular", "  (without specular)")):
+        r = (summary.get("default_choice") or {}).get(k)
+        if r:
+            print(f"{what}: {r['label']} {r['max_angle_deg']:.4f} deg, {r['diffuse_max_lsb']:.2f} / "
+                  f"{r['specular_max_lsb']:.2f} LSB, area {r['proc_mult_bits']}{_synth_text(r)}")
     print(f"wrote {out / 'sweep.csv'}, {out / 'summary.json'}, {out / 'report.md'} and "
           f"{', '.join(p.name for p in made)}")
     return 0

@@ -7,7 +7,11 @@ are collapsed, duplicates dropped, invalid combinations skipped with their reaso
 triangles and extremes, the derived bound, multipliers of the row unit and the processor)
 and returns one flat row; :func:`run` evaluates a list of configurations with a cache
 directory (one JSON file per configuration and measurement setting, so an interrupted or
-extended sweep resumes), over local processes or a Dask cluster.
+extended sweep resumes), over local processes or a Dask cluster.  Synthesis is a second,
+optional phase: :func:`select_for_synth` picks the rows worth synthesising (by default the
+cheapest of each form at each accuracy target) and :func:`run_synth` adds the ECP5 area and
+Fmax of their row units (cached the same way; a synthesis takes minutes, an error
+evaluation a fraction of a second).
 """
 from __future__ import annotations
 
@@ -23,10 +27,11 @@ from pathlib import Path
 
 from .config import Config, ConfigError
 
-__all__ = ["DEFAULT_GRID", "BASELINE_GRID", "expand", "evaluate", "run", "row_columns",
-           "pareto", "cheapest", "SweepError", "CACHE_VERSION"]
+__all__ = ["DEFAULT_GRID", "BASELINE_GRID", "TARGETS", "SUB_UNITS", "SYNTH_SELECT", "expand",
+           "DEFAULT_RULE", "evaluate", "run", "row_unit", "choose_default", "synth_columns", "select_for_synth", "run_synth",
+           "row_columns", "pareto", "cheapest", "SweepError", "CACHE_VERSION"]
 
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 
 #: The default design space: widths x forms x variables x degrees (432 points) ...
 DEFAULT_GRID = {
@@ -104,19 +109,19 @@ def expand(grids, base: Config) -> tuple:
     return out, skipped
 
 
-def _cache_key(cfg: Config, n_triangles: int, seed: int, synth: bool) -> str:
-    blob = json.dumps({"cfg": cfg.to_dict(), "n": n_triangles, "seed": seed, "synth": synth,
-                       "v": CACHE_VERSION}, sort_keys=True)
+def _cache_key(payload: dict) -> str:
+    blob = json.dumps(dict(payload, v=CACHE_VERSION), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def evaluate(cfg: Config, n_triangles: int = 300, seed: int = 1, synth: bool = False) -> dict:
-    """One flat row: every knob, every error metric, the bound and the cost."""
+def evaluate(cfg: Config, n_triangles: int = 300, seed: int = 1) -> dict:
+    """One flat row: every knob, every error metric, the bound and the multiplier cost
+    (synthesis columns are added by :func:`run_synth`)."""
     from .cost import cost_summary
     from .errors import measure
     t0 = time.perf_counter()
     r = measure(cfg, n_triangles=n_triangles, seed=seed)
-    unit = "lerp_row" if cfg.arch == "lerp" else "basic_block"
+    unit = row_unit(cfg)
     cu = cost_summary(cfg, unit)
     cp = cost_summary(cfg, "processor")
     row = {f"cfg_{k}": v for k, v in cfg.to_dict().items()}
@@ -138,46 +143,33 @@ def evaluate(cfg: Config, n_triangles: int = 300, seed: int = 1, synth: bool = F
     })
     for func, p in r["poly"].items():
         row[f"poly_{func}_max_rel_err"] = p["max_rel_err"]
-    if synth:
-        from gen.synth import synth_block
-        s = synth_block(cfg, unit)
-        area = s.get("area", {})
-        row.update({"synth_lut4": area.get("lut4_equiv", area.get("LUT4")),
-                    "synth_mult18": area.get("MULT18X18D"), "synth_ff": area.get("FF"),
-                    "synth_fmax_mhz": s.get("fmax_mhz"), "synth_latency": s.get("latency"),
-                    "synth_error": s.get("error")})
-        if s.get("fmax_mhz"):
-            row["synth_normals_per_second"] = s["fmax_mhz"] * 1e6 * cfg.w
     row["eval_seconds"] = time.perf_counter() - t0
     return row
 
 
 def _eval_job(args):
-    cfg_dict, n, seed, synth = args
-    return evaluate(Config.from_dict(cfg_dict), n, seed, synth)
+    cfg_dict, n, seed = args
+    return evaluate(Config.from_dict(cfg_dict), n, seed)
 
 
-def run(configs, cache_dir, n_triangles: int = 300, seed: int = 1, synth: bool = False,
-        workers: int | None = None, scheduler: str | None = None, progress=True) -> list:
-    """Evaluate ``configs`` (cached in ``cache_dir``); rows in the order of ``configs``.
-
-    ``workers``: local processes (default: all cores); ``scheduler``: a Dask distributed
-    scheduler address (``tcp://host:port``) to run on instead."""
-    cache = Path(cache_dir)
-    cache.mkdir(parents=True, exist_ok=True)
-    rows = [None] * len(configs)
+def _map_cached(fn, jobs, files, workers=None, scheduler=None, progress=True, what="") -> list:
+    """``[fn(j) for j in jobs]``, each result cached as JSON in ``files[k]`` (a present file
+    is read instead of calling ``fn``), over local processes or a Dask scheduler, with a
+    progress bar on stderr (one line per 10 % when stderr is not a terminal).  Results are
+    dicts with ``cached`` set to whether they came from the cache."""
+    out = [None] * len(jobs)
     todo = []
-    for i, cfg in enumerate(configs):
-        f = cache / f"{_cache_key(cfg, n_triangles, seed, synth)}.json"
+    for k, f in enumerate(files):
         if f.exists():
-            rows[i] = dict(json.loads(f.read_text()), cached=True)
+            out[k] = dict(json.loads(f.read_text()), cached=True)
         else:
-            todo.append((i, cfg, f))
-    done, total, t0 = len(configs) - len(todo), len(configs), time.perf_counter()
+            todo.append(k)
+    total = len(jobs)
+    done, t0 = total - len(todo), time.perf_counter()
     tty = sys.stderr.isatty()
     last = [-1]
 
-    def report(extra=""):
+    def report():
         if not progress:
             return
         if not tty:                                  # a log: one line per 10 %
@@ -188,39 +180,188 @@ def run(configs, cache_dir, n_triangles: int = 300, seed: int = 1, synth: bool =
         el = time.perf_counter() - t0
         new = done - (total - len(todo))
         eta = (el / new * (total - done)) if new else 0
-        bar = "#" * int(30 * done / total)
-        print(f"{chr(13) if tty else ''}[{bar:30s}] {done}/{total} ({total - len(todo)} cached) "
-              f"{el:5.0f}s elapsed, eta {eta:4.0f}s {extra}", end="" if tty else "\n",
+        bar = "#" * int(30 * done / max(total, 1))
+        print(f"{chr(13) if tty else ''}{what}[{bar:30s}] {done}/{total} ({total - len(todo)} cached) "
+              f"{el:5.0f}s elapsed, eta {eta:4.0f}s", end="" if tty else "\n",
               file=sys.stderr, flush=True)
 
-    def store(i, f, row):
+    def store(k, row):
         nonlocal done
-        f.write_text(json.dumps(row))
-        rows[i] = dict(row, cached=False)
+        files[k].write_text(json.dumps(row))
+        out[k] = dict(row, cached=False)
         done += 1
         report()
 
     report()
-    jobs = [(cfg.to_dict(), n_triangles, seed, synth) for _, cfg, _ in todo]
+    nproc = workers or os.cpu_count() or 1
     if todo and scheduler:
         from dask.distributed import Client, as_completed
         with Client(scheduler) as client:
-            futs = {client.submit(_eval_job, j, pure=False): k for k, j in enumerate(jobs)}
+            futs = {client.submit(fn, jobs[k], pure=False): k for k in todo}
             for fut in as_completed(futs):
-                k = futs[fut]
-                store(todo[k][0], todo[k][2], fut.result())
-    elif todo and (workers or os.cpu_count() or 1) > 1 and len(todo) > 1:
-        with cf.ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as ex:
-            futs = {ex.submit(_eval_job, j): k for k, j in enumerate(jobs)}
+                store(futs[fut], fut.result())
+    elif todo and nproc > 1 and len(todo) > 1:
+        with cf.ProcessPoolExecutor(max_workers=min(nproc, len(todo))) as ex:
+            futs = {ex.submit(fn, jobs[k]): k for k in todo}
             for fut in cf.as_completed(futs):
-                k = futs[fut]
-                store(todo[k][0], todo[k][2], fut.result())
+                store(futs[fut], fut.result())
     else:
-        for k, j in enumerate(jobs):
-            store(todo[k][0], todo[k][2], _eval_job(j))
+        for k in todo:
+            store(k, fn(jobs[k]))
     if progress and tty:
         print(file=sys.stderr)
+    return out
+
+
+def run(configs, cache_dir, n_triangles: int = 300, seed: int = 1,
+        workers: int | None = None, scheduler: str | None = None, progress=True) -> list:
+    """Evaluate ``configs`` (cached in ``cache_dir``); rows in the order of ``configs``.
+
+    ``workers``: local processes (default: all cores); ``scheduler``: a Dask distributed
+    scheduler address (``tcp://host:port``) to run on instead."""
+    cache = Path(cache_dir)
+    cache.mkdir(parents=True, exist_ok=True)
+    jobs = [(cfg.to_dict(), n_triangles, seed) for cfg in configs]
+    files = [cache / f"{_cache_key({'cfg': j[0], 'n': n_triangles, 'seed': seed})}.json" for j in jobs]
+    return _map_cached(_eval_job, jobs, files, workers, scheduler, progress)
+
+
+# ---------------------------------------------------------------------------------------
+# synthesis of selected configurations
+
+#: accuracy targets of the summaries: (max normal angle in degrees, max diffuse LSB)
+TARGETS = ((0.2, 2.0), (0.05, 1.0), (0.01, 1.0))
+#: the blocks whose slowest one bounds a row unit's Fmax when the row unit itself cannot be
+#: placed (more MULT18X18D than the device has): every multiplier of the row unit is in one
+SUB_UNITS = {"basic_block": ("cos_phi", "recip", "cheb", "n2", "nk"), "lerp_row": ("normalise",)}
+SYNTH_SELECT = ("targets", "pareto", "all")
+#: how the ``default`` preset is chosen (issue 5; DESIGN section 5: "the best configuration
+#: the sweeps find for 16-bit normals"): the cheapest (processor multiplier area) equal-angle
+#: configuration with ``normal_frac`` fraction bits meeting every bound.  The specular bound
+#: is the project's own (``chebyshade scene`` sizes processors to it as well); the issue's
+#: rule names only the first two, and :func:`choose_default` reports that rule's winner too.
+DEFAULT_RULE = {"normal_frac": 16, "max_angle_deg": 0.05, "diffuse_max_lsb": 1.0,
+                "specular_max_lsb": 2.0}
+
+
+def row_unit(cfg: Config) -> str:
+    """The 9-point row unit synthesised for ``cfg``: the basic block, or the baseline's
+    lerp-and-normalise row."""
+    return "lerp_row" if cfg.arch == "lerp" else "basic_block"
+
+
+def synth_columns(cfg: Config, pipeline: int = 3, dsp_fit: bool = False, unit_fmax: bool = True,
+                  build_dir="build", timeout: float = 3600) -> dict:
+    """Synthesis columns of one sweep row: the row unit of ``cfg`` at ``pipeline`` (which
+    changes no arithmetic, only registers) on an ECP5 LFE5U-85F (:func:`gen.synth.synth_block`).
+
+    ``synth_fmax_mhz``: the placed row unit's Fmax (``None`` if it cannot be placed);
+    ``synth_fmax_units_mhz`` (when ``unit_fmax`` and the row unit has no Fmax): the lowest Fmax
+    of its sub-units each placed alone (:data:`SUB_UNITS`), an *upper bound* on the row unit's
+    (at ``pipeline`` >= 3 every multiplier is registered, so every timing path lies within one
+    sub-unit, but the sub-unit alone is placed without the whole block's congestion);
+    ``synth_normals_per_second``: ``w`` normals per clock at ``synth_fmax_mhz``."""
+    from gen.synth import synth_block
+    t0 = time.perf_counter()
+    c = dataclasses.replace(cfg, pipeline=pipeline)
+    unit = row_unit(c)
+    s = synth_block(c, unit, build_dir=build_dir, dsp_fit=dsp_fit, synth_timeout=timeout,
+                    pnr_timeout=timeout)
+    area = s.get("area", {})
+    row = {"synth_unit": unit, "synth_pipeline": pipeline, "synth_latency": s.get("latency"),
+           "synth_lut4": area.get("lut4_equiv"), "synth_mult18": area.get("MULT18X18D"),
+           "synth_ff": area.get("FF"), "synth_fmax_mhz": s.get("fmax_mhz"),
+           "synth_fmax_note": s.get("fmax_unavailable") or s.get("error") or s.get("fmax_variant"),
+           "synth_normals_per_second": s["fmax_mhz"] * 1e6 * cfg.w if s.get("fmax_mhz") else None,
+           "synth_fmax_units_mhz": None, "synth_slowest_unit": None}
+    if unit_fmax and "area" in s and not s.get("fmax_mhz"):
+        subs = {}
+        for b in SUB_UNITS[unit]:
+            r = synth_block(c, b, build_dir=build_dir, synth_timeout=timeout, pnr_timeout=timeout)
+            if r.get("fmax_mhz"):
+                subs[b] = r["fmax_mhz"]
+        if len(subs) == len(SUB_UNITS[unit]):
+            slow = min(subs, key=subs.get)
+            row.update(synth_fmax_units_mhz=subs[slow], synth_slowest_unit=slow)
+    row["synth_seconds"] = round(time.perf_counter() - t0, 1)
+    return row
+
+
+def _synth_job(args):
+    cfg_dict, kw = args
+    return synth_columns(Config.from_dict(cfg_dict), **kw)
+
+
+def select_for_synth(rows, mode: str = "targets") -> list:
+    """Indices of the rows worth synthesising: ``targets`` -- for each accuracy target of
+    :data:`TARGETS`, the cheapest row of each form and of the baseline (judged on equal-angle
+    error, and the baseline also on its own arithmetic), and the rows of
+    :func:`choose_default`; ``pareto`` -- those and every row on
+    a Pareto front (:func:`pareto`; the baseline's on its own arithmetic error); ``all`` --
+    every row."""
+    if mode not in SYNTH_SELECT:
+        raise SweepError(f"synth selection {mode!r}: choose one of {list(SYNTH_SELECT)}")
+    if mode == "all":
+        return list(range(len(rows)))
+    ids = {id(r): k for k, r in enumerate(rows)}
+    chosen = []
+    for ang, lsb in TARGETS:
+        chosen += cheapest(rows, ang, lsb).values()
+        chosen += cheapest([r for r in rows if r["cfg_arch"] == "lerp"], ang, lsb,
+                           err_prefix="own_").values()
+    chosen += [r for r in choose_default(rows).values() if isinstance(r, dict) and "cfg_arch" in r]
+    if mode == "pareto":
+        for front in pareto([r for r in rows if r["cfg_arch"] != "lerp"]).values():
+            chosen += front
+        for front in pareto([r for r in rows if r["cfg_arch"] == "lerp"],
+                            err="own_max_angle_deg").values():
+            chosen += front
+    return sorted({ids[id(r)] for r in chosen})
+
+
+def run_synth(rows, configs, indices, cache_dir, pipeline: int = 3, dsp_fit: bool = False,
+              unit_fmax: bool = True, build_dir="build", timeout: float = 3600,
+              workers: int | None = None, scheduler: str | None = None, progress=True) -> list:
+    """Add synthesis columns (:func:`synth_columns`) to ``rows[k]`` for ``k`` in ``indices``
+    (``rows[k]`` measured ``configs[k]``), cached in ``cache_dir`` per configuration and
+    synthesis setting; returns ``rows``.  Rows not synthesised get empty synthesis columns."""
+    cache = Path(cache_dir)
+    cache.mkdir(parents=True, exist_ok=True)
+    kw = {"pipeline": pipeline, "dsp_fit": dsp_fit, "unit_fmax": unit_fmax,
+          "build_dir": str(Path(build_dir).resolve()), "timeout": timeout}
+    jobs = [(configs[k].to_dict(), kw) for k in indices]
+    key = {k: v for k, v in kw.items() if k not in ("build_dir", "timeout")}
+    files = [cache / f"synth-{_cache_key({'cfg': dataclasses.replace(configs[k], name='sweep').to_dict(), **key})}.json"
+             for k in indices]
+    res = _map_cached(_synth_job, jobs, files, workers, scheduler, progress, what="synth ")
+    blank = {c: None for c in ("synth_unit", "synth_pipeline", "synth_latency", "synth_lut4",
+                               "synth_mult18", "synth_ff", "synth_fmax_mhz", "synth_fmax_note",
+                               "synth_normals_per_second", "synth_fmax_units_mhz",
+                               "synth_slowest_unit", "synth_seconds")}
+    for r in rows:
+        for c, v in blank.items():
+            r.setdefault(c, v)
+    for k, sr in zip(indices, res):
+        cached = sr.pop("cached")
+        rows[k].update(sr, synth_cached=cached)
     return rows
+
+
+def choose_default(rows, rule=None) -> dict:
+    """The rows the ``default`` preset is chosen by: ``{"rule", "chosen", "without_specular"}``
+    (``chosen``: the cheapest row meeting every bound of ``rule`` (default
+    :data:`DEFAULT_RULE`); ``without_specular``: the cheapest ignoring the specular bound;
+    either ``None`` when no row qualifies, e.g. no row has the rule's width)."""
+    rule = dict(DEFAULT_RULE if rule is None else rule)
+    pool = [r for r in rows if r["cfg_arch"] == "cheb" and r["cfg_normal_frac"] == rule["normal_frac"]]
+
+    def best(keys):
+        ok = [r for r in pool if all(r[k] <= rule[k] for k in keys)]
+        return min(ok, key=lambda r: (r["proc_mult_bits"], r["max_angle_deg"]), default=None)
+
+    return {"rule": rule,
+            "chosen": best(("max_angle_deg", "diffuse_max_lsb", "specular_max_lsb")),
+            "without_specular": best(("max_angle_deg", "diffuse_max_lsb"))}
 
 
 def row_columns(rows) -> list:

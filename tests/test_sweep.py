@@ -71,3 +71,83 @@ def test_dask_cluster_on_loopback(tmp_path):
     local = run(cfgs, tmp_path / "c2", n_triangles=10, workers=1, progress=False)
     keep = lambda r: {k: v for k, v in r.items() if k not in ("eval_seconds", "cached")}  # noqa: E731
     assert [keep(r) for r in rows] == [keep(r) for r in local]
+
+
+def _fake_synth(calls):
+    """A stand-in for ``gen.synth.synth_block`` (yosys takes minutes): row units from
+    F = 12 up 'need' more DSPs than the device has; sub-units place with known Fmax."""
+    unit_fmax = {"cos_phi": 80.0, "recip": 60.0, "cheb": 90.0, "n2": 70.0, "nk": 65.0,
+                 "normalise": 55.0}
+
+    def fake(cfg, block, build_dir="build", **kw):
+        calls.append((block, cfg.normal_frac, cfg.arch, cfg.pipeline))
+        big = block in ("basic_block", "lerp_row") and cfg.normal_frac >= 12
+        r = {"block": block, "latency": 3 * cfg.pipeline,
+             "area": {"lut4_equiv": 100 * cfg.normal_frac, "MULT18X18D": 200 if big else 10, "FF": 7}}
+        if big:
+            r.update(fmax_mhz=None, fmax_unavailable="the DSP mapping needs 200 MULT18X18D > 156")
+        else:
+            r["fmax_mhz"] = unit_fmax.get(block, 50.0)
+        return r
+    return fake
+
+
+def test_synth_phase_selects_caches_and_bounds_fmax(tmp_path, monkeypatch, capsys):
+    """--synth: only the selected rows are synthesised, at --synth-pipeline; results are
+    cached; a row unit that cannot be placed gets its slowest sub-unit's Fmax as a bound."""
+    calls = []
+    monkeypatch.setattr("gen.synth.synth_block", _fake_synth(calls))
+    out = tmp_path / "sw"
+    args = ["sweep", "-o", str(out)] + TINY + ["--synth", "--synth-select", "all"]
+    assert main(args) == 0
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    assert len(rows) == 22
+    units = [c for c in calls if c[0] in ("basic_block", "lerp_row")]
+    assert len(units) == 22 and {c[3] for c in calls} == {3}
+    for r in rows:
+        F, lerp = int(r["cfg_normal_frac"]), r["cfg_arch"] == "lerp"
+        assert r["synth_unit"] == ("lerp_row" if lerp else "basic_block")
+        assert int(r["synth_pipeline"]) == 3 and int(r["synth_lut4"]) == 100 * F
+        if F == 10:
+            assert float(r["synth_fmax_mhz"]) == 50.0
+            assert float(r["synth_normals_per_second"]) == 50e6 * 9
+            assert r["synth_fmax_units_mhz"] == ""
+        else:
+            assert r["synth_fmax_mhz"] == "" and r["synth_normals_per_second"] == ""
+            assert "MULT18X18D > 156" in r["synth_fmax_note"]
+            assert (r["synth_slowest_unit"], float(r["synth_fmax_units_mhz"])) == \
+                (("normalise", 55.0) if lerp else ("recip", 60.0))
+    report = (out / "report.md").read_text()
+    assert "<= 60.0 (does not fit: slowest sub-unit alone)" in report
+    # a re-run synthesises nothing: every synthesis row comes from the cache
+    n = len(calls)
+    assert main(args) == 0
+    assert len(calls) == n
+    rows2 = list(csv.DictReader(open(out / "sweep.csv")))
+    assert all(r["synth_cached"] == "True" for r in rows2)
+    assert [r["synth_lut4"] for r in rows2] == [r["synth_lut4"] for r in rows]
+    # another pipeline level is another synthesis
+    assert main(args + ["--synth-pipeline", "1"]) == 0
+    assert len(calls) > n and {c[3] for c in calls[n:]} == {1}
+
+
+def test_synth_selection(tmp_path):
+    from model.sweep import cheapest, choose_default, select_for_synth
+    cfgs, _ = expand([{"normal_frac": [10, 12, 16], "form": ["paper", "recurrence"],
+                       "deg_cos": [2, 3]},
+                      {"arch": ["lerp"], "normal_frac": [10, 12], "newton": [0, 1]}], preset("default"))
+    rows = run(cfgs, tmp_path / "c", n_triangles=10, workers=1, progress=False)
+    every = select_for_synth(rows, "all")
+    targets = select_for_synth(rows, "targets")
+    front = select_for_synth(rows, "pareto")
+    assert every == list(range(len(rows)))
+    assert set(targets) <= set(front) <= set(every) and targets
+    best = cheapest(rows, 0.05, 1.0)
+    assert {rows.index(r) for r in best.values()} <= set(targets)
+    dc = choose_default(rows)
+    assert dc["chosen"] is None or rows.index(dc["chosen"]) in targets
+    for r in (dc["chosen"], dc["without_specular"]):
+        if r is not None:
+            assert r["cfg_normal_frac"] == 16 and r["max_angle_deg"] <= 0.05
+    with pytest.raises(SweepError, match="synth selection 'best'"):
+        select_for_synth(rows, "best")

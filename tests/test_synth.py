@@ -88,3 +88,24 @@ def test_dsp_fit_variant_when_the_device_is_too_small(monkeypatch):
     assert r["fmax_mhz"] > 0 and "mapped to LUTs" in r["fmax_variant"]
     r = synth.synth_block(model.preset("default"), "recip", BUILD, dsp_fit=False)
     assert r["fmax_mhz"] is None and "MULT18X18D > 8" in r["fmax_unavailable"]
+
+
+@needs_tools
+@pytest.mark.slow
+def test_sweep_synth_end_to_end(tmp_path):
+    """``chebyshade sweep --synth`` with the real tools on two small row units (w = 3): a
+    basic block and the baseline's lerp-and-normalise row, placed, with their Fmax."""
+    import csv
+    out = tmp_path / "sw"
+    rc = main(["sweep", "-o", str(out), "--set", "w=3", "--set", "normal_frac=10",
+               "--set", "form=recurrence", "--set", "deg_cos=2", "--set", "deg_recip=2",
+               "--set", "deg_dich=2", "--set", "deg_rsqrt=1", "--set", "newton=0", "-n", "10",
+               "--synth", "--synth-select", "all", "--workers", "1", "--build-dir", str(BUILD)])
+    assert rc == 0
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    assert sorted(r["synth_unit"] for r in rows) == ["basic_block", "lerp_row"]
+    for r in rows:
+        assert int(r["synth_lut4"]) > 0 and int(r["synth_mult18"]) > 0 and int(r["synth_ff"]) > 0
+        assert int(r["synth_latency"]) > 0 and int(r["synth_pipeline"]) == 3
+        f = float(r["synth_fmax_mhz"])
+        assert 1 < f < 500 and float(r["synth_normals_per_second"]) == f * 1e6 * 3
