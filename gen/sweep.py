@@ -10,7 +10,8 @@ Writes to ``-o DIR`` (default ``build/sweep``):
   and empty cells elsewhere);
 - ``summary.json``: the Pareto fronts and, for each accuracy target, the cheapest
   configuration of each form and of the baseline;
-- ``pareto.png``, ``error_vs_width.png`` and, with ``--stability``, ``stability.png``;
+- ``pareto.png``, ``error_vs_width.png``, with ``--synth`` ``synth.png`` (error vs row-unit
+  LUTs/DSPs and vs throughput at Fmax) and, with ``--stability``, ``stability.png``;
 - ``report.md``: the tables and plots in Markdown;
 - ``cache/``: one JSON per evaluated configuration (a re-run or an extended grid reuses it).
 
@@ -234,6 +235,37 @@ def plots(rows, outdir, stability=None) -> list:
     fig.savefig(p, dpi=110)
     plt.close(fig)
     made.append(p)
+    syn = [r for r in rows if r.get("synth_lut4")]
+    if syn:
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5))
+        for g in ("paper", "orthogonal", "recurrence", "baseline (lerp)"):
+            pts = [r for r in syn if ((r["cfg_arch"] == "lerp") if g == "baseline (lerp)"
+                                      else (r["cfg_arch"] != "lerp" and r["cfg_form"] == g))]
+            if not pts:
+                continue
+            err = [r["own_max_angle_deg"] if r["cfg_arch"] == "lerp" else r["max_angle_deg"] for r in pts]
+            lut = [r["synth_lut4"] for r in pts]
+            a1.scatter(lut, err, s=[8 + r["synth_mult18"] for r in pts], color=colours.get(g),
+                       alpha=0.7, label=g + (" (own maths)" if g.startswith("baseline") else ""))
+            fm = [(r.get("synth_fmax_mhz") or r.get("synth_fmax_units_mhz")) for r in pts]
+            a2.scatter([f * 9 / 1e3 if f else float("nan") for f in fm], err, color=colours.get(g),
+                       marker="o", alpha=0.7, label=g)
+            for r, f, e in zip(pts, fm, err):
+                if f and not r.get("synth_fmax_mhz"):      # a bound only: hollow marker
+                    a2.scatter([f * 9 / 1e3], [e], s=60, facecolors="none", edgecolors="k")
+        for a in (a1, a2):
+            a.set_yscale("log")
+            a.grid(True, which="both", alpha=0.3)
+            a.set_ylabel("max normal angle error (deg)")
+        a1.set_xlabel("row unit LUT4 + 2 CCU2C (marker area ~ MULT18X18D)")
+        a2.set_xlabel("row unit throughput at Fmax (G normals/s; ringed: sub-unit bound)")
+        a1.legend(fontsize=8)
+        fig.suptitle("synthesised row units (ECP5 LFE5U-85F, yosys + nextpnr)")
+        fig.tight_layout()
+        p = Path(outdir) / "synth.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        made.append(p)
     if stability:
         widths = sorted({int(k.split("F=")[1].split()[0]) for k in stability})
         fig, axes = plt.subplots(1, len(widths), figsize=(5 * len(widths), 4.5), sharey=True,

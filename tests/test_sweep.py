@@ -119,6 +119,7 @@ def test_synth_phase_selects_caches_and_bounds_fmax(tmp_path, monkeypatch, capsy
                 (("normalise", 55.0) if lerp else ("recip", 60.0))
     report = (out / "report.md").read_text()
     assert "<= 60.0 (does not fit: slowest sub-unit alone)" in report
+    assert (out / "synth.png").stat().st_size > 10_000 and "![synth](synth.png)" in report
     # a re-run synthesises nothing: every synthesis row comes from the cache
     n = len(calls)
     assert main(args) == 0
