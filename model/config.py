@@ -362,10 +362,21 @@ PRESETS = {
     "paper": dict(name="paper", w=9, theta_max_deg=90.0, form="paper", var="c", fit="printed",
                   deg_cos=2, deg_recip=2, deg_dich=4, normal_frac=16, coef_frac=20, guard=3,
                   out_bits=8, rounding="floor", overflow="saturate", spec_exp=16, pipeline=0),
-    # See README "Choosing the default preset" for the measurements behind these choices.
-    "default": dict(name="default", w=9, theta_max_deg=90.0, form="orthogonal", var="s",
+    # Chosen by the sweep (model.sweep.DEFAULT_RULE, README "The default preset"): the
+    # cheapest processor (multiplier area) at 16-bit normals meeting max angle <= 0.05 deg,
+    # diffuse <= 1 LSB and specular <= 2 LSB at 8-bit output.  Justifying row of
+    #   chebyshade sweep -o build/sweep_f16 -n 600 --set normal_frac=16
+    #     --set form=paper,orthogonal,recurrence --set var=s --set deg_cos=2,3,4
+    #     --set deg_recip=2,3,4 --set deg_dich=2,3,4 --set coef_frac=16,18,20 --set guard=1,2,3
+    # (810 configurations incl. the lerp baseline; 600 triangles + extremes each):
+    #   recurrence s F=16 C=16 G=1 deg 3/3/4: max angle 0.0178 deg, diffuse 0.57 LSB,
+    #   specular 1.32 LSB, 3,849 multipliers, area 1,259,850 bits^2 (the previous default,
+    #   orthogonal C=20 G=3: 4,748 and 1,782,824); the cheapest parallel form, paper C=16 G=1
+    #   3/3/4, has area 1,503,820.  Without the specular bound the rule picks deg_dich = 3
+    #   (area 1,259,094, -0.06 %) at 2.16 LSB specular.
+    "default": dict(name="default", w=9, theta_max_deg=90.0, form="recurrence", var="s",
                     fit="minimax", deg_cos=3, deg_recip=3, deg_dich=4, normal_frac=16,
-                    coef_frac=20, guard=3, out_bits=8, rounding="half_up",
+                    coef_frac=16, guard=1, out_bits=8, rounding="half_up",
                     overflow="saturate", spec_exp=16, pipeline=0),
 }
 

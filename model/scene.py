@@ -776,7 +776,7 @@ def search(ev: Evaluator, w: int, theta_max_deg: float, spec_exp: int, out_bits:
     """Coordinate descent for the cheapest configuration meeting ``ev.target``, at fixed
     ``w`` and ``theta_max`` (chosen from the scene: :func:`choose_w`, :func:`choose_theta`).
 
-    Start: the ``default`` preset's form (orthogonal), variable (``s``), fit (minimax),
+    Start: the ``default`` preset's form (recurrence), variable (``s``), fit (minimax),
     rounding and degrees/widths, with the scene's ``w``, ``theta_max``, ``spec_exp`` and
     ``out_bits``.  If that misses the target, the widths (F, C) and then the degrees are
     raised until it meets it.  Then, repeatedly, each knob of :data:`KNOBS` is stepped down

@@ -20,10 +20,11 @@ def test_theta_scan_extremes():
 
 def test_c_variable_loses_bits_near_zero():
     # near theta = 0 the c variable's fit/rounding error (site c) dominates the error budget;
-    # in the s variable only the output rounding of N_2 is left
+    # in the s variable only the rounding of N_2 is left (``N2``, or the guarded ``n2`` that the
+    # paper and recurrence forms carry on)
     c = theta_scan(preset("default").replace(var="c"), [0.05])[0]
     s = theta_scan(preset("default"), [0.05])[0]
-    assert c["dominant_site"] == "c" and s["dominant_site"] == "N2"
+    assert c["dominant_site"] == "c" and s["dominant_site"] in ("N2", "n2")
     assert c["dominant_term"] > 10 * s["dominant_term"]
 
 

@@ -94,19 +94,20 @@ def _data_adder(text: str, signal: str) -> str:
 
 
 def test_corrupted_netlist_is_caught(bb, tmp_path):
-    """sed-style edit of one adder of the netlist (``+`` -> ``-``), the one that forms N_3's
-    x component: mismatches reported with item, port and element index."""
+    """sed-style edit of one adder of the netlist (``+`` -> ``-``), the one that forms N_2's
+    x component (``A c + D`` in every form): mismatches reported with item, port and element
+    index."""
     cfg, d, sc = bb
     out = _copy(d, tmp_path)
     v = out / "chebyshade_basic_block.v"
     text = v.read_text()
-    wire = _data_adder(text, "N3_0")
+    wire = _data_adder(text, "N2_0")
     line = re.search(rf"^\s*assign {re.escape(wire)}\s*=.*$", text, re.M).group(0)
     v.write_text(text.replace(line, line.replace(") + $signed(", ") - $signed(")))
     r = gvl.run_verilator(cfg, "basic_block", 300, seed=4, build_dir=BUILD, vdir=out)
     assert not r["ok"] and r["mismatches"] > 0 and r["bad_items"] > 0
     first = r["mismatch_reports"][0]
-    assert (first["port"], first["index"]) == ("o_normals", "[t=2][xyz=0]")
+    assert (first["port"], first["index"]) == ("o_normals", "[t=1][xyz=0]")
     assert first["expected"] != first["got"]
 
 
