@@ -33,13 +33,17 @@ __all__ = ["DEFAULT_GRID", "BASELINE_GRID", "TARGETS", "SUB_UNITS", "SYNTH_SELEC
 
 CACHE_VERSION = 4
 
-#: The default design space: widths x forms x variables x degrees (432 points) ...
+#: The default design space: widths x forms x variables x degrees (432 points), with
+#: C = F + COEF_MARGIN and 3 guard bits (fixed here, not taken from the base preset, so that
+#: the table it produces does not move with the preset; C and G are swept at 16 bits by the
+#: default-preset sweep of the README) ...
 DEFAULT_GRID = {
     "normal_frac": [10, 12, 14, 16, 18, 20, 22, 24],
     "form": ["paper", "orthogonal", "recurrence"],
     "var": ["c", "s"],
     "deg_cos": [2, 3, 4],
     "deg_recip": [2, 3, 4],
+    "guard": [3],
 }
 #: ... and the lerp-and-normalise baseline at the same widths (72 points).
 BASELINE_GRID = {
@@ -47,6 +51,7 @@ BASELINE_GRID = {
     "normal_frac": [10, 12, 14, 16, 18, 20, 22, 24],
     "deg_rsqrt": [1, 2, 3],
     "newton": [0, 1, 2],
+    "guard": [3],
 }
 #: coef_frac follows normal_frac unless the grid sets it: C = F + COEF_MARGIN
 COEF_MARGIN = 4
