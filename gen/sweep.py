@@ -148,26 +148,28 @@ def _synth_text(r) -> str:
 
 
 def summarise(rows) -> dict:
-    from model.sweep import cheapest, choose_default, pareto
+    from model.sweep import cheapest, choose_default, knob_effects, pareto, scopes
     out = {"configurations": len(rows), "targets": []}
-    for ang, lsb in TARGETS:
-        best = cheapest(rows, ang, lsb)
-        best_own = cheapest([r for r in rows if r["cfg_arch"] == "lerp"], ang, lsb, err_prefix="own_")
-        entry = {"max_angle_deg": ang, "max_diffuse_lsb": lsb, "cheapest": {}, "baseline_own_arith": None}
-        for g, r in sorted(best.items()):
-            entry["cheapest"][g] = {"label": _label(r), **{k: r.get(k) for k in (
-                "max_angle_deg", "diffuse_max_lsb", "proc_multipliers", "proc_mult_bits",
-                "unit_multipliers", "unit_mult_bits") + SYNTH_KEYS},
-                "config": {k[4:]: v for k, v in r.items() if k.startswith("cfg_")}}
-        if best_own:
-            r = best_own["baseline (lerp)"]
-            entry["baseline_own_arith"] = {"label": _label(r), "own_max_angle_deg": r["own_max_angle_deg"],
-                                           "max_angle_deg_vs_equal_angle": r["max_angle_deg"],
-                                           "own_diffuse_max_lsb": r["own_diffuse_max_lsb"],
-                                           "proc_mult_bits": r["proc_mult_bits"],
-                                           "proc_multipliers": r["proc_multipliers"],
-                                           **{k: r.get(k) for k in SYNTH_KEYS}}
-        out["targets"].append(entry)
+    for (w, tm), part in scopes(rows).items():
+        for ang, lsb in TARGETS:
+            best = cheapest(part, ang, lsb)
+            best_own = cheapest([r for r in part if r["cfg_arch"] == "lerp"], ang, lsb, err_prefix="own_")
+            entry = {"w": w, "theta_max_deg": tm, "max_angle_deg": ang, "max_diffuse_lsb": lsb,
+                     "cheapest": {}, "baseline_own_arith": None}
+            for g, r in sorted(best.items()):
+                entry["cheapest"][g] = {"label": _label(r), **{k: r.get(k) for k in (
+                    "max_angle_deg", "diffuse_max_lsb", "proc_multipliers", "proc_mult_bits",
+                    "unit_multipliers", "unit_mult_bits") + SYNTH_KEYS},
+                    "config": {k[4:]: v for k, v in r.items() if k.startswith("cfg_")}}
+            if best_own:
+                r = best_own["baseline (lerp)"]
+                entry["baseline_own_arith"] = {"label": _label(r), "own_max_angle_deg": r["own_max_angle_deg"],
+                                               "max_angle_deg_vs_equal_angle": r["max_angle_deg"],
+                                               "own_diffuse_max_lsb": r["own_diffuse_max_lsb"],
+                                               "proc_mult_bits": r["proc_mult_bits"],
+                                               "proc_multipliers": r["proc_multipliers"],
+                                               **{k: r.get(k) for k in SYNTH_KEYS}}
+            out["targets"].append(entry)
     dc = choose_default(rows)
     out["default_choice"] = {"rule": dc["rule"], **{
         k: None if r is None else {"label": _label(r), **{c: r.get(c) for c in (
@@ -175,10 +177,14 @@ def summarise(rows) -> dict:
             "proc_mult_bits") + SYNTH_KEYS},
             "config": {c[4:]: v for c, v in r.items() if c.startswith("cfg_")}}
         for k, r in dc.items() if k != "rule"}}
-    fronts = pareto(rows)
-    out["pareto"] = {g: [{"label": _label(r), "max_angle_deg": r["max_angle_deg"],
-                          "proc_mult_bits": r["proc_mult_bits"]} for r in front]
-                     for g, front in fronts.items()}
+    sc = scopes(rows)
+    out["pareto"] = {}
+    for (w, tm), part in sc.items():
+        for g, front in pareto(part).items():
+            key = g if len(sc) == 1 else f"{g} (w={w}, theta_max={tm:g})"
+            out["pareto"][key] = [{"label": _label(r), "max_angle_deg": r["max_angle_deg"],
+                                   "proc_mult_bits": r["proc_mult_bits"]} for r in front]
+    out["knob_effects"] = knob_effects(rows)
     return out
 
 
@@ -331,8 +337,10 @@ def report_md(summary, made, stability=None) -> str:
              "the processor's multiplier area (sum over multipliers of operand width products) "
              "and count, from the datapath (`model.cost`).", ""]
     fmt = lambda v: "" if v is None else (f"{v:,.4g}" if isinstance(v, float) else f"{v:,}")  # noqa: E731
+    multi = len({(t["w"], t["theta_max_deg"]) for t in summary["targets"]}) > 1
     for t in summary["targets"]:
-        lines += [f"## Target: max angle <= {t['max_angle_deg']} deg, diffuse <= {t['max_diffuse_lsb']} LSB", "",
+        scope = f" (w = {t['w']}, theta_max = {t['theta_max_deg']:g} deg)" if multi else ""
+        lines += [f"## Target: max angle <= {t['max_angle_deg']} deg, diffuse <= {t['max_diffuse_lsb']} LSB{scope}", "",
                   "| group | cheapest configuration | max angle (deg) | diffuse (LSB) | multipliers | "
                   "mult. area | area / baseline | LUT4 + 2 CCU2C | MULT18X18D | FF | Fmax (MHz) | "
                   "latency | normals/s |",
@@ -361,6 +369,20 @@ def report_md(summary, made, stability=None) -> str:
                   "--out-of-context`; `normals/s` = 9 x Fmax.  `<=` marks a row unit needing more "
                   "than the device's 156 MULT18X18D: the Fmax of its slowest sub-unit placed alone, "
                   "an upper bound.", ""]
+    eff = summary.get("knob_effects") or []
+    if eff:
+        lines += ["## What each knob does (other knobs equal)", "",
+                  "Ratios of a value against the knob's first value over every pair of rows that "
+                  "differ in that knob only: median [min, max].", "",
+                  "| knob | value vs reference | pairs | max angle ratio (own maths) | diffuse ratio | area ratio |",
+                  "|---|---|---|---|---|---|"]
+        rng = lambda d: "" if not d else f"{d['median']:.3g} [{d['min']:.3g}, {d['max']:.3g}]"  # noqa: E731
+        for e in eff:
+            knob = e["knob"] + (f" (with {', '.join(e['tied'])})" if e.get("tied") else "")
+            lines.append(f"| {knob} | {e['value']} vs {e['reference']} | {e['pairs']} | "
+                         f"{rng(e.get('own_max_angle_deg'))} | {rng(e.get('own_diffuse_max_lsb'))} | "
+                         f"{rng(e.get('proc_mult_bits'))} |")
+        lines.append("")
     dc = summary.get("default_choice") or {}
     if dc.get("chosen") or dc.get("without_specular"):
         rule = dc["rule"]
@@ -425,7 +447,8 @@ def run(args) -> int:
     (out / "report.md").write_text(report_md(summary, made, stab))
     print(f"{len(rows)} configurations ({sum(1 for r in rows if r.get('cached'))} from cache)")
     for t in summary["targets"]:
-        print(f"target <= {t['max_angle_deg']} deg and <= {t['max_diffuse_lsb']} LSB diffuse:")
+        print(f"target <= {t['max_angle_deg']} deg and <= {t['max_diffuse_lsb']} LSB diffuse "
+              f"(w = {t['w']}, theta_max = {t['theta_max_deg']:g} deg):")
         for g, r in t["cheapest"].items():
             print(f"  {g:16s} {r['label']:44s} {r['max_angle_deg']:.4f} deg  "
                   f"{r['proc_multipliers']} mults  area {r['proc_mult_bits']}{_synth_text(r)}")

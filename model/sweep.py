@@ -28,7 +28,7 @@ from pathlib import Path
 from .config import Config, ConfigError
 
 __all__ = ["DEFAULT_GRID", "BASELINE_GRID", "TARGETS", "SUB_UNITS", "SYNTH_SELECT", "expand",
-           "DEFAULT_RULE", "evaluate", "run", "row_unit", "choose_default", "synth_columns", "select_for_synth", "run_synth",
+           "DEFAULT_RULE", "evaluate", "run", "row_unit", "choose_default", "scopes", "knob_effects", "synth_columns", "select_for_synth", "run_synth",
            "row_columns", "pareto", "cheapest", "SweepError", "CACHE_VERSION"]
 
 CACHE_VERSION = 4
@@ -245,8 +245,8 @@ SYNTH_SELECT = ("targets", "pareto", "all")
 #: configuration with ``normal_frac`` fraction bits meeting every bound.  The specular bound
 #: is the project's own (``chebyshade scene`` sizes processors to it as well); the issue's
 #: rule names only the first two, and :func:`choose_default` reports that rule's winner too.
-DEFAULT_RULE = {"normal_frac": 16, "max_angle_deg": 0.05, "diffuse_max_lsb": 1.0,
-                "specular_max_lsb": 2.0}
+DEFAULT_RULE = {"w": 9, "theta_max_deg": 90.0, "normal_frac": 16, "max_angle_deg": 0.05,
+                "diffuse_max_lsb": 1.0, "specular_max_lsb": 2.0}
 
 
 def row_unit(cfg: Config) -> str:
@@ -297,6 +297,65 @@ def _synth_job(args):
     return synth_columns(Config.from_dict(cfg_dict), **kw)
 
 
+def scopes(rows) -> dict:
+    """Rows by ``(w, theta_max_deg)``: accuracy targets and Pareto fronts are only compared
+    within one scope (a narrower cone or a shorter row is a different job, not a cheaper
+    answer to the same one)."""
+    out = {}
+    for r in rows:
+        out.setdefault((r["cfg_w"], r["cfg_theta_max_deg"]), []).append(r)
+    return dict(sorted(out.items()))
+
+
+def knob_effects(rows, metrics=("own_max_angle_deg", "own_diffuse_max_lsb", "proc_mult_bits")) -> list:
+    """What each swept knob does, other knobs held equal: for every ``cfg_*`` field with
+    several values among ``rows`` and every value ``v`` but the first (sorted), the rows that
+    differ from a row with the first value in that field only are paired, and the median,
+    min and max of each metric's ratio (``v`` over first) are reported.  Errors are the
+    ``own_*`` ones (against each architecture's own exact maths, which for the Chebyshev
+    forms is the equal-angle reference).  Knobs that the grid
+    ties to this one (one value of theirs per value of it, like ``coef_frac`` following
+    ``normal_frac``) move with it (``tied``).  JSON-able list of ``{"knob", "tied", "value",
+    "reference", "pairs", "<metric>": {"median", "min", "max"}}``."""
+    import statistics
+    knobs = sorted({k for r in rows for k in r if k.startswith("cfg_") and k not in
+                    ("cfg_name", "cfg_arch")}, key=lambda k: (k != "cfg_normal_frac", k))
+    out, seen = [], set()
+    for k in knobs:
+        vals = sorted({r.get(k) for r in rows}, key=lambda v: (str(type(v)), v))
+        if len(vals) < 2:
+            continue
+        # knobs the grid ties to this one (e.g. coef_frac = normal_frac + 4) move with it
+        tied = [c for c in knobs if c != k and len({r.get(c) for r in rows}) > 1 and
+                len({(r.get(k), r.get(c)) for r in rows}) == len(vals)]
+        if seen & set(tied):
+            continue                                   # reported with the knob it follows
+        seen.add(k)
+        held = [c for c in knobs if c != k and c not in tied]
+        ref = {}
+        for r in rows:
+            if r.get(k) == vals[0]:
+                ref[tuple((c, r.get(c)) for c in held)] = r
+        for v in vals[1:]:
+            ratios = {m: [] for m in metrics}
+            for r in rows:
+                if r.get(k) != v:
+                    continue
+                b = ref.get(tuple((c, r.get(c)) for c in held))
+                if b is None:
+                    continue
+                for m in metrics:
+                    if b[m] and r[m] is not None:
+                        ratios[m].append(r[m] / b[m])
+            n = len(ratios[metrics[0]])
+            if n:
+                out.append({"knob": k[4:], "tied": [c[4:] for c in tied], "value": v,
+                            "reference": vals[0], "pairs": n, **{
+                    m: {"median": statistics.median(x), "min": min(x), "max": max(x)}
+                    for m, x in ratios.items() if x}})
+    return out
+
+
 def select_for_synth(rows, mode: str = "targets") -> list:
     """Indices of the rows worth synthesising: ``targets`` -- for each accuracy target of
     :data:`TARGETS`, the cheapest row of each form and of the baseline (judged on equal-angle
@@ -310,17 +369,18 @@ def select_for_synth(rows, mode: str = "targets") -> list:
         return list(range(len(rows)))
     ids = {id(r): k for k, r in enumerate(rows)}
     chosen = []
-    for ang, lsb in TARGETS:
-        chosen += cheapest(rows, ang, lsb).values()
-        chosen += cheapest([r for r in rows if r["cfg_arch"] == "lerp"], ang, lsb,
-                           err_prefix="own_").values()
+    for part in scopes(rows).values():
+        for ang, lsb in TARGETS:
+            chosen += cheapest(part, ang, lsb).values()
+            chosen += cheapest([r for r in part if r["cfg_arch"] == "lerp"], ang, lsb,
+                               err_prefix="own_").values()
+        if mode == "pareto":
+            for front in pareto([r for r in part if r["cfg_arch"] != "lerp"]).values():
+                chosen += front
+            for front in pareto([r for r in part if r["cfg_arch"] == "lerp"],
+                                err="own_max_angle_deg").values():
+                chosen += front
     chosen += [r for r in choose_default(rows).values() if isinstance(r, dict) and "cfg_arch" in r]
-    if mode == "pareto":
-        for front in pareto([r for r in rows if r["cfg_arch"] != "lerp"]).values():
-            chosen += front
-        for front in pareto([r for r in rows if r["cfg_arch"] == "lerp"],
-                            err="own_max_angle_deg").values():
-            chosen += front
     return sorted({ids[id(r)] for r in chosen})
 
 
@@ -358,7 +418,8 @@ def choose_default(rows, rule=None) -> dict:
     :data:`DEFAULT_RULE`); ``without_specular``: the cheapest ignoring the specular bound;
     either ``None`` when no row qualifies, e.g. no row has the rule's width)."""
     rule = dict(DEFAULT_RULE if rule is None else rule)
-    pool = [r for r in rows if r["cfg_arch"] == "cheb" and r["cfg_normal_frac"] == rule["normal_frac"]]
+    pool = [r for r in rows if r["cfg_arch"] == "cheb" and
+            all(r[f"cfg_{k}"] == rule[k] for k in ("w", "theta_max_deg", "normal_frac"))]
 
     def best(keys):
         ok = [r for r in pool if all(r[k] <= rule[k] for k in keys)]

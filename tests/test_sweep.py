@@ -152,3 +152,35 @@ def test_synth_selection(tmp_path):
             assert r["cfg_normal_frac"] == 16 and r["max_angle_deg"] <= 0.05
     with pytest.raises(SweepError, match="synth selection 'best'"):
         select_for_synth(rows, "best")
+
+
+def test_knob_effects_pairs_rows_that_differ_in_one_knob():
+    from model.sweep import knob_effects
+
+    def row(F, C, deg, err, area):
+        return {"cfg_name": "x", "cfg_arch": "cheb", "cfg_normal_frac": F, "cfg_coef_frac": C,
+                "cfg_deg_cos": deg, "own_max_angle_deg": err, "own_diffuse_max_lsb": 1.0,
+                "proc_mult_bits": area}
+    # C follows F (C = F + 4): the two move together; deg is independent
+    rows = [row(10, 14, 2, 0.5, 100), row(10, 14, 3, 0.125, 110),     # binary fractions:
+            row(12, 16, 2, 0.25, 150), row(12, 16, 3, 0.03125, 160)]  # exact ratios
+    eff = {(e["knob"], e["value"]): e for e in knob_effects(rows)}
+    assert set(eff) == {("normal_frac", 12), ("deg_cos", 3)}       # coef_frac rides along
+    f = eff[("normal_frac", 12)]
+    assert f["tied"] == ["coef_frac"] and f["pairs"] == 2 and f["reference"] == 10
+    assert f["own_max_angle_deg"] == {"median": 0.375, "min": 0.25, "max": 0.5}
+    d = eff[("deg_cos", 3)]
+    assert d["pairs"] == 2 and d["tied"] == []
+    assert d["proc_mult_bits"]["min"] == 160 / 150 and d["proc_mult_bits"]["max"] == 110 / 100
+
+
+def test_targets_are_compared_within_one_w_and_theta_max(tmp_path):
+    from gen.sweep import summarise
+    cfgs, _ = expand({"normal_frac": [12], "form": ["recurrence"], "theta_max_deg": [45.0, 90.0]},
+                     preset("default"))
+    rows = run(cfgs, tmp_path / "c", n_triangles=10, workers=1, progress=False)
+    s = summarise(rows)
+    assert sorted({(t["w"], t["theta_max_deg"]) for t in s["targets"]}) == [(9, 45.0), (9, 90.0)]
+    for t in s["targets"]:
+        for r in t["cheapest"].values():
+            assert r["config"]["theta_max_deg"] == t["theta_max_deg"]
