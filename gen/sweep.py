@@ -188,6 +188,15 @@ def summarise(rows) -> dict:
     return out
 
 
+def _save(fig, outdir, name) -> Path:
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    p = Path(outdir) / name
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
 def plots(rows, outdir, stability=None) -> list:
     import matplotlib
     matplotlib.use("Agg")
@@ -213,11 +222,7 @@ def plots(rows, outdir, stability=None) -> list:
     ax.set_title("chebyshade: error vs cost (17x17 processor)")
     ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    p = Path(outdir) / "pareto.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    made.append(p)
+    made.append(_save(fig, outdir, "pareto.png"))
     # error vs width, best per (group, width)
     fig, ax = plt.subplots(figsize=(8, 5))
     groups = {}
@@ -236,11 +241,7 @@ def plots(rows, outdir, stability=None) -> list:
     ax.set_title("error vs width (best configuration per width)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    p = Path(outdir) / "error_vs_width.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    made.append(p)
+    made.append(_save(fig, outdir, "error_vs_width.png"))
     syn = [r for r in rows if r.get("synth_lut4")]
     if syn:
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5))
@@ -267,11 +268,7 @@ def plots(rows, outdir, stability=None) -> list:
         a2.set_xlabel("row unit throughput at Fmax (G normals/s; ringed: sub-unit bound)")
         a1.legend(fontsize=8)
         fig.suptitle("synthesised row units (ECP5 LFE5U-85F, yosys + nextpnr)")
-        fig.tight_layout()
-        p = Path(outdir) / "synth.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        made.append(p)
+        made.append(_save(fig, outdir, "synth.png"))
     if stability:
         widths = sorted({int(k.split("F=")[1].split()[0]) for k in stability})
         fig, axes = plt.subplots(1, len(widths), figsize=(5 * len(widths), 4.5), sharey=True,
@@ -294,11 +291,7 @@ def plots(rows, outdir, stability=None) -> list:
         axes[0][0].set_ylabel("max angle error of the row (deg)")
         axes[0][-1].legend(fontsize=7)
         fig.suptitle("stability: row error vs theta (solid: s variable, dashed: c; dotted: theta_max)")
-        fig.tight_layout()
-        p = Path(outdir) / "stability.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        made.append(p)
+        made.append(_save(fig, outdir, "stability.png"))
     return made
 
 
