@@ -6,7 +6,7 @@ OUT    ?= build
 
 MESHES ?= ../shared/meshes
 
-.PHONY: all verilog synth error test test-slow bench bench-render sweep scene clean
+.PHONY: all verilog synth error test test-slow bench bench-render sweep sweep-synth scene clean
 
 all: verilog
 
@@ -42,6 +42,14 @@ bench-render: $(STAMP)
 # the speed-accuracy sweep (504 configurations, about a minute on 2 cores)
 sweep: $(STAMP)
 	$(PY) -m gen sweep -o $(OUT)/sweep --stability
+
+# the same, plus synthesis of the cheapest row unit per form and target (about 40 minutes),
+# and the 16-bit sweep the default preset is chosen from (about 30 minutes more)
+sweep-synth: $(STAMP)
+	$(PY) -m gen sweep -o $(OUT)/sweep --stability --synth
+	$(PY) -m gen sweep -o $(OUT)/sweep_f16 -n 600 --set normal_frac=16 \
+	  --set form=paper,orthogonal,recurrence --set var=s --set deg_cos=2,3,4 \
+	  --set deg_recip=2,3,4 --set deg_dich=2,3,4 --set coef_frac=16,18,20 --set guard=1,2,3 --synth
 
 # scene-sized processors: built-in examples, then the shared meshes where present
 scene: $(STAMP)

@@ -379,7 +379,7 @@ def report_md(summary, made, stability=None) -> str:
     dc = summary.get("default_choice") or {}
     if dc.get("chosen") or dc.get("without_specular"):
         rule = dc["rule"]
-        lines += [f"## The default preset's rule: F = {rule['normal_frac']}, max angle <= "
+        lines += [f"## The default preset's rule (within this grid): F = {rule['normal_frac']}, max angle <= "
                   f"{rule['max_angle_deg']} deg, diffuse <= {rule['diffuse_max_lsb']} LSB, "
                   f"specular <= {rule['specular_max_lsb']} LSB", "",
                   "| rule | cheapest configuration | max angle (deg) | diffuse (LSB) | specular (LSB) | "
