@@ -20,7 +20,7 @@ Grid: ``--set FIELD=V1,V2,...`` (repeatable) replaces the default grid
 
 Synthesis (``--synth``) runs after the error sweep, on the rows chosen by ``--synth-select``
 (``targets``: the cheapest row of each form and of the baseline at each accuracy target, at
-most 15; ``pareto``: those plus every Pareto-front row; ``all``), each row unit at pipeline
+most 15 per (w, theta_max), and the default-preset rule's rows; ``pareto``: those plus every Pareto-front row; ``all``), each row unit at pipeline
 level ``--synth-pipeline`` (default 3: every multiplier registered; the arithmetic is the
 same at every level).  A row unit needing more MULT18X18D than the LFE5U-85F's 156 has no
 Fmax; its sub-units are then placed alone and the slowest gives an upper bound
@@ -255,11 +255,11 @@ def plots(rows, outdir, stability=None) -> list:
             a1.scatter(lut, err, s=[8 + r["synth_mult18"] for r in pts], color=colours.get(g),
                        alpha=0.7, label=g + (" (own maths)" if g.startswith("baseline") else ""))
             fm = [(r.get("synth_fmax_mhz") or r.get("synth_fmax_units_mhz")) for r in pts]
-            a2.scatter([f * 9 / 1e3 if f else float("nan") for f in fm], err, color=colours.get(g),
-                       marker="o", alpha=0.7, label=g)
-            for r, f, e in zip(pts, fm, err):
-                if f and not r.get("synth_fmax_mhz"):      # a bound only: hollow marker
-                    a2.scatter([f * 9 / 1e3], [e], s=60, facecolors="none", edgecolors="k")
+            gnps = [f * r["cfg_w"] / 1e3 if f else float("nan") for r, f in zip(pts, fm)]
+            a2.scatter(gnps, err, color=colours.get(g), marker="o", alpha=0.7, label=g)
+            for r, x, e in zip(pts, gnps, err):
+                if x == x and not r.get("synth_fmax_mhz"):      # a bound only: ringed
+                    a2.scatter([x], [e], s=60, facecolors="none", edgecolors="k")
         for a in (a1, a2):
             a.set_yscale("log")
             a.grid(True, which="both", alpha=0.3)
@@ -359,7 +359,7 @@ def report_md(summary, made, stability=None) -> str:
            for t in summary["targets"]):
         lines += ["Synthesis: the row unit (basic block, or the baseline's 9-point lerp-and-normalise "
                   "row) with registered ports, yosys `synth_ecp5` + `nextpnr-ecp5 --85k "
-                  "--out-of-context`; `normals/s` = 9 x Fmax.  `<=` marks a row unit needing more "
+                  "--out-of-context`; `normals/s` = w x Fmax.  `<=` marks a row unit needing more "
                   "than the device's 156 MULT18X18D: the Fmax of its slowest sub-unit placed alone, "
                   "an upper bound.", ""]
     eff = summary.get("knob_effects") or []

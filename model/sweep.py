@@ -27,9 +27,10 @@ from pathlib import Path
 
 from .config import Config, ConfigError
 
-__all__ = ["DEFAULT_GRID", "BASELINE_GRID", "TARGETS", "SUB_UNITS", "SYNTH_SELECT", "expand",
-           "DEFAULT_RULE", "evaluate", "run", "row_unit", "choose_default", "scopes", "knob_effects", "synth_columns", "select_for_synth", "run_synth",
-           "row_columns", "pareto", "cheapest", "SweepError", "CACHE_VERSION"]
+__all__ = ["DEFAULT_GRID", "BASELINE_GRID", "TARGETS", "SUB_UNITS", "SYNTH_SELECT",
+           "DEFAULT_RULE", "expand", "evaluate", "run", "row_unit", "choose_default", "scopes",
+           "knob_effects", "synth_columns", "select_for_synth", "run_synth", "row_columns",
+           "pareto", "cheapest", "SweepError", "CACHE_VERSION"]
 
 CACHE_VERSION = 4
 
@@ -240,11 +241,11 @@ TARGETS = ((0.2, 2.0), (0.05, 1.0), (0.01, 1.0))
 #: placed (more MULT18X18D than the device has): every multiplier of the row unit is in one
 SUB_UNITS = {"basic_block": ("cos_phi", "recip", "cheb", "n2", "nk"), "lerp_row": ("normalise",)}
 SYNTH_SELECT = ("targets", "pareto", "all")
-#: how the ``default`` preset is chosen (issue 5; DESIGN section 5: "the best configuration
-#: the sweeps find for 16-bit normals"): the cheapest (processor multiplier area) equal-angle
-#: configuration with ``normal_frac`` fraction bits meeting every bound.  The specular bound
-#: is the project's own (``chebyshade scene`` sizes processors to it as well); the issue's
-#: rule names only the first two, and :func:`choose_default` reports that rule's winner too.
+#: how the ``default`` preset is chosen (DESIGN section 5: "the best configuration the
+#: sweeps find for 16-bit normals"): the cheapest (processor multiplier area) configuration
+#: at ``w``, ``theta_max_deg`` and ``normal_frac`` meeting every bound on its equal-angle
+#: errors.  The specular bound is the project's own (``chebyshade scene`` sizes processors to
+#: it as well); :func:`choose_default` also reports the winner of angle and diffuse alone.
 DEFAULT_RULE = {"w": 9, "theta_max_deg": 90.0, "normal_frac": 16, "max_angle_deg": 0.05,
                 "diffuse_max_lsb": 1.0, "specular_max_lsb": 2.0}
 
@@ -313,10 +314,10 @@ def knob_effects(rows, metrics=("own_max_angle_deg", "own_diffuse_max_lsb", "pro
     differ from a row with the first value in that field only are paired, and the median,
     min and max of each metric's ratio (``v`` over first) are reported.  Errors are the
     ``own_*`` ones (against each architecture's own exact maths, which for the Chebyshev
-    forms is the equal-angle reference).  Knobs that the grid
-    ties to this one (one value of theirs per value of it, like ``coef_frac`` following
-    ``normal_frac``) move with it (``tied``).  JSON-able list of ``{"knob", "tied", "value",
-    "reference", "pairs", "<metric>": {"median", "min", "max"}}``."""
+    forms is the equal-angle reference).  Knobs that the grid ties to this one (one value of
+    theirs per value of it, like ``coef_frac`` following ``normal_frac``) move with it
+    (``tied``).  JSON-able list of ``{"knob", "tied", "value", "reference", "pairs",
+    "<metric>": {"median", "min", "max"}}``."""
     import statistics
     knobs = sorted({k for r in rows for k in r if k.startswith("cfg_") and k not in
                     ("cfg_name", "cfg_arch")}, key=lambda k: (k != "cfg_normal_frac", k))
@@ -359,10 +360,10 @@ def knob_effects(rows, metrics=("own_max_angle_deg", "own_diffuse_max_lsb", "pro
 def select_for_synth(rows, mode: str = "targets") -> list:
     """Indices of the rows worth synthesising: ``targets`` -- for each accuracy target of
     :data:`TARGETS`, the cheapest row of each form and of the baseline (judged on equal-angle
-    error, and the baseline also on its own arithmetic), and the rows of
-    :func:`choose_default`; ``pareto`` -- those and every row on
-    a Pareto front (:func:`pareto`; the baseline's on its own arithmetic error); ``all`` --
-    every row."""
+    error, and the baseline also on its own arithmetic), within each :func:`scopes` part,
+    and the rows of :func:`choose_default`; ``pareto`` -- those and every row on a Pareto
+    front (:func:`pareto`; the baseline's on its own arithmetic error); ``all`` -- every
+    row."""
     if mode not in SYNTH_SELECT:
         raise SweepError(f"synth selection {mode!r}: choose one of {list(SYNTH_SELECT)}")
     if mode == "all":
