@@ -80,14 +80,18 @@ def test_synth_basic_block_pipelined(tmp_path):
 @needs_tools
 @pytest.mark.slow
 def test_dsp_fit_variant_when_the_device_is_too_small(monkeypatch):
-    """--dsp-fit: with a (pretend) 8-DSP device, a 12-DSP block is placed with a multiplier
-    in LUTs, and the result says so."""
-    monkeypatch.setitem(synth.TARGETS, "ecp5", dict(synth.TARGETS["ecp5"], mult18=8))
-    r = synth.synth_block(model.preset("default"), "recip", BUILD, dsp_fit=True)
-    assert r["area"]["MULT18X18D"] > 8 >= r["area_fit"]["MULT18X18D"]
+    """--dsp-fit: on a (pretend) device with one DSP fewer than the block's DSP mapping
+    needs, the block is placed with a multiplier in LUTs, and the result says so."""
+    cfg = model.preset("default")
+    need = synth.synth_block(cfg, "recip", BUILD, pnr=False)["area"]["MULT18X18D"]
+    assert need >= 2
+    limit = need - 1
+    monkeypatch.setitem(synth.TARGETS, "ecp5", dict(synth.TARGETS["ecp5"], mult18=limit))
+    r = synth.synth_block(cfg, "recip", BUILD, dsp_fit=True)
+    assert r["area"]["MULT18X18D"] == need > limit >= r["area_fit"]["MULT18X18D"]
     assert r["fmax_mhz"] > 0 and "mapped to LUTs" in r["fmax_variant"]
-    r = synth.synth_block(model.preset("default"), "recip", BUILD, dsp_fit=False)
-    assert r["fmax_mhz"] is None and "MULT18X18D > 8" in r["fmax_unavailable"]
+    r = synth.synth_block(cfg, "recip", BUILD, dsp_fit=False)
+    assert r["fmax_mhz"] is None and f"MULT18X18D > {limit}" in r["fmax_unavailable"]
 
 
 @needs_tools
