@@ -147,37 +147,39 @@ def _synth_text(r) -> str:
             f"{fmax_text(r) or '-'} MHz")
 
 
+def _entry(r, keys) -> dict:
+    """A summary entry of row ``r``: its label, ``keys`` and the synthesis columns, and its
+    configuration."""
+    return {"label": _label(r), **{k: r.get(k) for k in tuple(keys) + SYNTH_KEYS},
+            "config": {k[4:]: v for k, v in r.items() if k.startswith("cfg_")}}
+
+
 def summarise(rows) -> dict:
     from model.sweep import cheapest, choose_default, knob_effects, pareto, scopes
     out = {"configurations": len(rows), "targets": []}
-    for (w, tm), part in scopes(rows).items():
+    sc = scopes(rows)
+    for (w, tm), part in sc.items():
         for ang, lsb in TARGETS:
             best = cheapest(part, ang, lsb)
             best_own = cheapest([r for r in part if r["cfg_arch"] == "lerp"], ang, lsb, err_prefix="own_")
             entry = {"w": w, "theta_max_deg": tm, "max_angle_deg": ang, "max_diffuse_lsb": lsb,
                      "cheapest": {}, "baseline_own_arith": None}
             for g, r in sorted(best.items()):
-                entry["cheapest"][g] = {"label": _label(r), **{k: r.get(k) for k in (
-                    "max_angle_deg", "diffuse_max_lsb", "proc_multipliers", "proc_mult_bits",
-                    "unit_multipliers", "unit_mult_bits") + SYNTH_KEYS},
-                    "config": {k[4:]: v for k, v in r.items() if k.startswith("cfg_")}}
+                entry["cheapest"][g] = _entry(r, ("max_angle_deg", "diffuse_max_lsb",
+                                                  "proc_multipliers", "proc_mult_bits",
+                                                  "unit_multipliers", "unit_mult_bits"))
             if best_own:
                 r = best_own["baseline (lerp)"]
-                entry["baseline_own_arith"] = {"label": _label(r), "own_max_angle_deg": r["own_max_angle_deg"],
-                                               "max_angle_deg_vs_equal_angle": r["max_angle_deg"],
-                                               "own_diffuse_max_lsb": r["own_diffuse_max_lsb"],
-                                               "proc_mult_bits": r["proc_mult_bits"],
-                                               "proc_multipliers": r["proc_multipliers"],
-                                               **{k: r.get(k) for k in SYNTH_KEYS}}
+                entry["baseline_own_arith"] = dict(
+                    _entry(r, ("own_max_angle_deg", "own_diffuse_max_lsb", "proc_mult_bits",
+                               "proc_multipliers")),
+                    max_angle_deg_vs_equal_angle=r["max_angle_deg"])
             out["targets"].append(entry)
     dc = choose_default(rows)
     out["default_choice"] = {"rule": dc["rule"], **{
-        k: None if r is None else {"label": _label(r), **{c: r.get(c) for c in (
+        k: None if dc[k] is None else _entry(dc[k], (
             "max_angle_deg", "diffuse_max_lsb", "specular_max_lsb", "proc_multipliers",
-            "proc_mult_bits") + SYNTH_KEYS},
-            "config": {c[4:]: v for c, v in r.items() if c.startswith("cfg_")}}
-        for k, r in dc.items() if k != "rule"}}
-    sc = scopes(rows)
+            "proc_mult_bits")) for k in ("chosen", "without_specular")}}
     out["pareto"] = {}
     for (w, tm), part in sc.items():
         for g, front in pareto(part).items():
@@ -201,15 +203,14 @@ def plots(rows, outdir, stability=None) -> list:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from model.sweep import pareto
+    from model.sweep import pareto, row_group
     made = []
     colours = {"paper": "tab:red", "orthogonal": "tab:blue", "recurrence": "tab:green",
                "baseline (lerp)": "tab:gray"}
     # Pareto: error vs processor multiplier bits
     fig, ax = plt.subplots(figsize=(8, 5.5))
     for g, front in pareto(rows).items():
-        pts = [r for r in rows if (r["cfg_arch"] == "lerp") == (g == "baseline (lerp)") and
-               (g == "baseline (lerp)" or r["cfg_form"] == g)]
+        pts = [r for r in rows if row_group(r) == g]
         ax.scatter([r["proc_mult_bits"] for r in pts], [r["max_angle_deg"] for r in pts], s=8,
                    alpha=0.25, color=colours.get(g))
         ax.plot([r["proc_mult_bits"] for r in front], [r["max_angle_deg"] for r in front], "-o",
@@ -246,11 +247,10 @@ def plots(rows, outdir, stability=None) -> list:
     if syn:
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5))
         for g in ("paper", "orthogonal", "recurrence", "baseline (lerp)"):
-            pts = [r for r in syn if ((r["cfg_arch"] == "lerp") if g == "baseline (lerp)"
-                                      else (r["cfg_arch"] != "lerp" and r["cfg_form"] == g))]
+            pts = [r for r in syn if row_group(r) == g]
             if not pts:
                 continue
-            err = [r["own_max_angle_deg"] if r["cfg_arch"] == "lerp" else r["max_angle_deg"] for r in pts]
+            err = [r["own_max_angle_deg"] for r in pts]    # the baseline on its own maths
             lut = [r["synth_lut4"] for r in pts]
             a1.scatter(lut, err, s=[8 + r["synth_mult18"] for r in pts], color=colours.get(g),
                        alpha=0.7, label=g + (" (own maths)" if g.startswith("baseline") else ""))

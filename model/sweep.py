@@ -28,9 +28,10 @@ from pathlib import Path
 from .config import Config, ConfigError
 
 __all__ = ["DEFAULT_GRID", "BASELINE_GRID", "TARGETS", "SUB_UNITS", "SYNTH_SELECT",
-           "DEFAULT_RULE", "expand", "evaluate", "run", "row_unit", "choose_default", "scopes",
-           "knob_effects", "synth_columns", "select_for_synth", "run_synth", "row_columns",
-           "pareto", "cheapest", "SweepError", "CACHE_VERSION"]
+           "SYNTH_COLUMNS", "DEFAULT_RULE", "expand", "evaluate", "run", "row_unit",
+           "choose_default", "scopes", "knob_effects", "synth_columns", "select_for_synth",
+           "run_synth", "row_columns", "row_group", "pareto", "cheapest", "SweepError",
+           "CACHE_VERSION"]
 
 CACHE_VERSION = 4
 
@@ -241,6 +242,10 @@ TARGETS = ((0.2, 2.0), (0.05, 1.0), (0.01, 1.0))
 #: placed (more MULT18X18D than the device has): every multiplier of the row unit is in one
 SUB_UNITS = {"basic_block": ("cos_phi", "recip", "cheb", "n2", "nk"), "lerp_row": ("normalise",)}
 SYNTH_SELECT = ("targets", "pareto", "all")
+#: the columns :func:`synth_columns` writes (empty in rows that were not synthesised)
+SYNTH_COLUMNS = ("synth_unit", "synth_pipeline", "synth_latency", "synth_lut4", "synth_mult18",
+                 "synth_ff", "synth_fmax_mhz", "synth_fmax_note", "synth_normals_per_second",
+                 "synth_fmax_units_mhz", "synth_slowest_unit", "synth_seconds")
 #: how the ``default`` preset is chosen (DESIGN section 5: "the best configuration the
 #: sweeps find for 16-bit normals"): the cheapest (processor multiplier area) configuration
 #: at ``w``, ``theta_max_deg`` and ``normal_frac`` meeting every bound on its equal-angle
@@ -269,17 +274,17 @@ def synth_columns(cfg: Config, pipeline: int = 3, dsp_fit: bool = False, unit_fm
     ``synth_normals_per_second``: ``w`` normals per clock at ``synth_fmax_mhz``."""
     from gen.synth import synth_block
     t0 = time.perf_counter()
-    c = dataclasses.replace(cfg, pipeline=pipeline)
+    c = cfg.replace(pipeline=pipeline)
     unit = row_unit(c)
     s = synth_block(c, unit, build_dir=build_dir, dsp_fit=dsp_fit, synth_timeout=timeout,
                     pnr_timeout=timeout)
     area = s.get("area", {})
-    row = {"synth_unit": unit, "synth_pipeline": pipeline, "synth_latency": s.get("latency"),
-           "synth_lut4": area.get("lut4_equiv"), "synth_mult18": area.get("MULT18X18D"),
-           "synth_ff": area.get("FF"), "synth_fmax_mhz": s.get("fmax_mhz"),
-           "synth_fmax_note": s.get("fmax_unavailable") or s.get("error") or s.get("fmax_variant"),
-           "synth_normals_per_second": s["fmax_mhz"] * 1e6 * cfg.w if s.get("fmax_mhz") else None,
-           "synth_fmax_units_mhz": None, "synth_slowest_unit": None}
+    row = dict.fromkeys(SYNTH_COLUMNS)
+    row.update({"synth_unit": unit, "synth_pipeline": pipeline, "synth_latency": s.get("latency"),
+                "synth_lut4": area.get("lut4_equiv"), "synth_mult18": area.get("MULT18X18D"),
+                "synth_ff": area.get("FF"), "synth_fmax_mhz": s.get("fmax_mhz"),
+                "synth_fmax_note": s.get("fmax_unavailable") or s.get("error") or s.get("fmax_variant"),
+                "synth_normals_per_second": s["fmax_mhz"] * 1e6 * cfg.w if s.get("fmax_mhz") else None})
     if unit_fmax and "area" in s and not s.get("fmax_mhz"):
         subs = {}
         for b in SUB_UNITS[unit]:
@@ -381,7 +386,8 @@ def select_for_synth(rows, mode: str = "targets") -> list:
             for front in pareto([r for r in part if r["cfg_arch"] == "lerp"],
                                 err="own_max_angle_deg").values():
                 chosen += front
-    chosen += [r for r in choose_default(rows).values() if isinstance(r, dict) and "cfg_arch" in r]
+    dc = choose_default(rows)
+    chosen += [r for r in (dc["chosen"], dc["without_specular"]) if r is not None]
     return sorted({ids[id(r)] for r in chosen})
 
 
@@ -397,16 +403,12 @@ def run_synth(rows, configs, indices, cache_dir, pipeline: int = 3, dsp_fit: boo
           "build_dir": str(Path(build_dir).resolve()), "timeout": timeout}
     jobs = [(configs[k].to_dict(), kw) for k in indices]
     key = {k: v for k, v in kw.items() if k not in ("build_dir", "timeout")}
-    files = [cache / f"synth-{_cache_key({'cfg': dataclasses.replace(configs[k], name='sweep').to_dict(), **key})}.json"
+    files = [cache / f"synth-{_cache_key({'cfg': configs[k].replace(name='sweep').to_dict(), **key})}.json"
              for k in indices]
     res = _map_cached(_synth_job, jobs, files, workers, scheduler, progress, what="synth ")
-    blank = {c: None for c in ("synth_unit", "synth_pipeline", "synth_latency", "synth_lut4",
-                               "synth_mult18", "synth_ff", "synth_fmax_mhz", "synth_fmax_note",
-                               "synth_normals_per_second", "synth_fmax_units_mhz",
-                               "synth_slowest_unit", "synth_seconds")}
     for r in rows:
-        for c, v in blank.items():
-            r.setdefault(c, v)
+        for c in SYNTH_COLUMNS:
+            r.setdefault(c, None)
     for k, sr in zip(indices, res):
         cached = sr.pop("cached")
         rows[k].update(sr, synth_cached=cached)
@@ -442,7 +444,8 @@ def row_columns(rows) -> list:
     return knobs + [c for c in cols if not c.startswith("cfg_")]
 
 
-def _group(row) -> str:
+def row_group(row) -> str:
+    """The group a row is compared within: its form, or ``baseline (lerp)``."""
     return "baseline (lerp)" if row["cfg_arch"] == "lerp" else row["cfg_form"]
 
 
@@ -450,7 +453,7 @@ def pareto(rows, err="max_angle_deg", cost="proc_mult_bits") -> dict:
     """Per form (and the baseline): the rows not dominated in (cost, error)."""
     out = {}
     for r in sorted(rows, key=lambda r: (r[cost], r[err])):
-        g = out.setdefault(_group(r), [])
+        g = out.setdefault(row_group(r), [])
         if not g or r[err] < g[-1][err]:
             g.append(r)
     return out
@@ -465,7 +468,7 @@ def cheapest(rows, max_angle_deg=None, max_diffuse_lsb=None, cost="proc_mult_bit
         ok = (max_angle_deg is None or r[err_prefix + "max_angle_deg"] <= max_angle_deg) and \
              (max_diffuse_lsb is None or r[err_prefix + "diffuse_max_lsb"] <= max_diffuse_lsb)
         if ok:
-            g = _group(r)
+            g = row_group(r)
             if g not in best or (r[cost], r[err_prefix + "max_angle_deg"]) < \
                     (best[g][cost], best[g][err_prefix + "max_angle_deg"]):
                 best[g] = r
