@@ -145,11 +145,16 @@ def test_synth_selection(tmp_path):
     assert set(targets) <= set(front) <= set(every) and targets
     best = cheapest(rows, 0.05, 1.0)
     assert {rows.index(r) for r in best.values()} <= set(targets)
+    # the default-preset rule, restated here: the smallest area among the w = 9, 90 deg,
+    # F = 16 Chebyshev rows within every bound (and within angle and diffuse alone)
     dc = choose_default(rows)
-    assert dc["chosen"] is None or rows.index(dc["chosen"]) in targets
-    for r in (dc["chosen"], dc["without_specular"]):
-        if r is not None:
-            assert r["cfg_normal_frac"] == 16 and r["max_angle_deg"] <= 0.05
+    pool = [r for r in rows if r["cfg_arch"] == "cheb" and r["cfg_normal_frac"] == 16]
+    ok = [r for r in pool if r["max_angle_deg"] <= 0.05 and r["diffuse_max_lsb"] <= 1.0]
+    ok_all = [r for r in ok if r["specular_max_lsb"] <= 2.0]
+    assert ok_all, "the tiny grid should hold a 16-bit row within every bound"
+    assert dc["chosen"]["proc_mult_bits"] == min(r["proc_mult_bits"] for r in ok_all)
+    assert dc["without_specular"]["proc_mult_bits"] == min(r["proc_mult_bits"] for r in ok)
+    assert rows.index(dc["chosen"]) in targets and rows.index(dc["without_specular"]) in targets
     with pytest.raises(SweepError, match="synth selection 'best'"):
         select_for_synth(rows, "best")
 
@@ -181,6 +186,8 @@ def test_targets_are_compared_within_one_w_and_theta_max(tmp_path):
     rows = run(cfgs, tmp_path / "c", n_triangles=10, workers=1, progress=False)
     s = summarise(rows)
     assert sorted({(t["w"], t["theta_max_deg"]) for t in s["targets"]}) == [(9, 45.0), (9, 90.0)]
+    loose = [t for t in s["targets"] if t["max_angle_deg"] == 0.2]
+    assert len(loose) == 2 and all(t["cheapest"] for t in loose)   # each scope has its own answer
     for t in s["targets"]:
         for r in t["cheapest"].values():
             assert r["config"]["theta_max_deg"] == t["theta_max_deg"]
