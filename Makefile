@@ -17,14 +17,14 @@ $(STAMP): pyproject.toml
 
 # main job: default processor -> Verilog, JSON sidecar, lint waivers, FuseSoC core; linted
 verilog: $(STAMP)
-	$(PY) -m gen verilog --preset default -o $(OUT)/verilog --lint
+	$(PY) -m chebyshade verilog --preset default -o $(OUT)/verilog --lint
 
 synth: $(STAMP)
-	$(PY) -m gen synth --preset default --block basic_block --json $(OUT)/synth_basic_block.json
+	$(PY) -m chebyshade synth --preset default --block basic_block --json $(OUT)/synth_basic_block.json
 
 # error report of the default preset against the float reference
 error: $(STAMP)
-	$(PY) -m gen error --preset default --json $(OUT)/error_default.json
+	$(PY) -m chebyshade error --preset default --json $(OUT)/error_default.json
 
 # the README's test command: everything but the slow tier (`make test-slow`)
 test: $(STAMP)
@@ -41,22 +41,22 @@ bench-render: $(STAMP)
 
 # the speed-accuracy sweep (504 configurations, about a minute on 2 cores)
 sweep: $(STAMP)
-	$(PY) -m gen sweep -o $(OUT)/sweep --stability
+	$(PY) -m chebyshade sweep -o $(OUT)/sweep --stability
 
 # the same, plus synthesis of the cheapest row unit per form and target (about 40 minutes),
 # and the 16-bit sweep the default preset is chosen from (about 30 minutes more)
 sweep-synth: $(STAMP)
-	$(PY) -m gen sweep -o $(OUT)/sweep --stability --synth
-	$(PY) -m gen sweep -o $(OUT)/sweep_f16 -n 600 --set normal_frac=16 \
+	$(PY) -m chebyshade sweep -o $(OUT)/sweep --stability --synth
+	$(PY) -m chebyshade sweep -o $(OUT)/sweep_f16 -n 600 --set normal_frac=16 \
 	  --set form=paper,orthogonal,recurrence --set var=s --set deg_cos=2,3,4 \
 	  --set deg_recip=2,3,4 --set deg_dich=2,3,4 --set coef_frac=16,18,20 --set guard=1,2,3 --synth
 
 # scene-sized processors: built-in examples, then the shared meshes where present
 scene: $(STAMP)
-	$(PY) -m gen scene builtin -o $(OUT)/scene
+	$(PY) -m chebyshade scene builtin -o $(OUT)/scene
 	@for m in teapot spot suzanne; do \
 	  if [ -f $(MESHES)/$$m.obj ]; then \
-	    $(PY) -m gen scene $(MESHES)/$$m.obj -o $(OUT)/scene/$$m --allow-nonmanifold || exit $$?; \
+	    $(PY) -m chebyshade scene $(MESHES)/$$m.obj -o $(OUT)/scene/$$m --allow-nonmanifold || exit $$?; \
 	  else echo "scene: $(MESHES)/$$m.obj absent, skipped"; fi; \
 	done
 

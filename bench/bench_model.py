@@ -17,9 +17,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-from model import preset, Config  # noqa: E402
-from model.api import quantise_inputs, run_raw  # noqa: E402
-from model.triangles import random_lights, random_triangles  # noqa: E402
+from chebyshade.model import preset, Config  # noqa: E402
+from chebyshade.model.api import quantise_inputs, run_raw  # noqa: E402
+from chebyshade.model.triangles import random_lights, random_triangles  # noqa: E402
 
 
 def main():

@@ -26,9 +26,9 @@ sys.path.insert(0, ROOT)
 
 import numpy as np  # noqa: E402
 
-from model import preset  # noqa: E402
-from model import render as rd  # noqa: E402
-from model import scene as sc  # noqa: E402
+from chebyshade.model import preset  # noqa: E402
+from chebyshade.model import render as rd  # noqa: E402
+from chebyshade.model import scene as sc  # noqa: E402
 
 MESHES = os.path.join(ROOT, "..", "shared", "meshes")
 

@@ -12,7 +12,7 @@ import json
 import os
 import sys
 
-from .cli import add_config_args, config_from_args
+from .args import add_config_args, config_from_args
 
 
 def add_parser(sub):
@@ -51,7 +51,7 @@ def summary_lines(r: dict) -> list:
 
 
 def run(args) -> int:
-    from model.errors import measure
+    from ..model.errors import measure
     cfg = config_from_args(args)
     print(f"chebyshade error: config {cfg.name!r} (w={cfg.w}, form={cfg.form}, var={cfg.var}, "
           f"F={cfg.normal_frac}, C={cfg.coef_frac}, G={cfg.guard})", file=sys.stderr)

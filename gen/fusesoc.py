@@ -101,7 +101,7 @@ def core_info(core_dir, sc: dict):
 def run_lint(core_dir, sc: dict, work_dir):
     """``fusesoc run --target lint <vlnv>``: Edalize runs Verilator lint on the core.
     Returns the CompletedProcess."""
-    from .verilator import tool_env
+    from .tools import tool_env
     d = Path(core_dir).resolve()
     w = Path(work_dir).resolve()
     w.mkdir(parents=True, exist_ok=True)

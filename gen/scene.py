@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import add_config_args, config_from_args
+from .args import add_config_args, config_from_args
 
 DEFAULT_SIZE = 384
 
@@ -108,7 +108,7 @@ def _r(x, n=3):
 
 
 def run(args) -> int:
-    from model.scene import BUILTINS
+    from ..model.scene import BUILTINS
     if args.list:
         for k, (_, doc) in BUILTINS.items():
             print(f"{k:12s} {doc}")
@@ -142,8 +142,8 @@ def _safe(spec: str) -> str:
 
 def scene_one(spec: str, outdir: Path, args, baseline) -> tuple:
     """Size, check, render and report one mesh; returns ``(report dict, exit code)``."""
-    from model import scene as sc
-    from model import render as rd
+    from ..model import scene as sc
+    from ..model import render as rd
     outdir.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     _log(f"{spec}: loading")
@@ -351,7 +351,7 @@ def _scene_checks(sc, cfg, theta, wch, cost, args) -> list:
 
 
 def _try_cost(sc, cfg, **kw):
-    from model import ConfigError
+    from ..model import ConfigError
     try:
         c = sc.cost_of(cfg.replace(**kw))
         return {"multipliers": c["multipliers"], "operand_bits": c["operand_bits"],

@@ -21,7 +21,7 @@ import os
 import sys
 import time
 
-from .cli import add_config_args, config_from_args
+from .args import add_config_args, config_from_args
 
 __all__ = ["add_parser", "run", "simulate_block", "describe_mismatch"]
 
@@ -82,14 +82,14 @@ def describe_mismatch(dut, mm) -> tuple[str, dict]:
 def simulate_block(cfg, block: str = "processor", n: int = 100, seed: int = 1, k=None,
                    vcd=None, progress=None) -> dict:
     """Build, simulate and check ``block``; returns the JSON record (see module doc)."""
-    from rtl.blocks import BLOCKS
-    from rtl.sim import compare, expected, simulate, stimulus
+    from ..rtl.blocks import BLOCKS
+    from ..rtl.sim import compare, expected, simulate, stimulus
     cls = BLOCKS[block]
     t0 = time.perf_counter()
     try:
         dut = cls(cfg=cfg, k=cfg.w - 1 if k is None else k) if block == "nk" else cls(cfg=cfg)
     except ValueError as e:             # e.g. nk's k out of range, a block of another arch
-        from model import ConfigError
+        from ..model import ConfigError
         raise ConfigError(str(e)) from None
     t_elab = time.perf_counter() - t0
     ins = stimulus(dut, n, seed=seed)
@@ -118,8 +118,8 @@ def run(args) -> int:
     if getattr(args, "engine", "amaranth") == "verilator":
         from .verilator import run_cli
         return run_cli(cfg, args)
-    from model import ConfigError
-    from rtl.blocks import BLOCKS
+    from ..model import ConfigError
+    from ..rtl.blocks import BLOCKS
     if args.n < 1:
         raise ConfigError(f"-n must be a positive number of triangles, not {args.n}")
     if args.block not in BLOCKS:

@@ -34,9 +34,9 @@ import os
 import sys
 from pathlib import Path
 
-from .cli import add_config_args, config_from_args
+from .args import add_config_args, config_from_args
 
-from model.sweep import TARGETS
+from ..model.sweep import TARGETS
 
 
 def add_parser(sub):
@@ -89,7 +89,7 @@ def _parse_value(field, text, base):
 
 
 def grids_from_args(args, base):
-    from model.sweep import BASELINE_GRID, DEFAULT_GRID, SweepError
+    from ..model.sweep import BASELINE_GRID, DEFAULT_GRID, SweepError
     if not args.set:
         return [DEFAULT_GRID] + ([] if args.no_baseline else [BASELINE_GRID])
     grid = {}
@@ -109,7 +109,7 @@ def grids_from_args(args, base):
 
 
 def write_csv(rows, path):
-    from model.sweep import row_columns
+    from ..model.sweep import row_columns
     cols = row_columns(rows)
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
@@ -155,7 +155,7 @@ def _entry(r, keys) -> dict:
 
 
 def summarise(rows) -> dict:
-    from model.sweep import cheapest, choose_default, knob_effects, pareto, scopes
+    from ..model.sweep import cheapest, choose_default, knob_effects, pareto, scopes
     out = {"configurations": len(rows), "targets": []}
     sc = scopes(rows)
     for (w, tm), part in sc.items():
@@ -203,7 +203,7 @@ def plots(rows, outdir, stability=None) -> list:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from model.sweep import pareto, row_group
+    from ..model.sweep import pareto, row_group
     made = []
     colours = {"paper": "tab:red", "orthogonal": "tab:blue", "recurrence": "tab:green",
                "baseline (lerp)": "tab:gray"}
@@ -301,8 +301,8 @@ def stability_theta_max(stability) -> float:
 
 def stability_scan(base, widths=(12, 16, 20)):
     import numpy as np
-    from model import ConfigError
-    from model.stability import theta_scan
+    from ..model import ConfigError
+    from ..model.stability import theta_scan
     thetas = np.concatenate([[0.0, 0.01, 0.1], np.linspace(1, base.theta_max_deg * 1.1, 23)])
     out = {}
     for form in ("paper", "orthogonal", "recurrence"):
@@ -409,7 +409,7 @@ def report_md(summary, made, stability=None) -> str:
 
 
 def run(args) -> int:
-    from model.sweep import expand, run as run_sweep, run_synth, select_for_synth
+    from ..model.sweep import expand, run as run_sweep, run_synth, select_for_synth
     base = config_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -424,7 +424,8 @@ def run(args) -> int:
         pick = select_for_synth(rows, args.synth_select)
         print(f"synthesising {len(pick)} row units ({args.synth_select}) at pipeline "
               f"{args.synth_pipeline} ...", file=sys.stderr)
-        run_synth(rows, configs, pick, out / "cache", pipeline=args.synth_pipeline,
+        from . import synth as gsynth
+        run_synth(rows, configs, pick, out / "cache", gsynth.synth_block, pipeline=args.synth_pipeline,
                   dsp_fit=args.dsp_fit, unit_fmax=args.unit_fmax, build_dir=args.build_dir,
                   timeout=args.synth_timeout, workers=args.workers, scheduler=args.scheduler)
     write_csv(rows, out / "sweep.csv")

@@ -23,7 +23,6 @@ against the port declarations of the emitted Verilog and against the per-block l
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import importlib
 import json
@@ -36,7 +35,7 @@ from pathlib import Path
 
 __all__ = ["RTL_CLASSES", "layouts", "WAIVERS", "top_name", "rtl_class", "elaborate",
            "to_verilog", "verilog_ports", "sidecar", "waiver_text", "emit", "generate",
-           "source_hash", "config_hash", "lint", "element_dims", "add_parser", "run"]
+           "source_hash", "config_hash", "lint", "add_parser", "run"]
 
 #: CLI block name -> class of ``rtl.blocks`` (all constructed as ``Cls(cfg=cfg)``)
 RTL_CLASSES = {
@@ -49,7 +48,7 @@ RTL_CLASSES = {
 
 #: the module the blocks are taken from (a test or a development script may point it at a
 #: stand-in with the same port contract)
-RTL_MODULE = "rtl.blocks"
+RTL_MODULE = "chebyshade.rtl.blocks"
 
 
 @dataclass(frozen=True)
@@ -139,7 +138,7 @@ def top_name(block: str) -> str:
 
 def rtl_class(block: str):
     """The ``rtl.blocks`` class of CLI block ``block`` (clear error if unknown/absent)."""
-    from model import ConfigError
+    from ..model import ConfigError
     if block not in RTL_CLASSES:
         raise ConfigError(f"unknown block {block!r}; known blocks: {sorted(RTL_CLASSES)}")
     try:
@@ -189,11 +188,6 @@ def verilog_ports(text: str, top: str) -> list:
     if missing:
         raise ValueError(f"module {top}: no declaration for port(s) {missing}")
     return [(p, *decl[p]) for p in order]
-
-
-def element_dims(port: dict) -> list:
-    """Dims of a sidecar port as [(name, size)] (outermost first)."""
-    return [(d["name"], d["size"]) for d in port.get("dims", [])]
 
 
 def config_hash(cfg) -> str:
@@ -275,7 +269,7 @@ def sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None
     """The JSON sidecar of ``block`` (DESIGN §6) from the component and its Verilog."""
     import amaranth
     from amaranth.hdl import Shape
-    from model.blocks import lattice_map
+    from ..model.blocks import lattice_map
     top = top_name(block)
     vports = verilog_ports(text, top)
     vmap = {n: (d, w) for n, d, w in vports}
@@ -388,7 +382,7 @@ def waiver_text(top: str) -> str:
 def _expected_error(cfg, n_triangles: int):
     """``model.errors.measure`` summary (None if that module is absent)."""
     try:
-        from model.errors import measure
+        from ..model.errors import measure
     except ImportError:
         return None
     r = measure(cfg, n_triangles, with_bound=False)
@@ -451,7 +445,7 @@ def lint(vdir, top: str, waivers: bool = True) -> tuple:
     may hide) or uses
     a rule outside :data:`WAIVERS`.  Returns ``(ok, report)``; ``report`` holds the
     unwaived warning counts per rule."""
-    from .verilator import run_tool
+    from .tools import run_tool
     vdir = Path(vdir)
     base = ["--lint-only", "-Wall", "--quiet", "--top-module", top]
     v = str(vdir / f"{top}.v")
@@ -479,7 +473,7 @@ def lint(vdir, top: str, waivers: bool = True) -> tuple:
 
 # --- CLI -----------------------------------------------------------------------------------
 def add_parser(sub) -> None:
-    from .cli import add_config_args
+    from .args import add_config_args
     p = sub.add_parser("verilog", help="write the Verilog, JSON sidecar and FuseSoC core",
                        description=__doc__.split("\n\n")[0])
     add_config_args(p)
@@ -517,7 +511,7 @@ def _summary(sc: dict) -> list:
 
 
 def run(args) -> int:
-    from .cli import config_from_args
+    from .args import config_from_args
     cfg = config_from_args(args)
     log = lambda s: print(f"chebyshade verilog: {s}", file=sys.stderr, flush=True)  # noqa: E731
     sc = emit(cfg, args.block, args.out, error_triangles=args.error_triangles, log=log)

@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from .fixed import Fmt
+from .lattice import barycentric, lattice_map
 
 __all__ = ["cos_theta", "poly", "cos_phi", "recip", "cheb", "n2", "nk", "basic_block",
            "dichotomy", "matrix_block", "normal_block", "shade", "processor", "lattice_map",
@@ -212,36 +213,6 @@ def matrix_block(be, cfg, tl, tr, bl, br):
     return rows, be.or_(be.any(fc, axis=-1), be.any(fr, axis=-1))
 
 
-def lattice_map(w: int):
-    """Static layout of the ``S x S`` block (DESIGN §3).
-
-    Returns ``(col_pairs, row_pairs, gather, valid)``: the five column BBs as (top, bottom)
-    corner names; the row BBs as (column index, column index, row j within the column);
-    ``gather[j, i]`` = flat index into the row BB outputs ``(row, t)`` of lattice point
-    (i, j); ``valid[j, i]`` is False in the quadrant i, j > w-1 that is not computed.
-    """
-    n = w - 1
-    S = 2 * n + 1
-    col_pairs = [("A", "M_AC"), ("M_AB", "M_BC"), ("B", "M_BC"), ("M_AC", "C"), ("M_BC", "C")]
-    row_pairs = [(0, 1, j) for j in range(w)] + [(1, 2, j) for j in range(w)] + \
-                [(3, 4, j) for j in range(1, w)]
-    gather = np.zeros((S, S), dtype=np.int64)
-    valid = np.zeros((S, S), dtype=bool)
-    for r, (lc, _, j) in enumerate(row_pairs):
-        for t in range(w):
-            if lc == 0:
-                jj, ii = j, t
-            elif lc == 1:
-                jj, ii = j, n + t
-                if t == 0:
-                    continue             # shared with MB1's right column (same BB output)
-            else:
-                jj, ii = n + j, t
-            gather[jj, ii] = r * w + t
-            valid[jj, ii] = True
-    return col_pairs, row_pairs, gather, valid
-
-
 def normal_block(be, cfg, na, nb, nc):
     """BVN: the ``S x S`` normals of a triangle from its vertex normals (three MBs sharing
     a column and a row, DESIGN §3). Returns ``(normals (..., S, S, 3) [j][i], flag)``;
@@ -291,7 +262,6 @@ def lerp_weights(w: int):
     """Dyadic barycentric weights (wa, wb, wc) of the lattice points (S, S) [j][i] as raw
     integers with ``2 log2(w-1) + 1`` fraction bits (exact: DESIGN §3's mapping has
     denominators ``2 (w-1)^2``), and that number of bits."""
-    from .reference import barycentric
     s, t = barycentric(w)
     k = 2 * int(round(math.log2(w - 1))) + 1
     ok = ~np.isnan(s)

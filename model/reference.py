@@ -1,7 +1,7 @@
 """Float64 reference: the exact maths the bit-true model approximates (DESIGN §7, rung 2).
 
 Equal-angle rows are slerp (1) with exact angles; edge midpoints are exact normalised
-midpoints; the 17x17 block uses the layout of DESIGN §3 (``model.blocks.lattice_map``);
+midpoints; the 17x17 block uses the layout of DESIGN §3 (``model.lattice.lattice_map``);
 shading uses exact unit normals.  Also: the closed forms (4)-(9)/(10) in float with exact
 ``cos(theta/(w-1))`` and ``1/U_{w-2}``, the recurrence (3), the orthogonal form, and
 linear-interpolate-then-normalise Phong normals (the usual alternative) for comparison.
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .blocks import lattice_map
+from .lattice import barycentric, lattice_map
 from .fit import cheb_u
 
 __all__ = ["angle", "slerp_row", "recurrence_row", "closed_form_row", "midpoint",
@@ -131,29 +131,6 @@ def shade_light(normals, light, spec_exp: int, out_bits: int):
     top = 1.0 - 2.0 ** -out_bits
     inside = np.any(normals != 0, axis=-1)
     return np.where(inside, np.minimum(d, top), 0.0), np.where(inside, np.minimum(s, top), 0.0)
-
-
-def barycentric(w: int):
-    """Barycentric weights ``(s, t)`` of B and C at every lattice point (S, S) [j][i]
-    (DESIGN §3); NaN outside the triangle."""
-    n = w - 1
-    S = 2 * n + 1
-    s = np.full((S, S), np.nan)
-    t = np.full((S, S), np.nan)
-    _, _, _, valid = lattice_map(w)
-    for j in range(S):
-        for i in range(S):
-            if not valid[j, i]:
-                continue
-            tt = j / (2 * n)
-            if i <= n and j <= n:
-                ss = i / (2 * n)
-            elif j <= n:
-                ss = 0.5 + (i - n) / n * (0.5 - tt)
-            else:
-                ss = i / n * (1 - tt)
-            s[j, i], t[j, i] = ss, tt
-    return s, t
 
 
 def lerp_normalise_block(na, nb, nc, w: int):

@@ -30,6 +30,7 @@ import numpy as np
 
 from . import reference as ref
 from .api import Light, shade_triangles
+from .camera import project
 from .config import Config
 
 __all__ = ["bit_true_textures", "reference_textures", "Fragments", "rasterise",
@@ -96,7 +97,6 @@ def rasterise(cam, tri_pos, max_pairs: int = 1 << 21) -> Fragments:
     Triangles with a vertex behind the camera are culled (counted in ``culled``); both
     faces are drawn.
     """
-    from .scene import project
     Wd, Ht = cam.width, cam.height
     tri_pos = np.asarray(tri_pos, dtype=np.float64)
     xy, z = project(cam, tri_pos)                                  # (N, 3, 2), (N, 3)

@@ -261,10 +261,12 @@ def row_unit(cfg: Config) -> str:
     return "lerp_row" if cfg.arch == "lerp" else "basic_block"
 
 
-def synth_columns(cfg: Config, pipeline: int = 3, dsp_fit: bool = False, unit_fmax: bool = True,
-                  build_dir="build", timeout: float = 3600) -> dict:
+def synth_columns(cfg: Config, synth, pipeline: int = 3, dsp_fit: bool = False,
+                  unit_fmax: bool = True, build_dir="build", timeout: float = 3600) -> dict:
     """Synthesis columns of one sweep row: the row unit of ``cfg`` at ``pipeline`` (which
-    changes no arithmetic, only registers) on an ECP5 LFE5U-85F (:func:`gen.synth.synth_block`).
+    changes no arithmetic, only registers), synthesised by ``synth`` (the caller's synthesis
+function with the signature of :func:`chebyshade.gen.synth.synth_block`: the model does not
+import the generator).
 
     ``synth_fmax_mhz``: the placed row unit's Fmax (``None`` if it cannot be placed);
     ``synth_fmax_units_mhz`` (when ``unit_fmax`` and the row unit has no Fmax): the lowest Fmax
@@ -272,11 +274,10 @@ def synth_columns(cfg: Config, pipeline: int = 3, dsp_fit: bool = False, unit_fm
     (at ``pipeline`` >= 3 every multiplier is registered, so every timing path lies within one
     sub-unit, but the sub-unit alone is placed without the whole block's congestion);
     ``synth_normals_per_second``: ``w`` normals per clock at ``synth_fmax_mhz``."""
-    from gen.synth import synth_block
     t0 = time.perf_counter()
     c = cfg.replace(pipeline=pipeline)
     unit = row_unit(c)
-    s = synth_block(c, unit, build_dir=build_dir, dsp_fit=dsp_fit, synth_timeout=timeout,
+    s = synth(c, unit, build_dir=build_dir, dsp_fit=dsp_fit, synth_timeout=timeout,
                     pnr_timeout=timeout)
     area = s.get("area", {})
     row = dict.fromkeys(SYNTH_COLUMNS)
@@ -288,7 +289,7 @@ def synth_columns(cfg: Config, pipeline: int = 3, dsp_fit: bool = False, unit_fm
     if unit_fmax and "area" in s and not s.get("fmax_mhz"):
         subs = {}
         for b in SUB_UNITS[unit]:
-            r = synth_block(c, b, build_dir=build_dir, synth_timeout=timeout, pnr_timeout=timeout)
+            r = synth(c, b, build_dir=build_dir, synth_timeout=timeout, pnr_timeout=timeout)
             if r.get("fmax_mhz"):
                 subs[b] = r["fmax_mhz"]
         if len(subs) == len(SUB_UNITS[unit]):
@@ -391,18 +392,19 @@ def select_for_synth(rows, mode: str = "targets") -> list:
     return sorted({ids[id(r)] for r in chosen})
 
 
-def run_synth(rows, configs, indices, cache_dir, pipeline: int = 3, dsp_fit: bool = False,
+def run_synth(rows, configs, indices, cache_dir, synth, pipeline: int = 3, dsp_fit: bool = False,
               unit_fmax: bool = True, build_dir="build", timeout: float = 3600,
               workers: int | None = None, scheduler: str | None = None, progress=True) -> list:
     """Add synthesis columns (:func:`synth_columns`) to ``rows[k]`` for ``k`` in ``indices``
-    (``rows[k]`` measured ``configs[k]``), cached in ``cache_dir`` per configuration and
-    synthesis setting; returns ``rows``.  Rows not synthesised get empty synthesis columns."""
+    (``rows[k]`` measured ``configs[k]``) with the synthesis function ``synth`` (see
+    :func:`synth_columns`; module-level, so that it pickles for worker processes), cached in
+    ``cache_dir`` per configuration and synthesis setting; returns ``rows``.  Rows not synthesised get empty synthesis columns."""
     cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
-    kw = {"pipeline": pipeline, "dsp_fit": dsp_fit, "unit_fmax": unit_fmax,
+    kw = {"synth": synth, "pipeline": pipeline, "dsp_fit": dsp_fit, "unit_fmax": unit_fmax,
           "build_dir": str(Path(build_dir).resolve()), "timeout": timeout}
     jobs = [(configs[k].to_dict(), kw) for k in indices]
-    key = {k: v for k, v in kw.items() if k not in ("build_dir", "timeout")}
+    key = {k: v for k, v in kw.items() if k not in ("synth", "build_dir", "timeout")}
     files = [cache / f"synth-{_cache_key({'cfg': configs[k].replace(name='sweep').to_dict(), **key})}.json"
              for k in indices]
     res = _map_cached(_synth_job, jobs, files, workers, scheduler, progress, what="synth ")

@@ -2,8 +2,8 @@
 model's block functions (:mod:`model.blocks`) on :class:`rtl.fixed.AmaranthBackend`, and a
 simulator harness (:mod:`rtl.sim`) that checks them bit for bit against the fast model.
 
->>> from model import preset
->>> from rtl.blocks import Processor
+>>> from chebyshade.model import preset
+>>> from chebyshade.rtl.blocks import Processor
 >>> p = Processor(cfg=preset("default").replace(pipeline=3))
 >>> p.latency            # cycles from i_valid to o_valid (42 for this configuration)
 42

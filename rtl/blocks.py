@@ -28,9 +28,9 @@ from amaranth.hdl import Module
 from amaranth.lib import wiring
 from amaranth.lib.wiring import In, Out
 
-from model import blocks as mb
-from model.config import Config
-from model.fixed import Fmt, IntBackend
+from ..model import blocks as mb
+from ..model.config import Config
+from ..model.fixed import Fmt, IntBackend
 
 from .fixed import AmaranthBackend, AVal
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from amaranth.hdl import Cat, Const, Module, Mux, Signal, Value, signed, unsigned
 
-from model.fixed import Backend, Fmt, FormatError, quantise_raw
+from ..model.fixed import Backend, Fmt, FormatError, quantise_raw
 
 __all__ = ["AmaranthBackend", "AVal", "shape_of"]
 

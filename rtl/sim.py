@@ -206,7 +206,7 @@ def expected(dut, inputs: dict) -> dict:
     block's :meth:`model` (the same :mod:`model.blocks` function on numpy integers)."""
     from .blocks import Processor
     if isinstance(dut, Processor):
-        from model.api import run_raw
+        from ..model.api import run_raw
         res = run_raw({k[2:]: np.asarray(v) for k, v in inputs.items()}, dut.cfg)
         return {"o_normals": res.normals, "o_diffuse": res.diffuse,
                 "o_specular": res.specular, "o_flag": res.flag.astype(np.int64)}
@@ -233,10 +233,10 @@ def stimulus(dut, n: int, seed: int = 0, raw_fraction: float = 0.0) -> dict:
     signals the model computes for edge AB (its trace), the baseline's normalisation one
     interpolated point of that edge.  A fraction ``raw_fraction`` of the items (at the end) are
     replaced by :func:`random_raw` words."""
-    from model.api import quantise_inputs
-    from model.fixed import IntBackend
-    from model import blocks as mb
-    from model.triangles import random_lights, random_triangles
+    from ..model.api import quantise_inputs
+    from ..model.fixed import IntBackend
+    from ..model import blocks as mb
+    from ..model.triangles import random_lights, random_triangles
     cfg = dut.cfg
     tris = random_triangles(n, cfg.theta_max_deg, seed=seed)
     light = random_lights(tris, seed=seed)

@@ -1,5 +1,5 @@
 """Named configurations shared by the tests (narrow and wide ends of the supported range)."""
-from model import preset
+from chebyshade.model import preset
 
 # orthogonal form: the default preset is the recurrence, so these keep that form covered
 NARROW = preset("default").replace(name="narrow", form="orthogonal", normal_frac=10, coef_frac=12,

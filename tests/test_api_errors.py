@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from model import InputError, Light, preset, shade_triangles
-from model.triangles import extreme_triangles, random_triangles
+from chebyshade.model import InputError, Light, preset, shade_triangles
+from chebyshade.model.triangles import extreme_triangles, random_triangles
 
 
 @pytest.fixture
@@ -40,7 +40,7 @@ def test_over_theta_max_non_strict_raises_flag_and_defines_outputs():
     ok = shade_triangles(t["edge_at_theta_max"], cfg)
     assert ok.flag.tolist() == [False]
     # a little over: flag raised by the hardware comparison alone
-    from model.triangles import rotate_towards
+    from chebyshade.model.triangles import rotate_towards
     ez, ex = np.array([[0, 0, 1.0]]), np.array([[1.0, 0, 0]])
     b = rotate_towards(ez, ex, math.radians(90.01))
     res = shade_triangles(np.stack([ez, b, ez], axis=1), cfg, strict=False)

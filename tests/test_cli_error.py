@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from gen.cli import main
+from chebyshade.gen.cli import main
 
 
 def test_error_json_has_the_documented_keys(tmp_path, capsys):
@@ -26,7 +26,7 @@ def test_error_json_has_the_documented_keys(tmp_path, capsys):
 
 
 def test_error_with_config_file_and_bad_inputs(tmp_path, capsys):
-    from model import preset
+    from chebyshade.model import preset
     cfg = tmp_path / "c.json"
     cfg.write_text(preset("default").replace(name="mine", w=5).to_json())
     assert main(["error", "--config", str(cfg), "-n", "50", "--no-bound"]) == 0
@@ -38,5 +38,5 @@ def test_error_with_config_file_and_bad_inputs(tmp_path, capsys):
 
 
 def test_python_dash_m_gen_entry_point():
-    r = subprocess.run([sys.executable, "-m", "gen", "--help"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "chebyshade", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "error" in r.stdout

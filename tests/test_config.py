@@ -3,8 +3,8 @@ import json
 
 import pytest
 
-from model import Config, ConfigError, preset, PRESETS
-from model.fixed import Fmt
+from chebyshade.model import Config, ConfigError, preset, PRESETS
+from chebyshade.model.fixed import Fmt
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
@@ -47,8 +47,8 @@ def test_unknown_preset_and_fields():
 
 def test_widest_and_narrowest_supported_build_run():
     import numpy as np
-    from model.api import quantise_inputs, run_raw
-    from model.triangles import random_triangles
+    from chebyshade.model.api import quantise_inputs, run_raw
+    from chebyshade.model.triangles import random_triangles
     tri = random_triangles(3, 90.0, seed=4)
     for cfg in (preset("default").replace(normal_frac=28, coef_frac=32, guard=8, out_bits=16),
                 preset("paper").replace(normal_frac=28, coef_frac=32, guard=8),

@@ -1,8 +1,8 @@
 """Multiplier counts from the counting engine against the hand count of DESIGN §2/§3."""
 import pytest
 
-from model import preset
-from model.cost import cost_summary
+from chebyshade.model import preset
+from chebyshade.model.cost import cost_summary
 
 
 def hand_count_bb(cfg):

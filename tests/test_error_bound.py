@@ -2,9 +2,9 @@
 (model.bounds), and the default preset's accuracy target."""
 import pytest
 
-from model import preset
-from model.bounds import error_bound
-from model.errors import measure
+from chebyshade.model import preset
+from chebyshade.model.bounds import error_bound
+from chebyshade.model.errors import measure
 
 from configs import NARROW, WIDE
 
@@ -44,7 +44,7 @@ def test_lerp_baseline_within_bound_against_its_own_exact_maths(name):
 
 
 def test_lerp_weights_are_exact_and_convex():
-    from model.blocks import lerp_weights, lattice_map
+    from chebyshade.model.blocks import lerp_weights, lattice_map
     for w in (3, 5, 9, 17):
         a, b, c, k = lerp_weights(w)
         valid = lattice_map(w)[3]

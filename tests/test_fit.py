@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from model import preset
-from model.fit import CLAIMED_REL_ERR, PRINTED, domain, fit, poly_error, target
+from chebyshade.model import preset
+from chebyshade.model.fit import CLAIMED_REL_ERR, PRINTED, domain, fit, poly_error, target
 
 
 def test_printed_coefficients_real_error_vs_claim():

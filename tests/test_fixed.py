@@ -5,7 +5,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from model.fixed import Fmt, FormatError, fmt_for, quantise_raw
+from chebyshade.model.fixed import Fmt, FormatError, fmt_for, quantise_raw
 
 
 def exact_quant(raw, src, dst, rounding, overflow):
@@ -88,9 +88,9 @@ def test_quantise_wide_words_exactly(rounding, overflow):
 
 
 def test_wide_configuration_runs_in_the_fast_engine_only():
-    from model import preset
-    from model.api import quantise_inputs, run_raw
-    from model.triangles import random_triangles
+    from chebyshade.model import preset
+    from chebyshade.model.api import quantise_inputs, run_raw
+    from chebyshade.model.triangles import random_triangles
     cfg = preset("default").replace(normal_frac=24, coef_frac=28, guard=4)
     raw = quantise_inputs(random_triangles(20, 90.0, seed=1), cfg)
     out = run_raw(raw, cfg, "fast")

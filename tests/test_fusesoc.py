@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-import model
-from gen import fusesoc
-from gen import verilog as gv
+from chebyshade import model
+from chebyshade.gen import fusesoc
+from chebyshade.gen import verilog as gv
 
 BUILD = Path(__file__).resolve().parent.parent / "build"
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from model import reference as ref
-from model.triangles import random_triangles, random_unit, rotate_towards
+from chebyshade.model import reference as ref
+from chebyshade.model.triangles import random_triangles, random_unit, rotate_towards
 
 c, n1, n2, a, d = sp.symbols("c N1 N2 A D")
 

@@ -3,9 +3,9 @@ output and (on a subset, with traces) on every shared internal signal."""
 import numpy as np
 import pytest
 
-from model import preset
-from model.api import quantise_inputs, run_raw
-from model.triangles import extreme_lights, extreme_triangles, random_lights, random_triangles
+from chebyshade.model import preset
+from chebyshade.model.api import quantise_inputs, run_raw
+from chebyshade.model.triangles import extreme_lights, extreme_triangles, random_lights, random_triangles
 
 from configs import CONFIGS, NARROW, PAPER_NARROW
 

@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from model import preset, Light
-from model import reference as ref
-from model import render as rd
-from model import scene as sc
-from model.blocks import lattice_map
+from chebyshade.model import preset, Light
+from chebyshade.model import reference as ref
+from chebyshade.model import render as rd
+from chebyshade.model import scene as sc
+from chebyshade.model.blocks import lattice_map
 
 
 @pytest.mark.parametrize("w", [3, 5, 9, 17])

@@ -15,16 +15,16 @@ import numpy as np
 import pytest
 from amaranth.hdl import Shape
 
-from model import blocks as mb
-from model import preset
-from model.api import quantise_inputs, run_raw
-from model.fixed import IntBackend, quantise_raw
-from model.triangles import extreme_lights, extreme_triangles, random_lights, rotate_towards
+from chebyshade.model import blocks as mb
+from chebyshade.model import preset
+from chebyshade.model.api import quantise_inputs, run_raw
+from chebyshade.model.fixed import IntBackend, quantise_raw
+from chebyshade.model.triangles import extreme_lights, extreme_triangles, random_lights, rotate_towards
 
 from configs import NARROW, WIDE
-from rtl.blocks import (BasicBlock, Cheb, CosPhi, Dichotomy, LerpBlock, LerpRow, MatrixBlock,
+from chebyshade.rtl.blocks import (BasicBlock, Cheb, CosPhi, Dichotomy, LerpBlock, LerpRow, MatrixBlock,
                         N2, Nk, Normalise, NormalBlock, Processor, Recip, Shade)
-from rtl.sim import compare, expected, random_raw, simulate, stimulus
+from chebyshade.rtl.sim import compare, expected, random_raw, simulate, stimulus
 
 _D = preset("default")
 TABLE = {

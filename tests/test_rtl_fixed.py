@@ -6,10 +6,10 @@ import itertools
 import numpy as np
 import pytest
 
-from model import preset
-from model.fixed import Fmt
-from rtl.blocks import _Block
-from rtl.sim import compare, simulate
+from chebyshade.model import preset
+from chebyshade.model.fixed import Fmt
+from chebyshade.rtl.blocks import _Block
+from chebyshade.rtl.sim import compare, simulate
 
 
 class Op(_Block):
@@ -133,7 +133,7 @@ def test_latency_alignment(pipeline):
 def test_delays_are_shared():
     """Delaying one value to several latencies reuses one register chain."""
     from amaranth.hdl import Fragment, Module, Signal
-    from rtl.fixed import AmaranthBackend
+    from chebyshade.rtl.fixed import AmaranthBackend
     cfg = preset("default").replace(pipeline=3)
     m = Module()
     be = AmaranthBackend(cfg, m)

@@ -9,11 +9,11 @@ import json
 
 import pytest
 
-from gen.cli import main
-from model import preset
-from rtl import sim as rsim
-from rtl.blocks import BasicBlock, Processor
-from rtl.sim import compare, expected, simulate, stimulus
+from chebyshade.gen.cli import main
+from chebyshade.model import preset
+from chebyshade.rtl import sim as rsim
+from chebyshade.rtl.blocks import BasicBlock, Processor
+from chebyshade.rtl.sim import compare, expected, simulate, stimulus
 from test_rtl_blocks import rows_with_dot
 
 

@@ -8,11 +8,11 @@ import os
 import numpy as np
 import pytest
 
-from model import preset
-from model import scene as sc
-from model import reference as ref
-from model.errors import compare
-from model.api import quantise_inputs, run_raw
+from chebyshade.model import preset
+from chebyshade.model import scene as sc
+from chebyshade.model import reference as ref
+from chebyshade.model.errors import compare
+from chebyshade.model.api import quantise_inputs, run_raw
 
 MESH_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..",
                         "shared", "meshes")

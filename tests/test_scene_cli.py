@@ -5,8 +5,8 @@ import os
 
 import pytest
 
-from gen.cli import main
-from model import Config
+from chebyshade.gen.cli import main
+from chebyshade.model import Config
 
 MESH_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..",
                         "shared", "meshes")
@@ -48,12 +48,13 @@ def test_scene_writes_everything_and_shows_the_checks(tmp_path, capsys):
 def test_scene_verilog_import_failure_is_reported(tmp_path, monkeypatch, capsys):
     import argparse
     import sys
-    import gen.scene
+    from chebyshade import gen
+    import chebyshade.gen.scene  # noqa: F401
     parser = argparse.ArgumentParser()
     gen.scene.add_parser(parser.add_subparsers(dest="command"))
     out = tmp_path / "out"
     args = parser.parse_args(["scene", "icosphere-1", "-o", str(out), *FAST])
-    monkeypatch.setitem(sys.modules, "gen.verilog", None)      # the import fails
+    monkeypatch.setitem(sys.modules, "chebyshade.gen.verilog", None)      # the import fails
     rc = gen.scene.run(args)
     assert rc == 1
     rep = json.loads((out / "scene_report.json").read_text())
@@ -63,7 +64,8 @@ def test_scene_verilog_import_failure_is_reported(tmp_path, monkeypatch, capsys)
 
 
 def test_scene_verilog_emit_failure_is_reported(tmp_path, monkeypatch):
-    import gen.verilog
+    from chebyshade import gen
+    import chebyshade.gen.verilog  # noqa: F401
 
     def broken(*a, **k):
         raise RuntimeError("generator unfinished")

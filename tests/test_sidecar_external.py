@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-import model
-from gen import verilator as gvl
-from gen import verilog as gv
+from chebyshade import model
+from chebyshade.gen import verilator as gvl
+from chebyshade.gen import verilog as gv
 
 HERE = Path(__file__).resolve().parent
 BUILD = HERE.parent / "build"

@@ -1,7 +1,7 @@
 """Error vs theta of a row unit: exact at theta = 0 in the s variable, the flag just over
 theta_max, and the losing signal named."""
-from model import preset
-from model.stability import theta_scan
+from chebyshade.model import preset
+from chebyshade.model.stability import theta_scan
 
 
 def test_theta_scan_extremes():

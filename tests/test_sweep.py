@@ -5,9 +5,9 @@ import json
 
 import pytest
 
-from gen.cli import main
-from model import preset
-from model.sweep import SweepError, expand, run
+from chebyshade.gen.cli import main
+from chebyshade.model import preset
+from chebyshade.model.sweep import SweepError, expand, run
 
 TINY = ["--set", "normal_frac=10,12", "--set", "form=orthogonal,recurrence", "-n", "20",
         "--workers", "1"]
@@ -96,7 +96,7 @@ def test_synth_phase_selects_caches_and_bounds_fmax(tmp_path, monkeypatch, capsy
     """--synth: only the selected rows are synthesised, at --synth-pipeline; results are
     cached; a row unit that cannot be placed gets its slowest sub-unit's Fmax as a bound."""
     calls = []
-    monkeypatch.setattr("gen.synth.synth_block", _fake_synth(calls))
+    monkeypatch.setattr("chebyshade.gen.synth.synth_block", _fake_synth(calls))
     out = tmp_path / "sw"
     args = ["sweep", "-o", str(out)] + TINY + ["--synth", "--synth-select", "all"]
     assert main(args) == 0
@@ -133,7 +133,7 @@ def test_synth_phase_selects_caches_and_bounds_fmax(tmp_path, monkeypatch, capsy
 
 
 def test_synth_selection(tmp_path):
-    from model.sweep import cheapest, choose_default, select_for_synth
+    from chebyshade.model.sweep import cheapest, choose_default, select_for_synth
     cfgs, _ = expand([{"normal_frac": [10, 12, 16], "form": ["paper", "recurrence"],
                        "deg_cos": [2, 3]},
                       {"arch": ["lerp"], "normal_frac": [10, 12], "newton": [0, 1]}], preset("default"))
@@ -160,7 +160,7 @@ def test_synth_selection(tmp_path):
 
 
 def test_knob_effects_pairs_rows_that_differ_in_one_knob():
-    from model.sweep import knob_effects
+    from chebyshade.model.sweep import knob_effects
 
     def row(F, C, deg, err, area):
         return {"cfg_name": "x", "cfg_arch": "cheb", "cfg_normal_frac": F, "cfg_coef_frac": C,
@@ -180,7 +180,7 @@ def test_knob_effects_pairs_rows_that_differ_in_one_knob():
 
 
 def test_targets_are_compared_within_one_w_and_theta_max(tmp_path):
-    from gen.sweep import summarise
+    from chebyshade.gen.sweep import summarise
     cfgs, _ = expand({"normal_frac": [12], "form": ["recurrence"], "theta_max_deg": [45.0, 90.0]},
                      preset("default"))
     rows = run(cfgs, tmp_path / "c", n_triangles=10, workers=1, progress=False)

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-import model
-from gen import synth
-from gen import verilog as gv
-from gen.cli import main
+from chebyshade import model
+from chebyshade.gen import synth
+from chebyshade.gen import verilog as gv
+from chebyshade.gen.cli import main
 
 BUILD = Path(__file__).resolve().parent.parent / "build"
 

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-import model
-from gen import verilator as gvl
-from gen import verilog as gv
-from gen.cli import main
-from model.blocks import lattice_map
+from chebyshade import model
+from chebyshade.gen import verilator as gvl
+from chebyshade.gen import verilog as gv
+from chebyshade.gen.cli import main
+from chebyshade.model.blocks import lattice_map
 
 BUILD = Path(__file__).resolve().parent.parent / "build"
 

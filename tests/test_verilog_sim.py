@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import model
-from gen import verilator as gvl
-from gen import verilog as gv
+from chebyshade import model
+from chebyshade.gen import verilator as gvl
+from chebyshade.gen import verilog as gv
 
 BUILD = Path(__file__).resolve().parent.parent / "build"
 
@@ -207,7 +207,7 @@ def test_pack_port_layout():
 
 
 def test_cli_sim_engine_verilator(tmp_path, capsys):
-    from gen.cli import main
+    from chebyshade.gen.cli import main
     out = tmp_path / "r.json"
     rc = main(["sim", "--engine", "verilator", "--preset", "paper", "--block", "dichotomy",
                "-n", "1000", "--json", str(out)])
