@@ -33,11 +33,23 @@ def _f(cfg, name):
     return cfg.derived.formats[name]
 
 
-def cos_theta(be, cfg, a, b):
-    """``x = A.B`` quantised to ``x``, the out-of-range flag ``x < cos(theta_max)`` and, in
-    the ``s`` variable, the exact ``u = 1 - x``."""
+def cos_theta(be, cfg, a, b, flag=True):
+    """``x = A.B`` quantised to ``x``, the out-of-range flag ``x_raw < Derived.x_min_raw``
+    and, in the ``s`` variable, the exact ``u = 1 - x``.
+
+    The threshold (:func:`model.config.flag_threshold`) is derived for ``A``, ``B`` that are
+    unit vectors rounded once into ``normal`` (processor inputs): such a pair never flags up
+    to ``theta_max`` and always flags from ``theta_max + Derived.flag_eps_deg`` on.  Internal
+    normals (midpoints, column outputs) are not unit, so their pairs must not be compared:
+    ``flag`` selects the pairs that are (``True``: all, ``False``: none (returns ``None``), or
+    an index array along the last batch axis of ``x``)."""
     x = be.quant(be.dot(a, b), _f(cfg, "x"), "x")
-    flag = be.less(x, cfg.derived.x_min_raw)
+    if flag is True:
+        flag = be.less(x, cfg.derived.x_min_raw)
+    elif flag is False or flag is None:
+        flag = None
+    else:
+        flag = be.less(be.take(x, np.asarray(flag), axis=-1), cfg.derived.x_min_raw)
     u = None
     if cfg.var == "s":
         one = be.const(1 << _f(cfg, "x").frac_bits, _f(cfg, "x"))
@@ -164,15 +176,16 @@ def _recurrence(be, cfg, a, n2_int, cs):
     return outs
 
 
-def basic_block(be, cfg, a, b):
+def basic_block(be, cfg, a, b, flag=True):
     """BB: the ``w`` normals of an equal-angle row from its end normals.
 
     Stage 1: ``x``, ``c``/``s``, ``r``, ``N_2`` (and ``D``, the ``U``/``T`` coefficients);
     stage 2: ``N_3 .. N_{w-1}`` in parallel (serially for ``recurrence``).
     ``N_1 = A`` and ``N_w = B`` pass through.
-    Returns ``(normals, flag)``: normals stacked on axis -2, shape ``(..., w, 3)``.
+    Returns ``(normals, flag)``: normals stacked on axis -2, shape ``(..., w, 3)``; ``flag``
+    as :func:`cos_theta` selects it (``None`` with ``flag=False``).
     """
-    x, u, flag = cos_theta(be, cfg, a, b)
+    x, u, flag = cos_theta(be, cfg, a, b, flag)
     cs = cos_phi(be, cfg, x, u)
     r = recip(be, cfg, cs)
     U, T = cheb(be, cfg, cs)
@@ -191,7 +204,7 @@ def basic_block(be, cfg, a, b):
         for k in range(3, cfg.w):
             outs[k] = nk(be, cfg, k, U1, T1, a1, n2i1, d1)
     normals = be.stack([be.reg(outs[k], 1) for k in range(1, cfg.w + 1)], axis=-2)
-    return be.output(normals, "normals"), be.reg(flag, 1)
+    return be.output(normals, "normals"), (be.reg(flag, 1) if flag is not None else None)
 
 
 def dichotomy(be, cfg, a, b):
@@ -205,18 +218,29 @@ def dichotomy(be, cfg, a, b):
 
 def matrix_block(be, cfg, tl, tr, bl, br):
     """MB: ``w x w`` normals from four corners: two column BBs (TL->BL, TR->BR), then ``w``
-    row BBs between them. Returns ``(normals (..., w, w, 3) indexed [j][i], flag)``."""
+    row BBs between them. Returns ``(normals (..., w, w, 3) indexed [j][i], flag)``.
+
+    ``flag``: one of the MB's four edges (TL-BL, TR-BR, TL-TR, BL-BR: the pairs of inputs)
+    is wider than ``theta_max``; the inner rows start from column outputs, which are not unit
+    vectors, and are not compared (see :func:`cos_theta`)."""
     cols, fc = basic_block(be, cfg, be.stack([tl, tr], axis=-2), be.stack([bl, br], axis=-2))
     # cols: (..., 2, w, 3) -> row j goes from cols[0, j] to cols[1, j]
     with be.scope("rows"):
-        rows, fr = basic_block(be, cfg, be.take(cols, 0, axis=-3), be.take(cols, 1, axis=-3))
+        rows, fr = basic_block(be, cfg, be.take(cols, 0, axis=-3), be.take(cols, 1, axis=-3),
+                               flag=np.array([0, cfg.w - 1]))
     return rows, be.or_(be.any(fc, axis=-1), be.any(fr, axis=-1))
 
 
 def normal_block(be, cfg, na, nb, nc):
     """BVN: the ``S x S`` normals of a triangle from its vertex normals (three MBs sharing
     a column and a row, DESIGN §3). Returns ``(normals (..., S, S, 3) [j][i], flag)``;
-    points outside the triangle are 0."""
+    points outside the triangle are 0.
+
+    ``flag``: an edge of the triangle (AB, AC, BC, compared in the dichotomy units) is wider
+    than ``theta_max``.  The column and row BBs start from midpoints and column outputs,
+    which are not unit vectors (their length error lowers ``A.B`` by far more than the
+    threshold's margin), and their pairs are never wider than the widest edge in exact
+    arithmetic, so they are not compared (:func:`cos_theta`)."""
     w = cfg.w
     S = 2 * w - 1
     col_pairs, row_pairs, gather, valid = lattice_map(w)
@@ -225,19 +249,18 @@ def normal_block(be, cfg, na, nb, nc):
     pts = {"A": na, "B": nb, "C": nc, "M_AB": be.take(mids, 0, axis=-2),
            "M_AC": be.take(mids, 1, axis=-2), "M_BC": be.take(mids, 2, axis=-2)}
     with be.scope("cols"):
-        cols, fc = basic_block(be, cfg, be.stack([pts[t] for t, _ in col_pairs], axis=-2),
-                               be.stack([pts[b] for _, b in col_pairs], axis=-2))
+        cols, _ = basic_block(be, cfg, be.stack([pts[t] for t, _ in col_pairs], axis=-2),
+                              be.stack([pts[b] for _, b in col_pairs], axis=-2), flag=False)
     # cols: (..., 5, w, 3) -> flat (..., 5w, 3)
     flat = be.merge_axes(cols, -3, 2)
     left = be.take(flat, np.array([lc * w + j for lc, _, j in row_pairs]), axis=-2)
     right = be.take(flat, np.array([rc * w + j for _, rc, j in row_pairs]), axis=-2)
     with be.scope("rows"):
-        rows, fr = basic_block(be, cfg, left, right)
+        rows, _ = basic_block(be, cfg, left, right, flag=False)
     lat = be.take(be.merge_axes(rows, -3, 2), gather.reshape(-1), axis=-2)
     lat = be.split_axis(lat, -2, (S, S))
     lat = be.where(valid[..., None], lat)
-    flag = be.or_(be.or_(be.any(fd, axis=-1), be.any(fc, axis=-1)), be.any(fr, axis=-1))
-    return lat, flag
+    return lat, be.any(fd, axis=-1)
 
 
 def normalise(be, cfg, p):

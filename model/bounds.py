@@ -26,6 +26,7 @@ Method (first-order error propagation, as FloPoCo plans its operators):
 from __future__ import annotations
 
 import math
+import warnings
 from functools import lru_cache
 
 import numpy as np
@@ -35,7 +36,8 @@ from .config import Config
 from .fixed import Backend, Fmt
 from .triangles import random_unit, rotate_towards
 
-__all__ = ["FloatBackend", "error_bound", "site_terms", "SAFETY"]
+__all__ = ["FloatBackend", "error_bound", "site_terms", "SAFETY", "VACUOUS_DEG",
+           "VacuousBoundWarning", "is_bounded", "check_bound", "vacuous_message"]
 
 SAFETY = 1.25
 _EPS = 1e-7
@@ -229,6 +231,7 @@ def error_bound(cfg: Config) -> dict:
     return {
         "method": "first-order propagation, sensitivities by exact-arithmetic finite differences"
                   f" (model.bounds), safety x{SAFETY}",
+        "vacuous": not vec < 1.0,
         "component_err": E, "levels": {"inputs": E0, "dichotomy": E1, "columns": E2, "rows": E3},
         "basic_block": {"P": P_bb, "local": L_bb, "sites": d_bb},
         "dichotomy": {"P": P_m, "local": L_m, "sites": d_m},
@@ -236,3 +239,55 @@ def error_bound(cfg: Config) -> dict:
         "diffuse": {"max_lsb": diffuse / uo},
         "specular": {"max_lsb": specular / uo},
     }
+
+
+# --- configurations whose bound says nothing -------------------------------------------------
+#: a normal-angle bound at or above this is vacuous: it allows orthogonal normals, and
+#: configurations with such a bound do produce reversed ones (175-178 deg off measured at
+#: w = 17, F = 6); vector error ``sqrt(3) E >= 1`` is the same condition.
+VACUOUS_DEG = 90.0
+
+
+class VacuousBoundWarning(UserWarning):
+    """A configuration whose derived error bound is vacuous (normal angle >= 90 deg): its
+    outputs carry no accuracy guarantee at all."""
+
+
+def is_bounded(cfg: Config) -> bool:
+    """True if the derived bound of ``cfg`` is not vacuous (vector error < 1, i.e. normal
+    angle bound < :data:`VACUOUS_DEG`); sweeps and scene searches accept only such
+    configurations as meeting a target."""
+    return not error_bound(cfg)["vacuous"]
+
+
+def _dominant(b: dict) -> str:
+    sites = dict(b["basic_block"]["sites"])
+    sites.update({f"dich/{k}": v for k, v in b["dichotomy"]["sites"].items()})
+    sites = {k: v for k, v in sites.items() if "term" in v}
+    return max(sites, key=lambda k: sites[k]["term"]) if sites else "?"
+
+
+def vacuous_message(cfg: Config) -> str | None:
+    """One line for the CLI (and the warning) if ``cfg``'s derived bound is vacuous, else
+    ``None``: the bound, the largest error site and what to raise."""
+    b = error_bound(cfg)
+    if not b["vacuous"]:
+        return None
+    return (f"configuration {cfg.name!r}: the derived error bound is vacuous (normal angle "
+            f"bound {b['normals']['max_angle_deg']:.1f} deg >= {VACUOUS_DEG:g} deg, length "
+            f"error bound {b['normals']['max_len_err']:.3g}; largest site "
+            f"{_dominant(b)!r}): normals may be off by anything, reversed ones included; "
+            f"raise normal_frac (F={cfg.normal_frac}), coef_frac (C={cfg.coef_frac}) or guard "
+            f"(G={cfg.guard}), or lower w (={cfg.w})")
+
+
+def check_bound(cfg: Config, warn: bool = True) -> dict:
+    """The API check of a configuration's bound: ``{"bounded", "max_angle_deg",
+    "max_len_err", "message"}``; with ``warn`` a vacuous bound issues
+    :class:`VacuousBoundWarning` (``warnings.warn``, so the usual filters apply)."""
+    b = error_bound(cfg)
+    msg = vacuous_message(cfg)
+    if msg is not None and warn:
+        warnings.warn(msg, VacuousBoundWarning, stacklevel=2)
+    return {"bounded": msg is None, "max_angle_deg": b["normals"]["max_angle_deg"],
+            "max_len_err": b["normals"]["max_len_err"], "message": msg}

@@ -48,6 +48,7 @@ from .fit import CLAIMED_REL_ERR, domain, fit, poly_error, cheb_u
 from .fixed import Fmt, FormatError, HARD_MAX_WORD, fmt_for
 
 __all__ = ["Config", "ConfigError", "Derived", "Poly", "preset", "PRESETS", "FORMS",
+           "flag_threshold", "FLAG_UNIT_TOL",
            "VARS", "FITS", "ARCHS", "ROUNDINGS", "OVERFLOWS", "W_CHOICES", "MAX_PIPELINE"]
 
 FORMS = ("paper", "orthogonal", "recurrence")
@@ -233,6 +234,98 @@ class Config:
     def derived(self) -> "Derived":
         return Derived(self)
 
+    def input_rule(self) -> dict:
+        """How real values become the processor's input words, and how its output words
+        saturate (for the sidecar; :func:`model.api.quantise_inputs` implements the inputs).
+
+        Inputs, per format: ``raw = clip(floor(v * 2^frac + 1/2), min_raw, max_raw)``, i.e.
+        round half-up (ties towards +inf: -0.5 ulp -> 0, +0.5 ulp -> 1) then saturate to the
+        format's range, whatever the configuration's internal ``rounding``/``overflow``.
+        Outputs: ``diffuse`` and ``specular`` saturate at the top code ``2^O - 1`` (value
+        ``1 - 2^-O``) and at 0.  Returns ``{"inputs": {fmt: rule}, "outputs": rule,
+        "internal": {...}, "text": str}``."""
+        fm = self.derived.formats
+
+        def rule(name, ports, accepts):
+            f = fm[name]
+            return {"ports": ports, "format": name, "fmt": f.to_json(), "rounding": "half_up",
+                    "overflow": "saturate", "min_raw": f.min_raw, "max_raw": f.max_raw,
+                    "formula": f"raw = clip(floor(v * 2^{f.frac_bits} + 1/2), {f.min_raw}, "
+                               f"{f.max_raw}); value = raw * 2^-{f.frac_bits}",
+                    "accepts": accepts}
+
+        out = fm["out"]
+        outputs = {"ports": ["o_diffuse", "o_specular"], "format": "out", "fmt": out.to_json(),
+                   "overflow": "saturate", "top_code": out.max_raw, "top_value": out.max_value,
+                   "formula": f"raw = clip(result, 0, {out.max_raw}) after the configured "
+                              f"rounding ({self.rounding}) of the exact result; 1.0 gives the "
+                              f"top code {out.max_raw}"}
+        inputs = {
+            "normal": rule("normal", ["i_na", "i_nb", "i_nc", "i_l", "i_h"],
+                           "unit vectors (vertex normals, L, H), components in [-1, 1]"),
+            "light": rule("light", ["i_il", "i_ka", "i_kd", "i_ks"],
+                          "I_l, k_a, k_d, k_s in [0, 1]")}
+        fn, fl = fm["normal"], fm["light"]
+        text = (f"Inputs are rounded half-up (add half an ulp, then floor; ties go up) and "
+                f"saturated: normals, L and H into {fn} (raw = clip(floor(v 2^{fn.frac_bits} "
+                f"+ 1/2), {fn.min_raw}, {fn.max_raw})), I_l, k_a, k_d, k_s into {fl} (raw = "
+                f"clip(floor(v 2^{fl.frac_bits} + 1/2), {fl.min_raw}, {fl.max_raw})).  Diffuse "
+                f"and specular saturate at the top code {out.max_raw} (= 1 - 2^-{out.frac_bits}) "
+                f"and at 0.  Internal signals use rounding={self.rounding!r}, "
+                f"overflow={self.overflow!r}.")
+        return {"inputs": inputs, "outputs": outputs,
+                "internal": {"rounding": self.rounding, "overflow": self.overflow},
+                "text": text}
+
+
+#: length tolerance of the float inputs that the flag's guarantee covers: vertex normals
+#: normalised in float64 (|len - 1| ~ 1e-16) are well inside it
+FLAG_UNIT_TOL = 1e-9
+
+
+def flag_threshold(normal_frac: int, coef_frac: int, theta_max_deg: float,
+                   rounding: str = "half_up") -> dict:
+    """The out-of-range flag's threshold and its guarantee (one width rule, used by
+    :class:`Derived`).
+
+    Hardware: ``x_raw = quant(A_q . B_q)`` into ``x = s(2, C)`` (``floor`` or ``half_up``
+    as configured), flag ``= x_raw < x_min_raw``, for ``A_q``, ``B_q`` the inputs rounded
+    half-up into ``normal = s(2, F)`` (per component ``|e| <= u/2``, ``u = 2^-F``).
+
+    Error of the exact product for float inputs ``a``, ``b`` of length within
+    ``delta = FLAG_UNIT_TOL`` of 1 against ``cos(theta)`` of their directions:
+    ``|A_q.B_q - cos(theta)| <= Delta = sqrt(3)(1 + delta) u + 3u^2/4 + 2 delta + delta^2``
+    (``|a.e_b| <= |a|_1 u/2 <= sqrt(3)|a| u/2``, ``|e_a.e_b| <= 3u^2/4``).
+
+    - No false alarm: ``x_min_raw = floor((cos(theta_max) - Delta) 2^C)`` (less 1e-6 raw
+      for the float evaluation).  For ``theta <= theta_max`` the product is at least
+      ``cos(theta_max) - Delta`` and both roundings are monotone, so ``x_raw >= x_min_raw``.
+    - Guaranteed flag: ``x_raw <= floor(V 2^C + h)`` with ``V = cos(theta) + Delta`` and
+      ``h = 1/2`` (half_up) or 0 (floor), which is below ``x_min_raw`` once
+      ``cos(theta) < X_on = (x_min_raw - h) 2^-C - Delta``: ``on_deg = acos(X_on)`` (180
+      if ``X_on <= -1``), ``eps_deg = on_deg - theta_max``.
+
+    Limit (tested): the two sides differ by at most ``d = 2 Delta + (1 + h) 2^-C`` (plus the
+    1e-6 raw), so by the mean value theorem ``eps <= min(d / sin(theta_max),
+    acos(1 - d))`` radians.  At F = C = 16: 0.0044 deg at theta_max = 90 deg, 0.05 deg at
+    5 deg; the length error of the rounded inputs (``sqrt(3) u`` in ``A.B``) dominates, and
+    divided by ``sin(theta_max)`` it makes small ``theta_max`` at few bits coarse (F = 10:
+    2.2 deg at 5 deg).  Returns ``{"x_min_raw", "on_deg", "eps_deg", "delta", "h"}``.
+    """
+    u = 2.0 ** -normal_frac
+    dl = FLAG_UNIT_TOL
+    delta = math.sqrt(3) * (1 + dl) * u + 0.75 * u * u + 2 * dl + dl * dl
+    scale = 2.0 ** coef_frac
+    cmax = math.cos(math.radians(theta_max_deg))
+    x_min_raw = math.floor((cmax - delta) * scale - 1e-6)
+    h = 0.5 if rounding == "half_up" else 0.0
+    x_on = (x_min_raw - h) / scale - delta
+    on = 180.0 if x_on <= -1 else math.degrees(math.acos(x_on))
+    # nudge up by far less than any angle a test can resolve: cos(on) < X_on strictly
+    on = min(180.0, on + 1e-9)
+    return {"x_min_raw": x_min_raw, "on_deg": on, "eps_deg": on - theta_max_deg,
+            "delta": delta, "h": h}
+
 
 class Derived:
     """Every internal format and constant of one configuration (read-only)."""
@@ -275,12 +368,14 @@ class Derived:
         f["light"] = Fmt(False, 1, O + 4)
         f["out"] = Fmt(False, 0, O)
         self.formats = f
-        #: cos(theta) threshold: the out-of-range flag is ``x_raw < x_min_raw``.  It sits
-        #: below cos(theta_max) by the worst error of x from rounding the unit inputs
-        #: (|dx| <= 2 sqrt(3) 2^-(F+1)) and x itself (2^-C), so a pair exactly theta_max
-        #: apart never raises it; one 0.01 deg wider does once F >= 14.
-        margin = 2 * math.sqrt(3) * 2.0 ** -(F + 1) + 2.0 ** -C
-        self.x_min_raw = math.floor((math.cos(tm) - margin) * (1 << C))
+        #: cos(theta) threshold: the out-of-range flag is ``x_raw < x_min_raw``, compared
+        #: only on pairs of processor inputs (:func:`flag_threshold`, ``blocks.cos_theta``).
+        #: ``flag_eps_deg`` (epsilon): the flag is 0 for every pair up to theta_max and 1
+        #: for every pair from ``flag_on_deg = theta_max + epsilon`` on.
+        ft = flag_threshold(F, C, cfg.theta_max_deg, cfg.rounding)
+        self.x_min_raw = ft["x_min_raw"]
+        self.flag_eps_deg = ft["eps_deg"]
+        self.flag_on_deg = ft["on_deg"]
         v_fmt = {"x": f["x"], "u": f.get("u"), "c": f.get("c"), "s": f.get("s"), "v": f["v"]}
         out_of = {"cos_phi": "s" if cfg.var == "s" else "c", "recip": "r", "dich": "g",
                   "rsqrt": "y"}
@@ -352,6 +447,7 @@ class Derived:
     def to_json(self) -> dict:
         return {"formats": {k: v.to_json() for k, v in self.formats.items()},
                 "x_min_raw": self.x_min_raw,
+                "flag_eps_deg": self.flag_eps_deg, "flag_on_deg": self.flag_on_deg,
                 "polys": {k: p.to_json() for k, p in self.polys.items()}}
 
 

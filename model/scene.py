@@ -698,6 +698,15 @@ def _try(base: Config, **kw):
         return None, str(e)
 
 
+def _meets(m: dict, cfg: Config) -> bool:
+    """Measured *and* bounded: the evaluator's verdict and a derived error bound that is not
+    vacuous (:func:`model.bounds.is_bounded`; a vacuous bound allows reversed normals)."""
+    if not m["meets_target"]:
+        return False
+    from .bounds import is_bounded
+    return is_bounded(cfg)
+
+
 def search(ev: Evaluator, w: int, theta_max_deg: float, spec_exp: int, out_bits: int,
            start: Config | None = None, knobs=KNOBS, log=None, name: str = "scene") -> SearchResult:
     """Coordinate descent for the cheapest configuration meeting ``ev.target``, at fixed
@@ -710,7 +719,8 @@ def search(ev: Evaluator, w: int, theta_max_deg: float, spec_exp: int, out_bits:
     by one while the target is still met; the loop ends when a full pass changes nothing,
     so every single next-cheaper step (knob - 1) of the result fails the target (or is
     outside the configuration's range), which ``checks`` records with the cost and error of
-    each step.
+    each step.  Meeting the target means measured *and* bounded (:func:`_meets`): a
+    configuration whose derived bound is vacuous never does.
     """
     log = log or (lambda s: None)
     t0 = time.perf_counter()
@@ -721,7 +731,7 @@ def search(ev: Evaluator, w: int, theta_max_deg: float, spec_exp: int, out_bits:
     m = ev(cur)
     path.append({"step": "start", "config": _knobs(cur), "metrics": m})
     raises = 0
-    while not m["meets_target"]:
+    while not _meets(m, cur):
         raises += 1
         if raises > 12:
             raise SceneError(f"no configuration of the search space meets the target "
@@ -750,7 +760,7 @@ def search(ev: Evaluator, w: int, theta_max_deg: float, spec_exp: int, out_bits:
                 if cand is None:
                     break
                 mc = ev(cand)
-                ok = mc["meets_target"]
+                ok = _meets(mc, cand)
                 path.append({"step": f"{k} {v} -> {v - 1}", "config": _knobs(cand),
                              "metrics": mc, "accepted": ok})
                 log(f"  {k:11s} {v:2d} -> {v - 1:2d}: diffuse {mc['diffuse_lsb']:.3f}, "
@@ -774,8 +784,10 @@ def search(ev: Evaluator, w: int, theta_max_deg: float, spec_exp: int, out_bits:
             cc = cost_of(cand)
             row.update(metrics=mc, cost={"multipliers": cc["multipliers"],
                                          "operand_bits": cc["operand_bits"]},
-                       cheaper=cheaper(cc, cost), fails=not mc["meets_target"])
+                       cheaper=cheaper(cc, cost), fails=not _meets(mc, cand))
             row["result"] = "fails the target" if row["fails"] else "MEETS the target"
+            if row["fails"] and mc["meets_target"]:
+                row["result"] = "measured within the target, but its derived bound is vacuous"
         checks.append(row)
     return SearchResult(cur, m, cost, checks, path, {}, {}, ev.evaluations,
                         time.perf_counter() - t0)

@@ -417,13 +417,25 @@ def run_synth(rows, configs, indices, cache_dir, synth, pipeline: int = 3, dsp_f
     return rows
 
 
+def row_bounded(row) -> bool:
+    """True for a row whose derived bound is not vacuous (``bound_max_angle_deg`` finite and
+    below ``model.bounds.VACUOUS_DEG`` = 90 deg): only such rows can count as meeting a
+    target (measured *and* bounded); a row without the column is not bounded."""
+    from .bounds import VACUOUS_DEG
+    try:
+        return float(row.get("bound_max_angle_deg")) < VACUOUS_DEG      # NaN: False
+    except (TypeError, ValueError):
+        return False
+
+
 def choose_default(rows, rule=None) -> dict:
     """The rows the ``default`` preset is chosen by: ``{"rule", "chosen", "without_specular"}``
     (``chosen``: the cheapest row meeting every bound of ``rule`` (default
     :data:`DEFAULT_RULE`); ``without_specular``: the cheapest ignoring the specular bound;
-    either ``None`` when no row qualifies, e.g. no row has the rule's width)."""
+    either ``None`` when no row qualifies, e.g. no row has the rule's width).  Rows with a
+    vacuous bound never qualify (:func:`row_bounded`)."""
     rule = dict(DEFAULT_RULE if rule is None else rule)
-    pool = [r for r in rows if r["cfg_arch"] == "cheb" and
+    pool = [r for r in rows if r["cfg_arch"] == "cheb" and row_bounded(r) and
             all(r[f"cfg_{k}"] == rule[k] for k in ("w", "theta_max_deg", "normal_frac"))]
 
     def best(keys):
@@ -464,9 +476,12 @@ def pareto(rows, err="max_angle_deg", cost="proc_mult_bits") -> dict:
 def cheapest(rows, max_angle_deg=None, max_diffuse_lsb=None, cost="proc_mult_bits",
              err_prefix="") -> dict:
     """Per form and for the baseline, the cheapest row meeting the targets.  The
-    baseline is judged on its arithmetic error (``own_*``) when ``err_prefix='own_'``."""
+    baseline is judged on its arithmetic error (``own_*``) when ``err_prefix='own_'``.
+    Rows with a vacuous bound never meet a target (:func:`row_bounded`)."""
     best = {}
     for r in rows:
+        if not row_bounded(r):
+            continue
         ok = (max_angle_deg is None or r[err_prefix + "max_angle_deg"] <= max_angle_deg) and \
              (max_diffuse_lsb is None or r[err_prefix + "diffuse_max_lsb"] <= max_diffuse_lsb)
         if ok:
