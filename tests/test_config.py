@@ -71,3 +71,104 @@ def test_derived_formats_follow_the_rules():
     assert f["out"] == Fmt(False, 0, 8)
     for j in range(1, cfg.w - 1):
         assert f[f"U{j}"].max_value >= j + 1
+
+
+# --- the input quantisation rule, stated (issue 12, item 6) --------------------------------
+def _half_up_saturate(v: float, frac: int, lo: int, hi: int) -> int:
+    """The stated rule in exact rational arithmetic: floor(v 2^frac + 1/2), clipped."""
+    import math
+    from fractions import Fraction
+    return min(hi, max(lo, math.floor(Fraction(v) * 2 ** frac + Fraction(1, 2))))
+
+
+def _boundary_values(f, vmin, vmax, below_ties=False):
+    """Values on and around the rounding ties and the saturation limits of format ``f``;
+    ``below_ties``: only the float64 neighbours just below each tie."""
+    import numpy as np
+    u = f.ulp
+    vals = []
+    for k in (0, 1, 2, 5, (1 << f.frac_bits) - 1, 1 << f.frac_bits):
+        for s in (1.0, -1.0):
+            t = s * (k + 0.5) * u                                      # exact ties
+            if below_ties:
+                vals.append(np.nextafter(t, -np.inf))
+                continue
+            vals += [t, np.nextafter(t, np.inf), s * k * u, s * (k + 0.49) * u]
+    if below_ties:
+        return [v for v in vals if vmin <= v <= vmax]
+    vals += [f.max_value, f.max_value + u / 2, f.max_value + u, 2 * f.max_value + 3,
+             f.min_value, f.min_value - u / 2, f.min_value - u, 2 * f.min_value - 3, 1.0, -1.0]
+    return [v for v in vals if vmin <= v <= vmax]
+
+
+@pytest.mark.parametrize("cfg", [preset("default"), preset("paper"),
+                                 preset("default").replace(normal_frac=6, coef_frac=6, guard=0,
+                                                           out_bits=1, rounding="floor"),
+                                 preset("default").replace(normal_frac=28, coef_frac=32, guard=8,
+                                                           out_bits=16, overflow="wrap")],
+                         ids=["default", "paper", "narrowest_floor", "widest_wrap"])
+def test_input_rule_is_what_quantise_inputs_does(cfg):
+    import numpy as np
+    from chebyshade.model.api import Light, quantise_inputs
+    rule = cfg.input_rule()
+    assert set(rule["inputs"]) == {"normal", "light"} and "saturate" in rule["text"]
+    for name, r in rule["inputs"].items():
+        f = cfg.derived.formats[name]
+        assert r["rounding"] == "half_up" and r["overflow"] == "saturate"    # whatever cfg says
+        assert (r["fmt"]["frac_bits"], r["min_raw"], r["max_raw"]) == (f.frac_bits, f.min_raw, f.max_raw)
+    nr = rule["inputs"]["normal"]
+    vals = _boundary_values(cfg.derived.formats["normal"], -np.inf, np.inf)
+    tri = np.zeros((len(vals), 3, 3))
+    tri[:, 0, 0], tri[:, 1, 1], tri[:, 2, 2] = vals, vals[::-1], vals
+    q = quantise_inputs(tri, cfg)
+    fr = nr["fmt"]["frac_bits"]
+    want = [_half_up_saturate(v, fr, nr["min_raw"], nr["max_raw"]) for v in vals]
+    assert [int(x) for x in q["na"][:, 0]] == want and [int(x) for x in q["nc"][:, 2]] == want
+    assert [int(x) for x in q["nb"][:, 1]] == want[::-1]
+    # light parameters: the API admits [0, 1]; ties and both ends
+    lr = rule["inputs"]["light"]
+    lv = _boundary_values(cfg.derived.formats["light"], 0.0, 1.0)
+    ql = quantise_inputs(np.zeros((len(lv), 3, 3)) + [0, 0, 1.0], cfg,
+                         Light(L=(0, 0, 1), H=(0, 0, 1), I_l=np.array(lv), k_a=np.array(lv),
+                               k_d=np.array(lv[::-1]), k_s=np.array(lv)))
+    wl = [_half_up_saturate(v, lr["fmt"]["frac_bits"], lr["min_raw"], lr["max_raw"]) for v in lv]
+    assert [int(x) for x in ql["il"]] == wl and [int(x) for x in ql["ks"]] == wl
+    assert [int(x) for x in ql["kd"]] == wl[::-1]
+    # outputs: the stated top code
+    o = rule["outputs"]
+    assert o["top_code"] == (1 << cfg.out_bits) - 1 and o["overflow"] == "saturate"
+
+
+@pytest.mark.parametrize("cfg", [preset("default"), preset("paper"),
+                                 preset("default").replace(out_bits=12, rounding="floor")],
+                         ids=["default", "paper", "o12_floor"])
+def test_outputs_saturate_at_the_stated_top_code(cfg):
+    # head-on light, I_l (k_a + k_d) = 1 and k_s = 1: both exact results are 1.0 (or just
+    # over with the normal's length error) and must come out at the top code, not wrap to 0.
+    # (overflow="wrap" is covered once outputs saturate whatever the internal mode.)
+    import numpy as np
+    from chebyshade.model.api import Light, shade_triangles
+    top = cfg.input_rule()["outputs"]["top_code"]
+    tri = np.array([[[0, 0, 1.0], [0, 0.05, 1.0], [0.05, 0, 1.0]]])
+    tri /= np.linalg.norm(tri, axis=-1, keepdims=True)
+    r = shade_triangles(tri, cfg, Light(L=(0, 0, 1), H=(0, 0, 1), I_l=1, k_a=0.5, k_d=0.5, k_s=1))
+    assert r.diffuse_raw[0, 0, 0] == top and r.specular_raw[0, 0, 0] == top
+    assert r.diffuse_raw[r.valid[None]].max() <= top and r.specular_raw[r.valid[None]].max() <= top
+
+
+@pytest.mark.xfail(strict=True, reason="model.fixed.quantise_real computes floor(v 2^F + 0.5) "
+                   "in float64, and v 2^F + 0.5 rounds up for the float just below a tie "
+                   "(0.5 - 2^-54 + 0.5 -> 1.0): raw 1 where the stated rule gives 0.  Fix: "
+                   "fl = floor(scaled); raw = fl + (scaled - fl >= 0.5) (exact); then drop this "
+                   "xfail")
+def test_input_rule_just_below_a_tie():
+    import numpy as np
+    from chebyshade.model.api import quantise_inputs
+    cfg = preset("default")
+    nr = cfg.input_rule()["inputs"]["normal"]
+    vals = _boundary_values(cfg.derived.formats["normal"], -np.inf, np.inf, below_ties=True)
+    tri = np.zeros((len(vals), 3, 3))
+    tri[:, 0, 0] = vals
+    got = [int(x) for x in quantise_inputs(tri, cfg)["na"][:, 0]]
+    assert got == [_half_up_saturate(v, nr["fmt"]["frac_bits"], nr["min_raw"], nr["max_raw"])
+                   for v in vals]
