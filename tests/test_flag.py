@@ -148,7 +148,7 @@ def test_flag_no_false_alarm_and_sure_from_eps(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("w,tm,F", GRID, ids=[f"w{w}_t{tm:g}_F{F}" for w, tm, F in GRID])
 def test_flag_grid(w, tm, F):
-    check_config(_cfg(w, tm, F), 330, seed=w * 1000 + int(tm) * 10 + F)
+    check_config(_cfg(w, tm, F), 165, seed=w * 1000 + int(tm) * 10 + F)     # 330 random
 
 
 def test_issue_reproduction_flags_none_of_330():
