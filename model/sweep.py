@@ -16,12 +16,16 @@ evaluation a fraction of a second).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
 import os
+import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -31,9 +35,9 @@ __all__ = ["DEFAULT_GRID", "BASELINE_GRID", "TARGETS", "SUB_UNITS", "SYNTH_SELEC
            "SYNTH_COLUMNS", "DEFAULT_RULE", "expand", "evaluate", "run", "row_unit",
            "choose_default", "scopes", "knob_effects", "synth_columns", "select_for_synth",
            "run_synth", "row_columns", "row_group", "pareto", "cheapest", "SweepError",
-           "CACHE_VERSION"]
+           "CACHE_VERSION", "SweepInterrupted", "model_source_hash"]
 
-CACHE_VERSION = 4
+CACHE_VERSION = 5
 
 #: The default design space: widths x forms x variables x degrees (432 points), with
 #: C = F + COEF_MARGIN and 3 guard bits (fixed here, not taken from the base preset, so that
@@ -116,9 +120,94 @@ def expand(grids, base: Config) -> tuple:
     return out, skipped
 
 
+@functools.lru_cache(maxsize=None)
+def model_source_hash() -> str:
+    """SHA-256 (16 hex digits) of the ``chebyshade.model`` package's sources (every ``*.py``
+    beside this file, by name and content): part of every cache key, so that a change of
+    the model recomputes instead of reusing stale rows."""
+    h = hashlib.sha256()
+    for p in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def _cache_key(payload: dict) -> str:
-    blob = json.dumps(dict(payload, v=CACHE_VERSION), sort_keys=True)
+    """The cache file stem of a job: a hash of ``payload`` (the configuration and the
+    measurement or synthesis settings), :data:`CACHE_VERSION` and :func:`model_source_hash`."""
+    blob = json.dumps(dict(payload, v=CACHE_VERSION, src=model_source_hash()), sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def _row_digest(row: dict) -> str:
+    return hashlib.sha256(json.dumps(row, sort_keys=True).encode()).hexdigest()
+
+
+def _read_cached(f: Path):
+    """``(row, None)`` for a valid cache file ``f``; ``(None, None)`` when it is absent;
+    ``(None, reason)`` when it is unreadable, truncated, empty, foreign (another key or
+    format) or edited by hand (its checksum does not match its row)."""
+    try:
+        text = f.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None, None
+    except (OSError, UnicodeDecodeError) as e:
+        return None, f"unreadable ({type(e).__name__}: {e})"
+    if not text.strip():
+        return None, "empty"
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        return None, f"not valid JSON (truncated?): {e}"
+    if not isinstance(doc, dict) or not {"key", "sha256", "row"} <= set(doc):
+        return None, "not a chebyshade cache entry (no key, sha256 and row)"
+    if doc["key"] != f.stem:
+        return None, f"foreign: it holds key {str(doc['key'])[:24]!r}, not {f.stem!r}"
+    if not isinstance(doc["row"], dict) or _row_digest(doc["row"]) != doc["sha256"]:
+        return None, "its checksum does not match its row (edited or corrupted)"
+    return doc["row"], None
+
+
+def _write_cached(f: Path, row: dict) -> None:
+    """Store ``row`` in ``f`` atomically (a temporary file in the same directory, then
+    ``os.replace``): a reader sees the old file, the new one or none, never half of one."""
+    doc = {"key": f.stem, "sha256": _row_digest(row), "row": row}
+    fd, tmp = tempfile.mkstemp(dir=f.parent, prefix=f".{f.stem}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh)
+        os.replace(tmp, f)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) during :func:`run` or :func:`run_synth`: the queued jobs were
+    cancelled and the running ones stopped; every finished result is in the cache.  The
+    message says how many."""
+
+
+def _quiet_sigint():
+    """Worker-process initializer: SIGINT (the terminal's Ctrl-C reaches the whole process
+    group) is left to the parent, which cancels and stops the workers.  A no-op handler,
+    not SIG_IGN, so that tools the job starts (yosys, nextpnr) get the default again."""
+    signal.signal(signal.SIGINT, lambda *_: None)
+
+
+def _stop_workers(ex) -> None:
+    """Cancel the queued jobs of a ``ProcessPoolExecutor`` and terminate its processes."""
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.terminate()
+    deadline = time.monotonic() + 1.0
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.join(max(0.0, deadline - time.monotonic()))
+            if p.is_alive():
+                p.kill()
 
 
 def evaluate(cfg: Config, n_triangles: int = 300, seed: int = 1) -> dict:
@@ -159,17 +248,28 @@ def _eval_job(args):
     return evaluate(Config.from_dict(cfg_dict), n, seed)
 
 
-def _map_cached(fn, jobs, files, workers=None, scheduler=None, progress=True, what="") -> list:
-    """``[fn(j) for j in jobs]``, each result cached as JSON in ``files[k]`` (a present file
-    is read instead of calling ``fn``), over local processes or a Dask scheduler, with a
+def _map_cached(fn, jobs, files, workers=None, scheduler=None, progress=True, what="",
+                log=None) -> list:
+    """``[fn(j) for j in jobs]``, each result cached as JSON in ``files[k]`` (a valid file is
+    read instead of calling ``fn``), over local processes or a Dask scheduler, with a
     progress bar on stderr (one line per 10 % when stderr is not a terminal).  Results are
-    dicts with ``cached`` set to whether they came from the cache."""
+    dicts with ``cached`` set to whether they came from the cache.
+
+    A cache file holds ``{"key", "sha256", "row"}`` and is written atomically; one that is
+    truncated, empty, foreign or edited (:func:`_read_cached`) is reported by name through
+    ``log`` (default: a line on stderr) and recomputed.  Ctrl-C cancels the queued jobs,
+    stops the running ones (local worker processes are terminated; Dask futures are
+    cancelled) and raises :class:`SweepInterrupted`; results that finished are cached."""
+    log = log or (lambda s: print(s, file=sys.stderr, flush=True))
     out = [None] * len(jobs)
     todo = []
     for k, f in enumerate(files):
-        if f.exists():
-            out[k] = dict(json.loads(f.read_text()), cached=True)
+        row, why = _read_cached(f)
+        if row is not None:
+            out[k] = dict(row, cached=True)
         else:
+            if why:
+                log(f"sweep cache: {f}: {why}; recomputing it")
             todo.append(k)
     total = len(jobs)
     done, t0 = total - len(todo), time.perf_counter()
@@ -194,27 +294,45 @@ def _map_cached(fn, jobs, files, workers=None, scheduler=None, progress=True, wh
 
     def store(k, row):
         nonlocal done
-        files[k].write_text(json.dumps(row))
+        _write_cached(files[k], row)
         out[k] = dict(row, cached=False)
         done += 1
         report()
 
     report()
     nproc = workers or os.cpu_count() or 1
-    if todo and scheduler:
-        from dask.distributed import Client, as_completed
-        with Client(scheduler) as client:
-            futs = {client.submit(fn, jobs[k], pure=False): k for k in todo}
-            for fut in as_completed(futs):
-                store(futs[fut], fut.result())
-    elif todo and nproc > 1 and len(todo) > 1:
-        with cf.ProcessPoolExecutor(max_workers=min(nproc, len(todo))) as ex:
-            futs = {ex.submit(fn, jobs[k]): k for k in todo}
-            for fut in cf.as_completed(futs):
-                store(futs[fut], fut.result())
-    else:
-        for k in todo:
-            store(k, fn(jobs[k]))
+    try:
+        if todo and scheduler:
+            from dask.distributed import Client, as_completed
+            with Client(scheduler) as client:
+                futs = {client.submit(fn, jobs[k], pure=False): k for k in todo}
+                try:
+                    for fut in as_completed(futs):
+                        store(futs[fut], fut.result())
+                except KeyboardInterrupt:
+                    client.cancel(list(futs), force=True)
+                    raise
+        elif todo and nproc > 1 and len(todo) > 1:
+            ex = cf.ProcessPoolExecutor(max_workers=min(nproc, len(todo)),
+                                        initializer=_quiet_sigint)
+            try:
+                futs = {ex.submit(fn, jobs[k]): k for k in todo}
+                for fut in cf.as_completed(futs):
+                    store(futs[fut], fut.result())
+            except BaseException:
+                _stop_workers(ex)
+                raise
+            ex.shutdown()
+        else:
+            for k in todo:
+                store(k, fn(jobs[k]))
+    except KeyboardInterrupt:
+        if progress and tty:
+            print(file=sys.stderr)
+        where = files[0].parent if files else "the cache"
+        raise SweepInterrupted(
+            f"interrupted: {done} of {total} {what.strip() or 'evaluation'} results are cached "
+            f"in {where} (a re-run resumes from them); {total - done} cancelled") from None
     if progress and tty:
         print(file=sys.stderr)
     return out
@@ -394,17 +512,22 @@ def select_for_synth(rows, mode: str = "targets") -> list:
 
 def run_synth(rows, configs, indices, cache_dir, synth, pipeline: int = 3, dsp_fit: bool = False,
               unit_fmax: bool = True, build_dir="build", timeout: float = 3600,
-              workers: int | None = None, scheduler: str | None = None, progress=True) -> list:
+              workers: int | None = None, scheduler: str | None = None, progress=True,
+              source: str = "") -> list:
     """Add synthesis columns (:func:`synth_columns`) to ``rows[k]`` for ``k`` in ``indices``
     (``rows[k]`` measured ``configs[k]``) with the synthesis function ``synth`` (see
     :func:`synth_columns`; module-level, so that it pickles for worker processes), cached in
-    ``cache_dir`` per configuration and synthesis setting; returns ``rows``.  Rows not synthesised get empty synthesis columns."""
+    ``cache_dir`` per configuration and synthesis setting; returns ``rows``.  Rows not synthesised get empty synthesis columns.
+    ``source``: a hash of the sources the netlist depends on beyond the model (the RTL and
+    the generator, e.g. ``gen.verilog.source_hash()``), part of the cache key."""
     cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
     kw = {"synth": synth, "pipeline": pipeline, "dsp_fit": dsp_fit, "unit_fmax": unit_fmax,
           "build_dir": str(Path(build_dir).resolve()), "timeout": timeout}
     jobs = [(configs[k].to_dict(), kw) for k in indices]
     key = {k: v for k, v in kw.items() if k not in ("synth", "build_dir", "timeout")}
+    if source:
+        key["source"] = source
     files = [cache / f"synth-{_cache_key({'cfg': configs[k].replace(name='sweep').to_dict(), **key})}.json"
              for k in indices]
     res = _map_cached(_synth_job, jobs, files, workers, scheduler, progress, what="synth ")
