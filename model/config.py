@@ -94,6 +94,31 @@ class Poly:
                 "fit_max_abs_err": self.fit_max_abs_err, "fit_max_rel_err": self.fit_max_rel_err}
 
 
+#: JSON value kinds of the field types :meth:`Config.from_dict` checks (other types: unchecked)
+_JSON_KINDS = {"int": ("an integer", lambda v: isinstance(v, (int, np.integer))
+                       and not isinstance(v, (bool, np.bool_))),
+               "float": ("a number", lambda v: isinstance(v, (int, float, np.integer, np.floating))
+                         and not isinstance(v, (bool, np.bool_))),
+               "str": ("a string", lambda v: isinstance(v, str)),
+               "bool": ("true or false", lambda v: isinstance(v, (bool, np.bool_)))}
+
+
+def _check_json_types(cls, d: dict) -> None:
+    """Each value of ``d`` has its field's declared kind (``{"w": 9.0}``: w must be an
+    integer): a :class:`ConfigError` naming the field, the value and its JSON type."""
+    for f in dataclasses.fields(cls):
+        if f.name not in d:
+            continue
+        t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        kind = _JSON_KINDS.get(t)
+        v = d[f.name]
+        if kind and not kind[1](v):
+            jt = {bool: "boolean", int: "integer", float: "number", str: "string", list: "array",
+                  dict: "object", type(None): "null"}.get(type(v), type(v).__name__)
+            raise ConfigError(f"configuration field {f.name!r} must be {kind[0]}, not {v!r} "
+                              f"(a JSON {jt})")
+
+
 def _int_bits(bound: float) -> int:
     return fmt_for(bound, 0).int_bits
 
@@ -206,6 +231,7 @@ class Config:
         unknown = sorted(set(d) - names)
         if unknown:
             raise ConfigError(f"unknown configuration field(s) {unknown}; known: {sorted(names)}")
+        _check_json_types(cls, d)
         return cls(**d)
 
     @classmethod
