@@ -2,28 +2,29 @@
 
 Runs the model on a fixed seeded set of random triangles (vertex normals within theta_max,
 random lights) plus every named extreme, prints the DESIGN §8 metrics next to the derived
-bound, and writes them as JSON with ``--json FILE`` (keys: config, triangles,
+bound, and writes them as JSON with ``--json FILE`` (``--json -``: to standard output, the
+summary then to standard error; keys: config, triangles,
 normals.{max_angle_deg, rms_angle_deg, max_len_err, max_ulp}, diffuse.max_lsb,
 specular.max_lsb, poly.<func>.{max_abs_err, max_rel_err, ...}, bound.*).
 """
 from __future__ import annotations
 
-import json
-import os
 import sys
 
-from .args import add_config_args, config_from_args
+from .args import (add_config_args, check_outputs, config_from_args, json_stdout, nonneg_int,
+                   write_json)
 
 
 def add_parser(sub):
     p = sub.add_parser("error", help="measure the model's error against the float reference",
                        description=__doc__)
     add_config_args(p)
-    p.add_argument("-n", "--triangles", type=int, default=2000,
+    p.add_argument("-n", "--triangles", type=nonneg_int, default=2000,
                    help="random triangles besides the extremes (default 2000)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=nonneg_int, default=1)
     p.add_argument("--engine", choices=["fast", "fxpmath"], default="fast")
-    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON ('-': standard "
+                   "output)")
     p.add_argument("--no-bound", action="store_true", help="skip the derived error bound")
 
 
@@ -50,8 +51,10 @@ def summary_lines(r: dict) -> list:
     return lines
 
 
+@json_stdout
 def run(args) -> int:
     from ..model.errors import measure
+    check_outputs(args, files=("json",))
     cfg = config_from_args(args)
     print(f"chebyshade error: config {cfg.name!r} (w={cfg.w}, form={cfg.form}, var={cfg.var}, "
           f"F={cfg.normal_frac}, C={cfg.coef_frac}, G={cfg.guard})", file=sys.stderr)
@@ -59,8 +62,5 @@ def run(args) -> int:
                 with_bound=not args.no_bound)
     print("\n".join(summary_lines(r)))
     if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(r, f, indent=2)
-        print(f"wrote {args.json}")
+        print(write_json(r, args.json) or "wrote the JSON to standard output")
     return 0

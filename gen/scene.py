@@ -37,7 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .args import add_config_args, config_from_args
+from .args import (add_config_args, check_outputs, config_from_args, nonneg_int, positive_float,
+                   positive_int)
 
 DEFAULT_SIZE = 384
 
@@ -55,8 +56,9 @@ def add_parser(sub) -> None:
                    help="max diffuse error in output LSBs (default 1)")
     g.add_argument("--target-specular", type=float, default=2.0, metavar="LSB",
                    help="max specular error in output LSBs (default 2)")
-    g.add_argument("--spec-exp", type=int, default=16, help="specular exponent n (default 16)")
-    g.add_argument("--out-bits", type=int, default=8, help="output width (default 8)")
+    g.add_argument("--spec-exp", type=positive_int, default=16,
+                   help="specular exponent n (default 16)")
+    g.add_argument("--out-bits", type=positive_int, default=8, help="output width (default 8)")
     g.add_argument("--light", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
                    help="direction towards the light, world space (default: upper left of "
                         "the viewer)")
@@ -64,11 +66,11 @@ def add_parser(sub) -> None:
     g.add_argument("--ka", type=float, default=0.1, help="ambient coefficient (0.1)")
     g.add_argument("--kd", type=float, default=0.7, help="diffuse coefficient (0.7)")
     g.add_argument("--ks", type=float, default=0.3, help="specular coefficient (0.3)")
-    g.add_argument("--probe-lights", type=int, default=2, metavar="K",
+    g.add_argument("--probe-lights", type=nonneg_int, default=2, metavar="K",
                    help="extra seeded lights the target must also hold under (default 2; "
                         "0: the scene light only)")
     g = p.add_argument_group("camera and scene")
-    g.add_argument("--size", type=int, nargs="+", default=[DEFAULT_SIZE], metavar="PX",
+    g.add_argument("--size", type=positive_int, nargs="+", default=[DEFAULT_SIZE], metavar="PX",
                    help=f"image width [height] in pixels (default {DEFAULT_SIZE})")
     g.add_argument("--view", type=float, nargs=3, metavar=("X", "Y", "Z"),
                    default=(0.3, 0.35, 1.0), help="direction from the object to the camera")
@@ -76,7 +78,7 @@ def add_parser(sub) -> None:
     g.add_argument("--fov", type=float, default=35.0, help="vertical field of view (deg)")
     g.add_argument("--split-budget", type=float, default=0.10, metavar="FRAC",
                    help="max extra triangles from splitting, as a fraction (default 0.10)")
-    g.add_argument("--max-texel", type=float, default=2.0, metavar="PX",
+    g.add_argument("--max-texel", type=positive_float, default=2.0, metavar="PX",
                    help="max lattice spacing on screen for the w choice (default 2 px)")
     g.add_argument("--w-choices", type=int, nargs="+", default=[5, 9], metavar="W")
     g.add_argument("--theta-max", type=float, default=None, metavar="DEG",
@@ -89,11 +91,11 @@ def add_parser(sub) -> None:
                    help="shade meshes with edges shared by more than two triangles")
     g = p.add_argument_group("outputs")
     g.add_argument("--no-verilog", action="store_true", help="skip the Verilog step")
-    g.add_argument("--error-triangles", type=int, default=2000, metavar="N",
+    g.add_argument("--error-triangles", type=nonneg_int, default=2000, metavar="N",
                    help="triangles for the sidecar's generic expected-error figure (0: skip)")
     g.add_argument("--synth", action="store_true",
                    help="also synthesise chosen and generic processors (gen.synth; slow)")
-    g.add_argument("--synth-timeout", type=float, default=1800, metavar="S",
+    g.add_argument("--synth-timeout", type=positive_float, default=1800, metavar="S",
                    help="time limit of each synthesis (default 1800 s)")
     g.add_argument("--diff-gain", type=float, default=64.0,
                    help="difference image gain (default 64: 4 LSB is white)")
@@ -116,6 +118,7 @@ def run(args) -> int:
     if not args.out:
         print("chebyshade scene: error: -o/--out DIR is required", file=sys.stderr)
         return 2
+    check_outputs(args, dirs=("out",))
     specs = []
     for m in args.mesh:
         specs.extend(list(BUILTINS) if m == "builtin" else [m])

@@ -16,12 +16,11 @@ and simulator compilation), ``sim_seconds``, ``items_per_second``, ``cycles_per_
 """
 from __future__ import annotations
 
-import json
-import os
 import sys
 import time
 
-from .args import add_config_args, config_from_args
+from .args import (STDOUT, UsageError, add_config_args, check_outputs, config_from_args,
+                   json_stdout, nonneg_int, positive_int, write_json)
 
 __all__ = ["add_parser", "run", "simulate_block", "describe_mismatch"]
 
@@ -32,13 +31,14 @@ def add_parser(sub):
     add_config_args(p)
     p.add_argument("--block", default="processor",
                    help="block of rtl.blocks.BLOCKS to simulate (default: processor)")
-    p.add_argument("--k", type=int, default=None,
+    p.add_argument("--k", type=nonneg_int, default=None,
                    help="point index of --block nk (default: w-1)")
-    p.add_argument("-n", "--triangles", dest="n", type=int, default=100,
+    p.add_argument("-n", "--triangles", dest="n", type=positive_int, default=100,
                    help="number of seeded random triangles/items (default 100)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=nonneg_int, default=1)
     p.add_argument("--vcd", metavar="FILE", help="write a VCD waveform of the run")
-    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON ('-': standard "
+                   "output, the summary then to standard error)")
     p.add_argument("--engine", choices=("amaranth", "verilator"), default="amaranth",
                    help="amaranth: the RTL in Amaranth's simulator (default); verilator: the "
                         "emitted Verilog in Verilator (gen.verilator; processor, basic_block, "
@@ -113,9 +113,13 @@ def simulate_block(cfg, block: str = "processor", n: int = 100, seed: int = 1, k
     return rec
 
 
+@json_stdout
 def run(args) -> int:
+    check_outputs(args, files=("json", "vcd"), dirs=("build_dir",))
     cfg = config_from_args(args)
     if getattr(args, "engine", "amaranth") == "verilator":
+        if args.json == STDOUT:
+            raise UsageError("--json -: not supported with --engine verilator yet; give a file")
         from .verilator import run_cli
         return run_cli(cfg, args)
     from ..model import ConfigError
@@ -134,6 +138,9 @@ def run(args) -> int:
     def progress(done, total):
         if tty:
             print(f"\r  simulated {done}/{total} {item}s", end="", file=sys.stderr, flush=True)
+    if args.vcd:
+        from pathlib import Path
+        Path(args.vcd).parent.mkdir(parents=True, exist_ok=True)
     rec = simulate_block(cfg, args.block, args.n, args.seed, k=args.k, vcd=args.vcd,
                          progress=progress)
     if tty:
@@ -147,10 +154,5 @@ def run(args) -> int:
     if args.vcd:
         print(f"wrote {args.vcd}")
     if args.json:
-        d = os.path.dirname(args.json)
-        if d:
-            os.makedirs(d, exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(rec, f, indent=2)
-        print(f"wrote {args.json}")
+        print(write_json(rec, args.json) or "wrote the JSON to standard output")
     return 0 if rec["pass"] else 1

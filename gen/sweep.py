@@ -34,7 +34,8 @@ import os
 import sys
 from pathlib import Path
 
-from .args import add_config_args, config_from_args
+from .args import (add_config_args, check_outputs, config_from_args, nonneg_int, positive_float,
+                   positive_int)
 
 from ..model.sweep import TARGETS
 
@@ -47,9 +48,9 @@ def add_parser(sub):
     p.add_argument("--set", action="append", default=[], metavar="FIELD=V1,V2",
                    help="a grid axis (repeatable); replaces the default grid")
     p.add_argument("--no-baseline", action="store_true", help="leave out the lerp baseline")
-    p.add_argument("-n", "--triangles", type=int, default=300,
+    p.add_argument("-n", "--triangles", type=nonneg_int, default=300,
                    help="random triangles per configuration besides the extremes (default 300)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=nonneg_int, default=1)
     p.add_argument("--synth", action="store_true",
                    help="also synthesise the selected row units (yosys + nextpnr-ecp5): slow")
     p.add_argument("--synth-select", default="targets", choices=["targets", "pareto", "all"],
@@ -62,16 +63,18 @@ def add_parser(sub):
                         "multipliers in LUTs (very slow; see chebyshade synth --dsp-fit)")
     p.add_argument("--no-unit-fmax", dest="unit_fmax", action="store_false",
                    help="no sub-unit Fmax bound for row units that cannot be placed")
-    p.add_argument("--synth-timeout", type=float, default=3600, metavar="S",
+    p.add_argument("--synth-timeout", type=positive_float, default=3600, metavar="S",
                    help="per yosys / nextpnr run (default 3600 s)")
     p.add_argument("--build-dir", default="build",
                    help="where the synthesised netlists go (default build)")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="local processes (default: all cores)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on a Dask distributed scheduler (e.g. tcp://127.0.0.1:8786)")
     p.add_argument("--stability", action="store_true",
                    help="also scan error vs theta (0 .. 1.1 theta_max) per form and width")
-    p.add_argument("--max", type=int, default=None, help="evaluate at most this many configurations")
+    p.add_argument("--max", type=positive_int, default=None,
+                   help="evaluate at most this many configurations")
 
 
 def _parse_value(field, text, base):
@@ -84,7 +87,8 @@ def _parse_value(field, text, base):
         if isinstance(cur, float):
             return float(text)
     except ValueError:
-        raise SystemExit(f"chebyshade sweep: error: --set {field}: {text!r} is not a number") from None
+        from ..model.sweep import SweepError
+        raise SweepError(f"--set {field}: {text!r} is not a number") from None
     return text
 
 
@@ -106,6 +110,13 @@ def grids_from_args(args, base):
         bl.setdefault("newton", BASELINE_GRID["newton"])
         grids.append(bl)
     return grids
+
+
+def _netlist_source_hash() -> str:
+    """What a synthesised netlist depends on beyond the model (the RTL, the Verilog
+    generator, Amaranth's version): part of the synthesis cache key."""
+    from .verilog import source_hash
+    return source_hash()
 
 
 def write_csv(rows, path):
@@ -410,6 +421,7 @@ def report_md(summary, made, stability=None) -> str:
 
 def run(args) -> int:
     from ..model.sweep import expand, run as run_sweep, run_synth, select_for_synth
+    check_outputs(args, dirs=("out",) + (("build_dir",) if args.synth else ()))
     base = config_from_args(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -427,7 +439,8 @@ def run(args) -> int:
         from . import synth as gsynth
         run_synth(rows, configs, pick, out / "cache", gsynth.synth_block, pipeline=args.synth_pipeline,
                   dsp_fit=args.dsp_fit, unit_fmax=args.unit_fmax, build_dir=args.build_dir,
-                  timeout=args.synth_timeout, workers=args.workers, scheduler=args.scheduler)
+                  timeout=args.synth_timeout, workers=args.workers, scheduler=args.scheduler,
+                  source=_netlist_source_hash())
     write_csv(rows, out / "sweep.csv")
     summary = summarise(rows)
     summary["skipped"] = [{"knobs": k, "reason": r} for k, r in skipped[:50]]

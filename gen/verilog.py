@@ -412,10 +412,11 @@ def emit(cfg, block: str, outdir, error_triangles: int = 2000, log=None) -> dict
     sc["generator"]["convert_seconds"] = round(t1 - t0, 2)
     paths = {"verilog": out / f"{top}.v", "sidecar": out / f"{top}.json",
              "waivers": out / f"{top}.vlt", "core": out / f"{top}.core"}
-    paths["verilog"].write_text(text)
-    paths["waivers"].write_text(waiver_text(top))
-    paths["core"].write_text(fusesoc.core_text(sc))
-    paths["sidecar"].write_text(json.dumps(sc, indent=1) + "\n")
+    # all four under temporary names first, then renamed: a failure leaves the old set
+    from .args import replace_files
+    replace_files({paths["verilog"]: text, paths["waivers"]: waiver_text(top),
+                   paths["core"]: fusesoc.core_text(sc),
+                   paths["sidecar"]: json.dumps(sc, indent=1) + "\n"})
     sc = dict(sc)
     sc["paths"] = {k: str(v) for k, v in paths.items()}
     return sc
@@ -473,7 +474,7 @@ def lint(vdir, top: str, waivers: bool = True) -> tuple:
 
 # --- CLI -----------------------------------------------------------------------------------
 def add_parser(sub) -> None:
-    from .args import add_config_args
+    from .args import add_config_args, nonneg_int
     p = sub.add_parser("verilog", help="write the Verilog, JSON sidecar and FuseSoC core",
                        description=__doc__.split("\n\n")[0])
     add_config_args(p)
@@ -481,7 +482,7 @@ def add_parser(sub) -> None:
                    help="block to emit (default: processor)")
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--lint", action="store_true", help="also run verilator --lint-only -Wall")
-    p.add_argument("--error-triangles", type=int, default=2000, metavar="N",
+    p.add_argument("--error-triangles", type=nonneg_int, default=2000, metavar="N",
                    help="triangles for the expected-error figure (0: skip; default 2000)")
 
 
@@ -511,7 +512,8 @@ def _summary(sc: dict) -> list:
 
 
 def run(args) -> int:
-    from .args import config_from_args
+    from .args import check_outputs, config_from_args
+    check_outputs(args, dirs=("out",))
     cfg = config_from_args(args)
     log = lambda s: print(f"chebyshade verilog: {s}", file=sys.stderr, flush=True)  # noqa: E731
     sc = emit(cfg, args.block, args.out, error_triangles=args.error_triangles, log=log)
