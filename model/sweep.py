@@ -125,8 +125,14 @@ def model_source_hash() -> str:
     """SHA-256 (16 hex digits) of the ``chebyshade.model`` package's sources (every ``*.py``
     beside this file, by name and content): part of every cache key, so that a change of
     the model recomputes instead of reusing stale rows."""
+    return sources_hash(Path(__file__).resolve().parent)
+
+
+def sources_hash(directory) -> str:
+    """SHA-256 (16 hex digits) of the ``*.py`` files of ``directory`` (names and contents,
+    in name order)."""
     h = hashlib.sha256()
-    for p in sorted(Path(__file__).resolve().parent.glob("*.py")):
+    for p in sorted(Path(directory).glob("*.py")):
         h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
     return h.hexdigest()[:16]
 
