@@ -103,14 +103,16 @@ def test_empty_mesh_is_an_error(tmp_path):
 def test_nan_vertex_is_an_error_naming_it():
     v, f = tetra()
     v[2, 1] = np.nan
-    with pytest.raises(sc.SceneError, match=r"vertex 2 has non-finite coordinates"):
+    # the file's numbers count from 1: v[2] is vertex 3, used first by face 1
+    with pytest.raises(sc.SceneError, match=r"vertex 3 has non-finite coordinates.*used by face 1;"):
         sc.prepare(sc.Mesh("nan", v, f))
 
 
 def test_bad_face_index_is_an_error():
     v, f = tetra()
     f = np.vstack([f, [0, 1, 7]])
-    with pytest.raises(sc.SceneError, match=r"triangle 4 refers to vertex \[0, 1, 7\]"):
+    with pytest.raises(sc.SceneError, match=r"face 5 refers to vertices \[1, 2, 8\] \(counting "
+                                            r"from 1\) but the mesh has 4 vertices"):
         sc.prepare(sc.Mesh("idx", v, f))
 
 
@@ -120,7 +122,7 @@ def test_degenerate_triangles_are_removed_with_a_warning():
     f2 = np.vstack([f, [[0, 0, 1], [4, 5, 6]]])                   # repeated vertex; zero area
     p = sc.prepare(sc.Mesh("deg", v, f2))
     assert p.stats["removed_degenerate"] == 2 and len(p.faces) == 4
-    assert any("removed 2 degenerate triangles" in w and "4, 5" in w for w in p.warnings)
+    assert any("removed 2 degenerate triangles" in w and "faces 5, 6" in w for w in p.warnings)
 
 
 def test_only_degenerate_triangles_is_an_error():
@@ -133,15 +135,15 @@ def test_duplicate_triangles_are_removed_with_a_warning():
     v, f = tetra()
     p = sc.prepare(sc.Mesh("dup", v, np.vstack([f, f[1][::-1]])))
     assert p.stats["removed_duplicate"] == 1 and len(p.faces) == 4
-    assert any("duplicate triangle" in w and ": 4" in w for w in p.warnings)
+    assert any("duplicate triangle" in w and ": faces 5" in w for w in p.warnings)
 
 
 def test_nonmanifold_is_an_error_or_allowed_with_a_warning():
     v, f = tetra()
     v = np.vstack([v, [[3, 3, 3]]])
     f = np.vstack([f, [0, 1, 4]])                    # a fin on edge 0-1: three triangles
-    with pytest.raises(sc.SceneError, match=r"non-manifold: 1 edge.*vertices \[0, 1\].*"
-                                            r"--allow-nonmanifold"):
+    with pytest.raises(sc.SceneError, match=r"non-manifold: 1 edge.*vertices \[1, 2\], faces "
+                                            r"1, 2, 5\).*--allow-nonmanifold"):
         sc.prepare(sc.Mesh("nm", v, f))
     p = sc.prepare(sc.Mesh("nm", v, f), allow_nonmanifold=True)
     assert p.stats["nonmanifold_edges"] == 1
@@ -163,7 +165,8 @@ def test_bad_file_normals_are_replaced_with_a_warning(tmp_path):
     n[1] = 0.0                                      # zero
     n[2] = [np.nan, 0, 1]                           # non-finite
     p = sc.prepare(sc.Mesh("bn", v, f, n))
-    assert any("2 file vertex normals non-finite or zero" in w and "1, 2" in w for w in p.warnings)
+    assert any("2 file vertex normals non-finite or zero" in w and "vertices 2, 3" in w
+               for w in p.warnings)
     comp, _ = sc.vertex_normals(p.vertices, p.faces)
     # vertices 1 and 2 (by position) get computed normals, the others keep the file's
     replaced = (np.isclose(p.tri_pos, v[1]).all(-1) | np.isclose(p.tri_pos, v[2]).all(-1))
@@ -176,7 +179,11 @@ def test_nonunit_file_normals_are_normalised_with_a_warning():
     v, f = tetra()
     n = 3.0 * v / np.linalg.norm(v, axis=1, keepdims=True)
     p = sc.prepare(sc.Mesh("nu", v, f, n))
-    assert any("normalised 4 file vertex normals" in w for w in p.warnings)
+    assert any("normalised 4 file vertex normals that were not unit" in w for w in p.warnings)
+    n[1:] /= 3.0                                    # one left non-unit
+    p = sc.prepare(sc.Mesh("nu", v, f, n))
+    assert any("normalised 1 file vertex normal that was not unit (length 3)" in w
+               for w in p.warnings), p.warnings
     assert np.allclose(np.linalg.norm(p.tri_nrm, axis=-1), 1)
 
 
@@ -188,7 +195,7 @@ def test_cancelling_normals_fall_back_to_face_normals():
     fn, _, _ = sc.face_normals_angles(v, f)
     assert np.allclose(fn, [[0, 0, 1], [0, 0, -1]])
     p = sc.prepare(sc.Mesh("cancel", v, f))
-    assert any("1 vertex without a defined normal" in w and "vertices 0" in w for w in p.warnings)
+    assert any("1 vertex without a defined normal" in w and "vertices 1)" in w for w in p.warnings)
     assert np.allclose(p.tri_nrm[0, 0], fn[0]) and np.allclose(p.tri_nrm[1, 0], fn[1])
     assert np.allclose(p.tri_nrm[:, 1:], fn[:, None, :])
 
@@ -199,7 +206,7 @@ def test_inconsistent_winding_is_reported():
     f[3] = f[3][::-1]
     p = sc.prepare(sc.Mesh("wind", v, f))
     assert p.stats["inconsistent_winding_edges"] == 3
-    assert any("opposite winding" in w for w in p.warnings)
+    assert any("3 edges join triangles of opposite winding" in w for w in p.warnings), p.warnings
 
 
 def test_uv_seams_are_merged():
@@ -210,6 +217,170 @@ def test_uv_seams_are_merged():
     p = sc.prepare(sc.Mesh("seam", v2, f2))
     assert len(p.vertices) == 4 and p.stats["boundary_edges"] == 0
     assert any("merged 1 vertices" in n for n in p.notes)
+
+
+# --- meshes users have: quads, n-gons, other encodings, the file's own numbers --------------
+CUBE_V = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]]
+CUBE_QUADS = [[1, 4, 3, 2], [5, 6, 7, 8], [1, 2, 6, 5], [2, 3, 7, 6], [3, 4, 8, 7], [4, 1, 5, 8]]
+
+
+def _cube_obj(path, comment=b"# a cube of quads\n", extra=b""):
+    text = comment + b"".join(b"v %d %d %d\n" % tuple(v) for v in CUBE_V) + extra + \
+        b"".join(b"f " + b" ".join(b"%d" % i for i in q) + b"\n" for q in CUBE_QUADS)
+    path.write_bytes(text)
+    return str(path)
+
+
+def _fan_expected(quads):
+    """Each quad (1-based) as the two triangles of a fan from its first corner (0-based)."""
+    return [[q[0] - 1, q[k] - 1, q[k + 1] - 1] for q in quads for k in (1, 2)]
+
+
+def test_quad_only_obj_is_triangulated_with_a_warning(tmp_path):
+    m = sc.load_mesh(_cube_obj(tmp_path / "cube.obj"))
+    assert m.faces.tolist() == _fan_expected(CUBE_QUADS)
+    assert m.face_ids.tolist() == [1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6]
+    p = sc.prepare(m)
+    assert any("triangulated 6 faces with more than 3 corners (6 with 4 corners) into 12 "
+               "triangles" in w for w in p.warnings), p.warnings
+    # a closed cube, consistently wound outwards: no boundary, no winding complaint
+    assert p.stats["boundary_edges"] == 0 and p.stats["inconsistent_winding_edges"] == 0
+    fn, area2, _ = sc.face_normals_angles(p.vertices, p.faces)
+    centre = p.tri_pos.mean(axis=1) - 0.5
+    assert (np.einsum("fx,fx->f", fn, centre) > 0).all() and np.allclose(area2, 1.0)
+
+
+def test_ngon_obj_is_a_fan_and_triangles_are_kept(tmp_path):
+    ang = np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    v = np.c_[np.cos(ang), np.sin(ang), np.zeros(6)]
+    path = tmp_path / "hex.obj"
+    path.write_text("".join(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in v) +
+                    "v 0 0 1\nf 1 2 3 4 5 6\nf 1 7 2\n")
+    m = sc.load_mesh(str(path))
+    assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5], [0, 6, 1]]
+    assert m.face_ids.tolist() == [1, 1, 1, 1, 2]
+    assert any("1 face with more than 3 corners (1 with 6 corners) into 4 triangles" in w
+               for w in m.warnings)
+
+
+def test_latin1_obj_loads_without_charset_detection(tmp_path, monkeypatch):
+    import builtins
+    real_import = builtins.__import__
+
+    def no_charset(name, *a, **kw):             # the failure of the issue: not installed
+        if name.split(".")[0] in ("charset_normalizer", "chardet"):
+            raise ModuleNotFoundError(f"No module named {name!r}")
+        return real_import(name, *a, **kw)
+    monkeypatch.setattr(builtins, "__import__", no_charset)
+    path = _cube_obj(tmp_path / "latin.obj", comment="# cube modélisé à Orléans\n".encode("latin-1"))
+    m = sc.load_mesh(path)
+    assert m.faces.tolist() == _fan_expected(CUBE_QUADS)
+    assert any("not UTF-8 (byte 0xe9" in w and "Latin-1" in w for w in m.warnings)
+    utf = sc.load_mesh(_cube_obj(tmp_path / "utf8.obj", comment="# modélisé\n".encode()))
+    assert not any("UTF-8" in w for w in utf.warnings)
+
+
+def test_obj_face_index_out_of_range_names_the_files_numbers(tmp_path):
+    bad = _cube_obj(tmp_path / "oob.obj", extra=b"")
+    with open(bad, "ab") as f:
+        f.write(b"f 1 2 12\n")                  # face 7; the file has 8 vertices
+    with pytest.raises(sc.InputError, match=r"oob.obj': face 7 refers to vertex 12, but the "
+                                            r"file has 8 vertices"):
+        sc.load_mesh(bad)
+    neg = tmp_path / "neg.obj"
+    neg.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -1 -2 -4\n")
+    with pytest.raises(sc.SceneError, match=r"face 1 \(line 4\) refers to vertex -4, but only "
+                                            r"3 vertices precede that line"):
+        sc.load_mesh(str(neg))
+    zero = tmp_path / "zero.obj"
+    zero.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n")
+    with pytest.raises(sc.SceneError, match="refers to vertex 0, but OBJ numbers start at 1"):
+        sc.load_mesh(str(zero))
+    two = tmp_path / "two.obj"
+    two.write_text("v 0 0 0\nv 1 0 0\nf 1 2\n")
+    with pytest.raises(sc.SceneError, match=r"face 1 \(line 3\) has 2 corners"):
+        sc.load_mesh(str(two))
+    junk = tmp_path / "junk.obj"
+    junk.write_text("v 0 0 zero\n")
+    with pytest.raises(sc.SceneError, match=r"line 1 \('v 0 0 zero'\) cannot be read"):
+        sc.load_mesh(str(junk))
+
+
+def test_negative_and_slashed_obj_indices(tmp_path):
+    path = tmp_path / "rel.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\nf -3/1/1 -2/1/1 -1/1/1\n")
+    m = sc.load_mesh(str(path))
+    assert m.faces.tolist() == [[0, 1, 2]] and m.normals.tolist() == [[0, 0, 1]] * 3
+
+
+def test_messages_use_the_files_numbers_after_unused_vertices_are_dropped(tmp_path):
+    """Vertices 1-3 are unused; with normals (v//vn) the loader keeps only used vertices,
+    yet a message names the file's vertex 6, not a shifted index."""
+    path = tmp_path / "unused.obj"
+    path.write_text("v 9 9 9\nv 8 8 8\nv 7 7 7\n"
+                    "v 0 0 0\nv 1 0 0\nv nan 1 0\nv 1 1 0\n"
+                    "vn 0 0 1\nf 4//1 5//1 7//1\nf 4//1 7//1 6//1\n")
+    m = sc.load_mesh(str(path))
+    assert m.vertex_ids.tolist() == [4, 5, 7, 6] and len(m.vertices) == 4
+    with pytest.raises(sc.SceneError, match=r"vertex 6 has non-finite coordinates.*used by face 2;"):
+        sc.prepare(m)
+
+
+def test_duplicate_face_named_by_its_file_number_after_triangulation(tmp_path):
+    path = _cube_obj(tmp_path / "dup.obj")
+    with open(path, "ab") as f:
+        f.write(b"f 7 6 2\n")                   # face 7 repeats a triangle of quad 4
+    p = sc.prepare(sc.load_mesh(path))
+    assert any("removed 1 duplicate triangle" in w and "faces 7" in w for w in p.warnings), \
+        p.warnings
+
+
+def _ply(path, faces, binary=False):
+    import struct
+    head = ("ply\nformat " + ("binary_little_endian" if binary else "ascii") + " 1.0\n"
+            f"element vertex {len(CUBE_V)}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face {len(faces)}\n"
+            "property list uchar int vertex_indices\nend_header\n").encode()
+    if binary:
+        body = b"".join(struct.pack("<3f", *v) for v in CUBE_V) + b"".join(
+            struct.pack(f"<B{len(f)}i", len(f), *f) for f in faces)
+    else:
+        body = "".join(f"{v[0]} {v[1]} {v[2]}\n" for v in CUBE_V).encode() + "".join(
+            f"{len(f)} " + " ".join(map(str, f)) + "\n" for f in faces).encode()
+    path.write_bytes(head + body)
+    return str(path)
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_quad_only_ply_is_triangulated(tmp_path, binary):
+    quads0 = [[i - 1 for i in q] for q in CUBE_QUADS]
+    m = sc.load_mesh(_ply(tmp_path / "cube.ply", quads0, binary))
+    assert m.faces.tolist() == _fan_expected(CUBE_QUADS)
+    assert m.face_ids.tolist() == [1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6]
+    p = sc.prepare(m)
+    assert p.stats["boundary_edges"] == 0 and p.stats["inconsistent_winding_edges"] == 0
+    assert any("triangulated 6 faces" in w for w in p.warnings)
+
+
+def test_mixed_ply_keeps_the_file_order_and_a_bad_index_names_the_face(tmp_path):
+    faces = [[0, 3, 2, 1], [4, 5, 6], [4, 6, 7]]
+    m = sc.load_mesh(_ply(tmp_path / "mixed.ply", faces))
+    assert m.faces.tolist() == [[0, 3, 2], [0, 2, 1], [4, 5, 6], [4, 6, 7]]
+    assert m.face_ids.tolist() == [1, 1, 2, 3]
+    bad = _ply(tmp_path / "bad.ply", [[0, 1, 2], [0, 2, 9]])
+    with pytest.raises(sc.InputError, match=r"bad.ply': face 2 refers to vertex 10 \(counting "
+                                            r"from 1\), but the file has 8 vertices"):
+        sc.load_mesh(bad)
+
+
+def test_scene_cli_reads_a_latin1_quad_obj_without_a_traceback(tmp_path, capsys):
+    from chebyshade.gen.cli import main
+    bad = _cube_obj(tmp_path / "oob.obj", comment="# é\n".encode("latin-1"))
+    with open(bad, "ab") as f:
+        f.write(b"f 1 2 12\n")
+    assert main(["scene", bad, "-o", str(tmp_path / "out"), "--no-verilog"]) == 2
+    err = capsys.readouterr().err
+    assert "face 7 refers to vertex 12" in err and "Traceback" not in err
 
 
 # --- camera, screen size ----------------------------------------------------------------------
