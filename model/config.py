@@ -103,9 +103,12 @@ _JSON_KINDS = {"int": ("an integer", lambda v: isinstance(v, (int, np.integer))
                "bool": ("true or false", lambda v: isinstance(v, (bool, np.bool_)))}
 
 
-def _check_json_types(cls, d: dict) -> None:
+def _check_json_types(cls, d: dict) -> dict:
     """Each value of ``d`` has its field's declared kind (``{"w": 9.0}``: w must be an
-    integer): a :class:`ConfigError` naming the field, the value and its JSON type."""
+    integer), else a :class:`ConfigError` naming the field, the value and its JSON type.
+    Returns ``d`` with numpy scalars made Python ``int``/``float``."""
+    d = {k: (int(v) if isinstance(v, np.integer) else float(v) if isinstance(v, np.floating)
+             else v) for k, v in d.items()}
     for f in dataclasses.fields(cls):
         if f.name not in d:
             continue
@@ -117,6 +120,7 @@ def _check_json_types(cls, d: dict) -> None:
                   dict: "object", type(None): "null"}.get(type(v), type(v).__name__)
             raise ConfigError(f"configuration field {f.name!r} must be {kind[0]}, not {v!r} "
                               f"(a JSON {jt})")
+    return d
 
 
 def _int_bits(bound: float) -> int:
@@ -231,8 +235,7 @@ class Config:
         unknown = sorted(set(d) - names)
         if unknown:
             raise ConfigError(f"unknown configuration field(s) {unknown}; known: {sorted(names)}")
-        _check_json_types(cls, d)
-        return cls(**d)
+        return cls(**_check_json_types(cls, d))
 
     @classmethod
     def from_json(cls, text: str) -> "Config":

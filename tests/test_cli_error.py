@@ -40,3 +40,123 @@ def test_error_with_config_file_and_bad_inputs(tmp_path, capsys):
 def test_python_dash_m_gen_entry_point():
     r = subprocess.run([sys.executable, "-m", "chebyshade", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "error" in r.stdout
+
+
+# --- no tracebacks, no lost results (issue 13, item 5) ----------------------------------------
+def _no_compute(monkeypatch):
+    """Make the computation an error: a bad option must be reported before it starts."""
+    def boom(*a, **k):
+        raise AssertionError("computed before the options were checked")
+    monkeypatch.setattr("chebyshade.model.errors.measure", boom)
+    monkeypatch.setattr("chebyshade.model.sweep.run", boom)
+    monkeypatch.setattr("chebyshade.gen.verilog.emit", boom)
+    monkeypatch.setattr("chebyshade.gen.synth.synth_block", boom)
+    monkeypatch.setattr("chebyshade.gen.sim.simulate_block", boom)
+    monkeypatch.setattr("chebyshade.model.scene.load_mesh", boom)
+
+
+@pytest.fixture
+def blocked(tmp_path):
+    """A regular file (so nothing can be created under it, even by root) and a directory."""
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    d = tmp_path / "a_dir"
+    d.mkdir()
+    return f, d
+
+
+@pytest.mark.parametrize("cmd,opt,kind", [
+    (["error"], "--json", "under-file"), (["error"], "--json", "dir"),
+    (["sim", "--block", "cos_phi"], "--json", "under-file"),
+    (["sim", "--block", "cos_phi"], "--vcd", "dir"),
+    (["sweep"], "-o", "file"), (["sweep", "-o", "{ok}"], "--synth --build-dir", "under-file"),
+    (["verilog"], "-o", "file"), (["verilog"], "-o", "under-file"),
+    (["synth"], "--json", "dir"), (["synth"], "--build-dir", "file"),
+    (["scene", "icosphere-1"], "-o", "under-file")])
+def test_an_unwritable_output_fails_at_once_naming_it(tmp_path, blocked, monkeypatch, capsys,
+                                                      cmd, opt, kind):
+    _no_compute(monkeypatch)
+    f, d = blocked
+    path = {"under-file": f / "sub" / "out.json", "dir": d, "file": f}[kind]
+    cmd = [c.replace("{ok}", str(tmp_path / "ok")) for c in cmd]
+    assert main(cmd + opt.split() + [str(path)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and opt.split()[-1].lstrip("-") in err and "Traceback" not in err
+    assert ("is not a directory" in err) if kind in ("under-file", "file") else "is a directory" in err
+    assert not (tmp_path / "ok").exists()
+
+
+def test_json_dash_writes_json_alone_to_stdout(capsys):
+    assert main(["error", "--preset", "paper", "-n", "20", "--no-bound", "--json", "-"]) == 0
+    cap = capsys.readouterr()
+    r = json.loads(cap.out)                               # nothing else on stdout
+    assert r["config"]["name"] == "paper" and r["triangles"] > 20
+    assert "normal angle" in cap.err and "max" in cap.err
+    assert not __import__("os").path.exists("-")
+
+
+def test_json_dash_of_sim_and_no_file_named_dash(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["sim", "--block", "cos_phi", "-n", "3", "--json", "-"]) == 0
+    cap = capsys.readouterr()
+    rec = json.loads(cap.out)
+    assert rec["pass"] is True and rec["items"] == 3 and "PASS" in cap.err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_bad_config_file_is_named(tmp_path, capsys):
+    d = tmp_path / "cfgdir"
+    d.mkdir()
+    latin = tmp_path / "latin.json"
+    latin.write_bytes('{"name": "caf\xe9"}'.encode("latin-1"))
+    floatw = tmp_path / "floatw.json"
+    floatw.write_text('{"w": 9.0}')
+    cases = [(d, "is a directory"), (latin, "not UTF-8 text (byte 0xe9 at offset 13)"),
+             (floatw, "configuration field 'w' must be an integer, not 9.0"),
+             (tmp_path / "missing.json", "cannot be read (No such file or directory)")]
+    for path, needle in cases:
+        assert main(["error", "--config", str(path), "-n", "1"]) == 2
+        err = capsys.readouterr().err
+        assert f"--config {path}: " in err and needle in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["error", "--seed", "-1"], "argument --seed: must be a non-negative integer, not -1"),
+    (["error", "-n", "-5"], "argument -n/--triangles: must be a non-negative integer, not -5"),
+    (["sim", "-n", "0"], "argument -n/--triangles: must be a positive integer, not 0"),
+    (["sweep", "--workers", "0"], "argument --workers: must be a positive integer, not 0"),
+    (["sweep", "-n", "ten"], "argument -n/--triangles: must be a non-negative integer, not 'ten'"),
+    (["synth", "--threads", "-2"], "argument --threads: must be a positive integer"),
+    (["synth", "--timeout", "0"], "argument --timeout: must be a positive number"),
+    (["verilog", "-o", "x", "--error-triangles", "-1"], "must be a non-negative integer"),
+    (["scene", "--size", "0"], "argument --size: must be a positive integer")])
+def test_bad_counts_are_usage_errors(argv, needle, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_sweep_set_with_a_bad_number_exits_2(tmp_path, capsys):
+    assert main(["sweep", "-o", str(tmp_path / "s"), "--set", "normal_frac=abc"]) == 2
+    assert "--set normal_frac: 'abc' is not a number" in capsys.readouterr().err
+
+
+def test_outputs_replaced_together_or_not_at_all(tmp_path):
+    from chebyshade.gen.args import replace_files
+    a, b = tmp_path / "top.v", tmp_path / "top.json"
+    replace_files({a: "old v", b: "old json"})
+    with pytest.raises(TypeError):
+        replace_files({a: "new v", b: None})             # the second write fails
+    assert (a.read_text(), b.read_text()) == ("old v", "old json")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["top.json", "top.v"]
+    replace_files({a: "new v", b: "new json"})
+    assert (a.read_text(), b.read_text()) == ("new v", "new json")
+
+
+def test_interrupt_exits_130_in_one_line(monkeypatch, capsys):
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr("chebyshade.model.errors.measure", interrupted)
+    assert main(["error", "-n", "1"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == "chebyshade error: interrupted" and "Traceback" not in "".join(err)

@@ -71,3 +71,27 @@ def test_derived_formats_follow_the_rules():
     assert f["out"] == Fmt(False, 0, 8)
     for j in range(1, cfg.w - 1):
         assert f[f"U{j}"].max_value >= j + 1
+
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("w", 9.0, "configuration field 'w' must be an integer, not 9.0 (a JSON number)"),
+    ("normal_frac", "16", "configuration field 'normal_frac' must be an integer, not '16' (a JSON string)"),
+    ("guard", True, "configuration field 'guard' must be an integer, not True (a JSON boolean)"),
+    ("theta_max_deg", "90", "configuration field 'theta_max_deg' must be a number, not '90'"),
+    ("theta_max_deg", None, "must be a number, not None (a JSON null)"),
+    ("form", ["paper"], "configuration field 'form' must be a string, not ['paper'] (a JSON array)"),
+    ("name", 3, "configuration field 'name' must be a string, not 3 (a JSON integer)")])
+def test_from_dict_checks_json_types_naming_the_field(field, value, needle):
+    d = dict(preset("default").to_dict(), **{field: value})
+    with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")
+                       .replace("(", r"\(").replace(")", r"\)")):
+        Config.from_dict(d)
+    with pytest.raises(ConfigError, match=f"'{field}'"):
+        Config.from_json(json.dumps(d))
+
+
+def test_from_dict_accepts_json_numbers_of_the_right_kind():
+    import numpy as np
+    cfg = Config.from_dict({"theta_max_deg": 45, "w": np.int64(5), "normal_frac": 12, "coef_frac": 16})
+    assert cfg.theta_max_deg == 45.0 and isinstance(cfg.theta_max_deg, float)
+    assert cfg.w == 5 and type(cfg.w) is int
