@@ -195,25 +195,37 @@ class SweepInterrupted(KeyboardInterrupt):
 
 
 def _quiet_sigint():
-    """Worker-process initializer: SIGINT (the terminal's Ctrl-C reaches the whole process
-    group) is left to the parent, which cancels and stops the workers.  A no-op handler,
-    not SIG_IGN, so that tools the job starts (yosys, nextpnr) get the default again."""
+    """Worker-process initializer: Ctrl-C is the parent's to handle (it cancels the queue
+    and stops the workers).  Each worker leads its own process group, so that stopping it
+    also stops the tools its job started (yosys, nextpnr), and the terminal's SIGINT reaches
+    only the parent; a no-op SIGINT handler (not SIG_IGN, which tools would inherit) covers
+    a platform without process groups."""
     signal.signal(signal.SIGINT, lambda *_: None)
+    with contextlib.suppress(AttributeError, OSError):
+        os.setpgid(0, 0)
+
+
+def _signal_worker(p, sig) -> None:
+    with contextlib.suppress(Exception):
+        try:
+            os.killpg(p.pid, sig)                 # the worker and the tools it started
+        except (AttributeError, OSError):
+            os.kill(p.pid, sig)
 
 
 def _stop_workers(ex) -> None:
-    """Cancel the queued jobs of a ``ProcessPoolExecutor`` and terminate its processes."""
+    """Cancel the queued jobs of a ``ProcessPoolExecutor`` and stop its processes (SIGTERM
+    to each worker's process group, SIGKILL after 1 s)."""
     procs = list((getattr(ex, "_processes", None) or {}).values())
     ex.shutdown(wait=False, cancel_futures=True)
     for p in procs:
-        with contextlib.suppress(Exception):
-            p.terminate()
+        _signal_worker(p, signal.SIGTERM)
     deadline = time.monotonic() + 1.0
     for p in procs:
         with contextlib.suppress(Exception):
             p.join(max(0.0, deadline - time.monotonic()))
             if p.is_alive():
-                p.kill()
+                _signal_worker(p, signal.SIGKILL)
 
 
 def evaluate(cfg: Config, n_triangles: int = 300, seed: int = 1) -> dict:

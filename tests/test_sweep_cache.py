@@ -203,3 +203,68 @@ def test_ctrl_c_stops_a_dask_sweep_within_2_s(tmp_path):
     files = sorted(cache.glob("*.json"))
     assert 1 <= done == len(files) < 40
     assert [sw._read_cached(f)[0] for f in files] == [{"x": int(f.stem)} for f in files]
+
+
+TOOL_SCRIPT = textwrap.dedent('''
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    def job(k):
+        """Job 0 finishes at once; the others run a long 'tool' (as a synthesis runs yosys)."""
+        if k == 0:
+            return {"k": 0}
+        p = subprocess.Popen(["sleep", "60"])
+        (Path(sys.argv[1]) / "pids" / str(p.pid)).write_text("")
+        p.wait()
+        return {"k": k}
+
+    if __name__ == "__main__":
+        from chebyshade.model.sweep import _map_cached
+        d = Path(sys.argv[1])
+        (d / "pids").mkdir(parents=True)
+        (d / "cache").mkdir()
+        try:
+            _map_cached(job, list(range(6)), [d / "cache" / f"{k}.json" for k in range(6)],
+                        workers=2, progress=False)
+        except KeyboardInterrupt as e:
+            print(type(e).__name__, e, flush=True)
+            sys.exit(130)
+''')
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir() or os.name != "posix", reason="needs /proc")
+def test_ctrl_c_also_stops_the_tools_running_jobs_started(tmp_path):
+    script = tmp_path / "tools.py"
+    script.write_text(TOOL_SCRIPT)
+    p = subprocess.Popen([sys.executable, str(script), str(tmp_path / "w")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0, piddir = time.monotonic(), tmp_path / "w" / "pids"
+        while not (piddir.is_dir() and len(list(piddir.iterdir())) >= 2):   # both workers busy
+            assert p.poll() is None and time.monotonic() - t0 < 120, p.communicate()
+            time.sleep(0.02)
+        pids = [int(f.name) for f in piddir.iterdir()]
+        assert all(_alive(q) for q in pids)
+        t1 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+        assert p.returncode == 130 and time.monotonic() - t1 < 2.0, (out, err)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert out.startswith("SweepInterrupted interrupted: 1 of 6") and "Traceback" not in err
+    deadline = time.monotonic() + 2.0
+    while any(_alive(q) for q in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(q) for q in pids), "a job's tool outlived the interrupted sweep"
+    assert sw._read_cached(tmp_path / "w" / "cache" / "0.json") == ({"k": 0}, None)
