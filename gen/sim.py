@@ -46,20 +46,15 @@ def add_parser(sub):
 
 
 def _lattice(dut, port: str, index: tuple) -> dict:
-    """Where an element of an output sits: lattice point / row point and component."""
-    el = dut.elements[port]
-    names = {}
-    if port == "o_normals":
-        comp = "xyz"[index[-1]]
-        if len(index) == 3:
-            names = {"j": index[0], "i": index[1], "component": comp}
-        elif len(index) == 2:
-            names = {"t": index[0], "component": comp}
-    elif port in ("o_diffuse", "o_specular") and len(el.shape) == 2:
-        names = {"j": index[0], "i": index[1]}
-    elif len(el.shape) == 1 and el.shape[0] == 3:
-        names = {"component": "xyz"[index[0]]}
-    return names
+    """Where an element of an output sits, by the port's named axes (lattice point ``j``,
+    ``i``, row point ``t``, ``component`` x/y/z)."""
+    out = {}
+    for (axis, _), k in zip(dut.ports[port].axes, index):
+        if axis == "xyz":
+            out["component"] = "xyz"[k]
+        else:
+            out[axis] = int(k)
+    return out
 
 
 def describe_mismatch(dut, mm) -> tuple[str, dict]:
@@ -87,7 +82,7 @@ def simulate_block(cfg, block: str = "processor", n: int = 100, seed: int = 1, k
     cls = BLOCKS[block]
     t0 = time.perf_counter()
     try:
-        dut = cls(cfg=cfg, k=cfg.w - 1 if k is None else k) if block == "nk" else cls(cfg=cfg)
+        dut = cls(cfg=cfg, k=k) if (k is not None and block == "nk") else cls.default(cfg)
     except ValueError as e:             # e.g. nk's k out of range, a block of another arch
         from ..model import ConfigError
         raise ConfigError(str(e)) from None
@@ -124,8 +119,7 @@ def run(args) -> int:
         raise ConfigError(f"-n must be a positive number of triangles, not {args.n}")
     if args.block not in BLOCKS:
         raise ConfigError(f"unknown block {args.block!r}; known blocks: {sorted(BLOCKS)}")
-    item = {"processor": "triangle", "normal_block": "triangle", "basic_block": "row",
-            "dichotomy": "edge", "matrix_block": "block"}.get(args.block, "item")
+    item = BLOCKS[args.block].ITEM
     print(f"chebyshade sim: {args.block} of config {cfg.name!r} (w={cfg.w}, form={cfg.form}, "
           f"var={cfg.var}, F={cfg.normal_frac}, C={cfg.coef_frac}, pipeline={cfg.pipeline}), "
           f"{args.n} {item}s, seed {args.seed}", file=sys.stderr)

@@ -36,6 +36,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..rtl.blocks import BLOCKS
 from .tools import nextpnr_exe, yosys_exe
 
 __all__ = ["TARGETS", "wrapper_verilog", "yosys_exe", "nextpnr_exe", "synth_block",
@@ -292,17 +293,18 @@ def processor_block_sum(cfg, block_results: dict) -> dict:
 
 
 # --- CLI -----------------------------------------------------------------------------------
-UNIT_BLOCKS = ("cos_phi", "recip", "cheb", "n2", "nk", "basic_block", "dichotomy", "shade")
+def unit_blocks(cfg) -> tuple:
+    """The unit blocks of ``cfg``'s architecture (``--block units``), from the registry."""
+    return tuple(n for n, c in BLOCKS.items() if c.UNIT and cfg.arch in c.ARCHS)
 
 
 def add_parser(sub) -> None:
     from .args import add_config_args
-    from .verilog import RTL_CLASSES
     p = sub.add_parser("synth", help="ECP5 area (LUT4, MULT18X18D, FF) and Fmax of a block",
                        description=__doc__.split("\n\n")[0])
     add_config_args(p)
     p.add_argument("--block", default="basic_block",
-                   choices=sorted(RTL_CLASSES) + ["units"],
+                   choices=sorted(BLOCKS) + ["units"],
                    help="block to synthesise (default basic_block; 'units': every unit block)")
     p.add_argument("--target", default="ecp5", choices=sorted(TARGETS))
     p.add_argument("--json", default=None, metavar="FILE", help="write the results as JSON")
@@ -361,7 +363,7 @@ def run(args) -> int:
                   f"(= {a['lut4_equiv']} LUT4), MULT18X18D {a['MULT18X18D']}, FF {a['FF']}")
             rc = 0
     else:
-        blocks = UNIT_BLOCKS if args.block == "units" else (args.block,)
+        blocks = unit_blocks(cfg) if args.block == "units" else (args.block,)
         rc = 0
         for b in blocks:
             r = synth_block(cfg, b, pnr=not args.no_pnr and b != "processor", **kw)

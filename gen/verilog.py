@@ -17,102 +17,26 @@ Packing rule (every packed port): the port is a flat vector of ``count`` element
 ``[j][i][xyz]`` means ``k = (j*S + i)*3 + xyz``) sits at bits ``[k*W, (k+1)*W)``; signed
 elements are two's complement.
 
-The sidecar's port list is taken from the elaborated component's signature and checked
-against the port declarations of the emitted Verilog and against the per-block layout table
-(:data:`LAYOUTS`): a block whose ports drift from the table is an error, not a silent sidecar.
+The sidecar's port list is the component's own port declarations (:attr:`rtl.blocks._Block.ports`:
+format, axes, role, doc — checked against the datapath when the component is built), checked
+once more against the port declarations of the emitted Verilog: nothing here restates them.
 """
 from __future__ import annotations
 
 import hashlib
-import importlib
 import json
 import os
 import re
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["RTL_CLASSES", "layouts", "WAIVERS", "top_name", "rtl_class", "elaborate",
-           "to_verilog", "verilog_ports", "sidecar", "waiver_text", "emit", "generate",
-           "source_hash", "config_hash", "lint", "add_parser", "run"]
+from ..model import ConfigError
+from ..rtl.blocks import BLOCKS, CONTROL
 
-#: CLI block name -> class of ``rtl.blocks`` (all constructed as ``Cls(cfg=cfg)``)
-RTL_CLASSES = {
-    "processor": "Processor", "basic_block": "BasicBlock", "dichotomy": "Dichotomy",
-    "cos_phi": "CosPhi", "recip": "Recip", "n2": "N2", "cheb": "Cheb", "nk": "Nk",
-    "matrix_block": "MatrixBlock", "normal_block": "NormalBlock", "shade": "Shade",
-    # the lerp-and-normalise baseline (cfg.arch = "lerp")
-    "lerp_row": "LerpRow", "normalise": "Normalise", "lerp_block": "LerpBlock",
-}
-
-#: the module the blocks are taken from (a test or a development script may point it at a
-#: stand-in with the same port contract)
-RTL_MODULE = "chebyshade.rtl.blocks"
-
-
-@dataclass(frozen=True)
-class Layout:
-    """Element layout of one packed port: the format name in ``cfg.derived.formats`` and the
-    dims (outermost first), e.g. ``(("j", S), ("i", S), ("xyz", 3))``."""
-
-    fmt: str
-    dims: tuple
-    doc: str
-
-
-def _layouts(cfg) -> dict:
-    S, w = cfg.S, cfg.w
-    xyz = (("xyz", 3),)
-    vec = lambda doc: Layout("normal", xyz, doc)  # noqa: E731
-    light = lambda doc: Layout("light", (), doc)  # noqa: E731
-    return {
-        "processor": {
-            "i_na": vec("vertex normal A (lattice point i=0, j=0)"),
-            "i_nb": vec(f"vertex normal B (i={S - 1}, j=0)"),
-            "i_nc": vec(f"vertex normal C (i=0, j={S - 1})"),
-            "i_l": vec("unit vector towards the light L"),
-            "i_h": vec("unit half-way vector H"),
-            "i_il": light("light intensity I_l in [0, 1]"),
-            "i_ka": light("ambient coefficient k_a in [0, 1]"),
-            "i_kd": light("diffuse coefficient k_d in [0, 1]"),
-            "i_ks": light("specular coefficient k_s in [0, 1]"),
-            "o_normals": Layout("normal", (("j", S), ("i", S), ("xyz", 3)),
-                                "interpolated normals; i along A->B, j along A->C; points "
-                                "outside the triangle (lattice.valid false) are 0"),
-            "o_diffuse": Layout("out", (("j", S), ("i", S)),
-                                "I_l (k_a + k_d max(0, N.L)), saturated; 0 outside the triangle"),
-            "o_specular": Layout("out", (("j", S), ("i", S)),
-                                 f"I_l k_s max(0, N.H)^{cfg.spec_exp}, saturated; 0 outside"),
-        },
-        "basic_block": {
-            "i_a": vec("end normal A = N_1"),
-            "i_b": vec(f"end normal B = N_{w}"),
-            "o_normals": Layout("normal", (("t", w), ("xyz", 3)),
-                                f"the row N_1 .. N_{w} (t = 0 is A, t = {w - 1} is B)"),
-        },
-        "dichotomy": {
-            "i_a": vec("edge end normal A"),
-            "i_b": vec("edge end normal B"),
-            "o_m": vec("unit midpoint (A + B) / |A + B| (polynomial scale, no square root)"),
-        },
-    }
-
-
-def layouts(cfg) -> dict:
-    """Per-block packed-port layouts for ``cfg`` (blocks with a published port contract)."""
-    return _layouts(cfg)
-
-
-#: control ports every block has
-CONTROL = {
-    "i_valid": "input beat valid (a new item may be presented every clock; no backpressure)",
-    "o_valid": "i_valid delayed by `latency` clocks (cleared by reset)",
-    "o_flag": "out-of-range: some edge spans more than theta_max (outputs still defined)",
-}
-
-#: what one input beat of a block is
-ITEMS = {"processor": "triangle", "basic_block": "row", "dichotomy": "edge"}
+__all__ = ["WAIVERS", "top_name", "block_class", "elaborate", "to_verilog", "verilog_ports",
+           "sidecar", "waiver_text", "emit", "generate", "source_hash", "config_hash", "lint",
+           "add_parser", "run"]
 
 #: Verilator -Wall waivers of the generated netlist (only for the netlist file, through a
 #: ``.vlt`` configuration file; the harnesses are linted without them).  Each is a property
@@ -136,28 +60,17 @@ def top_name(block: str) -> str:
     return f"chebyshade_{block}"
 
 
-def rtl_class(block: str):
-    """The ``rtl.blocks`` class of CLI block ``block`` (clear error if unknown/absent)."""
-    from ..model import ConfigError
-    if block not in RTL_CLASSES:
-        raise ConfigError(f"unknown block {block!r}; known blocks: {sorted(RTL_CLASSES)}")
-    try:
-        mod = importlib.import_module(RTL_MODULE)
-    except ModuleNotFoundError as e:
-        raise ConfigError(f"the RTL ({RTL_MODULE}) is not available: {e}") from None
-    cls = getattr(mod, RTL_CLASSES[block], None)
-    if cls is None:
-        raise ConfigError(f"{RTL_MODULE} has no class {RTL_CLASSES[block]} for block {block!r}")
-    return cls
+def block_class(block: str):
+    """The :data:`rtl.blocks.BLOCKS` class of CLI block ``block`` (clear error if unknown)."""
+    if block not in BLOCKS:
+        raise ConfigError(f"unknown block {block!r}; known blocks: {sorted(BLOCKS)}")
+    return BLOCKS[block]
 
 
 def elaborate(cfg, block: str):
-    """The RTL component of ``block`` for ``cfg`` (``nk``: the unit of the last interior
-    point, k = w - 1, the widest coefficients)."""
-    cls = rtl_class(block)
-    if block == "nk":
-        return cls(cfg=cfg, k=cfg.w - 1)
-    return cls(cfg=cfg)
+    """The RTL component of ``block`` for ``cfg``, with the block's default arguments
+    (``nk``: the unit of the last interior point, k = w - 1, the widest coefficients)."""
+    return block_class(block).default(cfg)
 
 
 def to_verilog(comp, top: str) -> str:
@@ -208,59 +121,23 @@ def source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def _check_elements(cfg, top, layouts, elements):
-    """The RTL's own description of its ports (``comp.elements``) must agree with the table."""
-    for name, lay in layouts.items():
-        e = elements.get(name)
-        if e is None:
-            continue
-        want = (cfg.derived.formats[lay.fmt], tuple(s for _, s in lay.dims))
-        if (e.fmt, tuple(e.shape)) != want:
-            raise ValueError(f"{top}.{name}: the RTL says {e.fmt} x {tuple(e.shape)}, the layout "
-                             f"table {want[0]} x {want[1]}")
-
-
-def _generic_layouts(cfg, elements) -> dict:
-    """Layouts of a block without a published contract, from the RTL's ``elements``: the
-    format is named after the first derived format equal to it, dims ``d0, d1, ...`` (a
-    trailing dim of 3 is ``xyz``)."""
-    names = {}
-    for k, f in cfg.derived.formats.items():
-        names.setdefault(f, k)
-    out = {}
-    for port, e in elements.items():
-        if port in CONTROL:
-            continue
-        shape = tuple(e.shape)
-        dims = tuple(("xyz" if (i == len(shape) - 1 and s == 3) else f"d{i}", s)
-                     for i, s in enumerate(shape))
-        fmt = names.get(e.fmt)
-        if fmt is None:
-            fmt = f"_{port}"
-            cfg.derived.formats.setdefault(fmt, e.fmt)   # pragma: no cover (all are named)
-        out[port] = Layout(fmt, dims, f"{e.fmt} x {shape or 'scalar'}")
-    return out
-
-
-def _port_entry(name, direction, width, layout, cfg):
-    e = {"name": name, "dir": direction, "width": width}
-    if layout is None:
+def _port_entry(name, direction, width, port):
+    e = {"name": name, "dir": direction, "width": width, "role": port.role}
+    if port.format == "bit" and not port.axes:       # a one-bit flag: a plain wire
+        e["doc"] = port.doc
         return e
-    f = cfg.derived.formats[layout.fmt]
-    count = 1
-    for _, n in layout.dims:
-        count *= n
-    if count * f.width != width:
-        raise ValueError(f"port {name}: the layout says {count} x {f.width} = {count * f.width} "
-                         f"bits ({layout.fmt} {f}), the netlist has {width}")
+    f = port.fmt
+    if port.count * f.width != width:
+        raise ValueError(f"port {name}: {port.count} x {f.width} = {port.count * f.width} bits "
+                         f"({port.format} {f}), the netlist has {width}")
     e.update({
-        "element": {"format": layout.fmt, "signed": f.signed, "int_bits": f.int_bits,
+        "element": {"format": port.format, "signed": f.signed, "int_bits": f.int_bits,
                     "frac_bits": f.frac_bits, "width": f.width},
-        "count": count,
-        "dims": [{"name": n, "size": s} for n, s in layout.dims],
-        "order": "".join(f"[{n}]" for n, _ in layout.dims),
+        "count": port.count,
+        "dims": [{"name": n, "size": s} for n, s in port.axes],
+        "order": "".join(f"[{n}]" for n, _ in port.axes),
         "packing": f"element k (row-major over dims) at bits [k*{f.width}, (k+1)*{f.width})",
-        "doc": layout.doc,
+        "doc": port.doc,
     })
     return e
 
@@ -269,16 +146,11 @@ def sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None
     """The JSON sidecar of ``block`` (DESIGN §6) from the component and its Verilog."""
     import amaranth
     from amaranth.hdl import Shape
-    from ..model.blocks import lattice_map
+    from ..model.lattice import lattice_map
     top = top_name(block)
     vports = verilog_ports(text, top)
     vmap = {n: (d, w) for n, d, w in vports}
-    layouts = _layouts(cfg).get(block)
-    elements = getattr(comp, "elements", None)
-    if layouts is not None and elements is not None:
-        _check_elements(cfg, top, layouts, elements)
-    if layouts is None and elements is not None:
-        layouts = _generic_layouts(cfg, elements)
+    declared = comp.ports
     sig = comp.signature.members
     ports = []
     for name, member in sig.items():
@@ -289,23 +161,15 @@ def sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None
         if vmap[name] != (direction, width):
             raise ValueError(f"port {name}: signature {direction}[{width}], Verilog "
                              f"{vmap[name][0]}[{vmap[name][1]}]")
-        lay = None
-        if layouts is not None:
-            if name in CONTROL:
-                if width != 1:
-                    raise ValueError(f"control port {name} has width {width}, not 1")
-            elif name not in layouts:
-                raise ValueError(f"{top}: port {name} is not in the layout table of gen.verilog")
-            else:
-                lay = layouts[name]
-        e = _port_entry(name, direction, width, lay, cfg)
         if name in CONTROL:
-            e["doc"] = CONTROL[name]
-        ports.append(e)
-    if layouts is not None:
-        absent = sorted(set(layouts) - set(sig))
-        if absent:
-            raise ValueError(f"{top}: the layout table lists port(s) {absent} that the RTL lacks")
+            if width != 1:
+                raise ValueError(f"control port {name} has width {width}, not 1")
+            role, doc = CONTROL[name]
+            ports.append({"name": name, "dir": direction, "width": 1, "role": role, "doc": doc})
+        elif name in declared:
+            ports.append(_port_entry(name, direction, width, declared[name]))
+        else:
+            raise ValueError(f"{top}: port {name} has no declaration in rtl.blocks")
     extra = [n for n, _, _ in vports if n not in sig]
     clock = reset = None
     for n in extra:
@@ -320,12 +184,12 @@ def sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None
         if n in ("clk", "rst") and (d, w) != ("in", 1):
             raise ValueError(f"{top}: port {n} is {d}[{w}]")
     order = {n: i for i, (n, _, _) in enumerate(vports)}
-    ports += [{"name": n, "dir": "in", "width": 1, "doc": "clock" if n == "clk" else "reset"}
-              for n in ("clk", "rst") if n in order]
+    ports += [{"name": n, "dir": "in", "width": 1, "role": "clock" if n == "clk" else "reset",
+               "doc": "clock" if n == "clk" else "reset"} for n in ("clk", "rst") if n in order]
     latency = int(comp.latency)
     if latency > 0 and clock is None:
         raise ValueError(f"{top}: latency {latency} but no clock port")
-    item = ITEMS.get(block, "input beat")
+    item = comp.ITEM
     sc = {
         "format": "chebyshade-sidecar/1",
         "top": top,
@@ -402,7 +266,7 @@ def emit(cfg, block: str, outdir, error_triangles: int = 2000, log=None) -> dict
     out.mkdir(parents=True, exist_ok=True)
     top = top_name(block)
     t0 = time.perf_counter()
-    log(f"elaborating {RTL_CLASSES.get(block, block)} ...")
+    log(f"elaborating {block_class(block).__name__} ...")
     comp = elaborate(cfg, block)
     log("converting to Verilog ...")
     text = to_verilog(comp, top)
@@ -477,7 +341,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("verilog", help="write the Verilog, JSON sidecar and FuseSoC core",
                        description=__doc__.split("\n\n")[0])
     add_config_args(p)
-    p.add_argument("--block", default="processor", choices=sorted(RTL_CLASSES),
+    p.add_argument("--block", default="processor", choices=sorted(BLOCKS),
                    help="block to emit (default: processor)")
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--lint", action="store_true", help="also run verilator --lint-only -Wall")

@@ -26,6 +26,7 @@ from .lattice import barycentric, lattice_map
 
 __all__ = ["cos_theta", "poly", "cos_phi", "recip", "cheb", "n2", "nk", "basic_block",
            "dichotomy", "matrix_block", "normal_block", "shade", "processor", "lattice_map",
+           "recurrence",
            "normalise", "lerp_row", "lerp_block", "lerp_weights"]
 
 
@@ -148,8 +149,9 @@ def nk(be, cfg, k, U, T, a, n2_int, d):
     raise ValueError(f"nk has no {cfg.form!r} form")
 
 
-def _recurrence(be, cfg, a, n2_int, cs):
-    """(3): ``N_k = 2c N_{k-1} - N_{k-2}`` in the guarded ``nr`` format, serial."""
+def recurrence(be, cfg, a, n2_int, cs):
+    """(3): ``N_k = 2c N_{k-1} - N_{k-2}`` in the guarded ``nr`` format, serial; ``{k: N_k}``
+    for ``3 <= k <= w-1`` rounded to ``normal``."""
     fn, fr = _f(cfg, "normal"), _f(cfg, "nr")
     prev2, prev = a, n2_int
     outs = {}
@@ -186,7 +188,7 @@ def basic_block(be, cfg, a, b):
     T1 = {j: (be.reg(v, 2) if v is not None else None) for j, v in T.items()}
     outs = {1: a, 2: n2_out, cfg.w: b}
     if cfg.form == "recurrence":
-        outs.update(_recurrence(be, cfg, a1, n2i1, cs1))
+        outs.update(recurrence(be, cfg, a1, n2i1, cs1))
     else:
         for k in range(3, cfg.w):
             outs[k] = nk(be, cfg, k, U1, T1, a1, n2i1, d1)

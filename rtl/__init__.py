@@ -5,13 +5,13 @@ simulator harness (:mod:`rtl.sim`) that checks them bit for bit against the fast
 >>> from chebyshade.model import preset
 >>> from chebyshade.rtl.blocks import Processor
 >>> p = Processor(cfg=preset("default").replace(pipeline=3))
->>> p.latency            # cycles from i_valid to o_valid (42 for this configuration)
-42
+>>> p.latency            # cycles from i_valid to o_valid (50 for this configuration)
+50
 """
-from .blocks import (BLOCKS, BasicBlock, Cheb, CosPhi, Dichotomy, Elements, LerpBlock, LerpRow,
+from .blocks import (BLOCKS, BasicBlock, Cheb, CosPhi, Dichotomy, LerpBlock, LerpRow, Port,
                      MatrixBlock, N2, Nk, Normalise, NormalBlock, Processor, Recip, Shade)
 from .fixed import AmaranthBackend
 
-__all__ = ["AmaranthBackend", "BLOCKS", "Elements", "CosPhi", "Recip", "Cheb", "N2", "Nk",
+__all__ = ["AmaranthBackend", "BLOCKS", "Port", "CosPhi", "Recip", "Cheb", "N2", "Nk",
            "BasicBlock", "Dichotomy", "MatrixBlock", "NormalBlock", "Shade", "Processor",
            "Normalise", "LerpRow", "LerpBlock"]

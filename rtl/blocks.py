@@ -2,185 +2,75 @@
 :mod:`model.blocks`, each built by running that very function on
 :class:`rtl.fixed.AmaranthBackend`: the RTL is structurally the model.
 
-Every component takes the configuration and nothing else (``Nk`` also its point index ``k``),
-and has
+Every component takes the configuration and nothing else (``Nk`` also its point index ``k``;
+:meth:`_Block.default` builds any block with its default arguments), and has
 
 - ``i_valid`` / ``o_valid``: ``o_valid`` is ``i_valid`` delayed by :attr:`latency` cycles; a new
   input is accepted every clock (the pipelines never stall);
-- data ports of packed raw fixed-point words: element ``k`` of a port at bits
-  ``[k*W, (k+1)*W)``, elements in C order of the shape given in :attr:`elements` (vectors
-  ``[x, y, z]``, normals of a row ``[t][xyz]``, of a block ``[j][i][xyz]``); signed elements
-  are two's complement.  Widths and formats come from ``cfg.derived.formats``;
+- data ports of packed raw fixed-point words, each described once by a :class:`Port`
+  (:attr:`_Block.ports`): its element format (a name in ``cfg.derived.formats``), its named
+  axes (``("j", "i", "xyz")``: element ``k`` in C order over the axes sits at bits
+  ``[k*W, (k+1)*W)``; signed elements are two's complement), a machine-readable ``role``, a
+  one-line doc and how stimulus for it is made.  Each declaration is checked against the
+  datapath when the component is built (format and shape of every output), so the sidecar,
+  the simulators and the synthesis lists, which all read :attr:`ports`, cannot drift from
+  the hardware;
 - :attr:`latency`: cycles from ``i_valid`` to ``o_valid`` (0 when ``cfg.pipeline == 0``);
   all outputs of one input appear in the same cycle;
+- :attr:`ITEM`: what one input beat is (``triangle``, ``row``, ``edge``, ...);
 - :meth:`model`: the fast model of the same block (the same :mod:`model.blocks` function on
   numpy integers) on batches of raw port values, for checking the hardware against.
 
 Outputs are defined for every input word (normals need not be unit: results saturate or
 wrap as the configuration says); ``o_flag`` marks rows wider than ``theta_max``.
+
+:data:`BLOCKS` (CLI name -> class) is the only block registry.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import numpy as np
-from amaranth.hdl import Module
-from amaranth.lib import wiring
-from amaranth.lib.wiring import In, Out
-
 from ..model import blocks as mb
 from ..model.config import Config
-from ..model.fixed import Fmt, IntBackend
 
-from .fixed import AmaranthBackend, AVal
+from .component import BIT, CONTROL, P, Port, _Block
 
-__all__ = ["Elements", "CosPhi", "Recip", "Cheb", "N2", "Nk", "BasicBlock", "Dichotomy",
+__all__ = ["Port", "P", "BIT", "CONTROL", "CosPhi", "Recip", "Cheb", "N2", "Nk", "BasicBlock", "Dichotomy",
            "MatrixBlock", "NormalBlock", "Shade", "Processor", "Normalise", "LerpRow",
            "LerpBlock", "BLOCKS"]
 
-
-@dataclass(frozen=True)
-class Elements:
-    """What a data port carries: ``shape`` elements of format ``fmt``, packed in C order,
-    element ``k`` at bits ``[k*fmt.width, (k+1)*fmt.width)``."""
-
-    fmt: Fmt
-    shape: tuple
-
-    @property
-    def count(self) -> int:
-        return int(np.prod(self.shape)) if self.shape else 1
-
-    @property
-    def width(self) -> int:
-        return self.count * self.fmt.width
+_FLAG = P("o_flag", "bit", (), "flag", "out-of-range: some edge spans more than theta_max "
+          "(outputs still defined)")
 
 
-class _Block(wiring.Component):
-    """Common machinery: ports from the formats, one build, latency, software model."""
-
-    #: the processor architectures (``cfg.arch``) the block belongs to
-    ARCHS = ("cheb",)
-
-    def __init__(self, *, cfg: Config):
-        if not isinstance(cfg, Config):
-            self._MustUse__silence = True     # a failed construction is not an unused design
-            raise TypeError(f"cfg must be a model.Config, not {cfg!r}")
-        arch = getattr(cfg, "arch", "cheb")
-        if arch not in self.ARCHS:
-            self._MustUse__silence = True
-            raise ValueError(f"{type(self).__name__} is a block of arch {' or '.join(self.ARCHS)}"
-                             f"; configuration {cfg.name!r} has arch {arch!r}")
-        self._cfg = cfg
-        ins = {name: Elements(fmt, tuple(shape)) for name, fmt, shape in self._inputs()}
-        outs = self._dry_run(ins)
-        if not outs:
-            self._MustUse__silence = True
-            raise ValueError(f"{type(self).__name__}: configuration {cfg.name!r} (form "
-                             f"{cfg.form!r}) computes nothing in this block")
-        self._elements = {**ins, **outs}
-        sig = {"i_valid": In(1)}
-        sig.update({n: In(e.width) for n, e in ins.items()})
-        sig["o_valid"] = Out(1)
-        sig.update({n: Out(e.width) for n, e in outs.items()})
-        super().__init__(sig)
-        self._module, self._latency = self._build()
-        # built eagerly for `latency`; an unused component is reported by its own warning
-        self._module._MustUse__silence = True
-
-    # --- to be provided by each block ---------------------------------------------------
-    def _inputs(self):
-        """``[(port, Fmt, shape)]`` of the data inputs."""
-        raise NotImplementedError
-
-    def _datapath(self, be, **inputs) -> dict:
-        """Run the model function on backend ``be``; ``{output port: value}``."""
-        raise NotImplementedError
-
-    # --- public ---------------------------------------------------------------------------
-    @property
-    def cfg(self) -> Config:
-        return self._cfg
-
-    @property
-    def latency(self) -> int:
-        """Clock cycles from an input (``i_valid``) to its outputs (``o_valid``)."""
-        return self._latency
-
-    @property
-    def elements(self) -> dict:
-        """``{port: Elements}`` for every data port (not ``i_valid``/``o_valid``)."""
-        return dict(self._elements)
-
-    @property
-    def inputs(self) -> tuple:
-        return tuple(n for n in self._elements if n.startswith("i_"))
-
-    @property
-    def outputs(self) -> tuple:
-        return tuple(n for n in self._elements if n.startswith("o_"))
-
-    def model(self, inputs: dict) -> dict:
-        """The fast model of this block: ``inputs`` maps every input port to a raw int64
-        array of shape ``(N, *shape)``; returns the same for every output port."""
-        be = IntBackend(self._cfg.rounding, self._cfg.overflow)
-        n = None
-        vals = {}
-        for name in self.inputs:
-            e = self._elements[name]
-            raw = np.asarray(inputs[name], dtype=np.int64)
-            if raw.shape[1:] != e.shape:
-                raise ValueError(f"input {name} must have shape (N, {e.shape}), not {raw.shape}")
-            n = raw.shape[0]
-            vals[name] = be.value(raw, e.fmt)
-        res = self._datapath(be, **vals)
-        return {k: np.broadcast_to(be.raw_of(v), (n,) + self._elements[k].shape).copy()
-                for k, v in res.items()}
-
-    def elaborate(self, platform):
-        m, self._module = self._module, None
-        if m is None:
-            m, _ = self._build()
-        return m
-
-    # --- internals --------------------------------------------------------------------------
-    def _dry_run(self, ins: dict) -> dict:
-        be = IntBackend(self._cfg.rounding, self._cfg.overflow)
-        vals = {n: be.value(np.zeros((2,) + e.shape, dtype=np.int64), e.fmt) for n, e in ins.items()}
-        res = self._datapath(be, **vals)
-        outs = {}
-        for name, v in res.items():
-            shape = np.shape(be.raw_of(v))
-            if not shape or shape[0] != 2:
-                raise AssertionError(f"{type(self).__name__}.{name}: model output of shape "
-                                     f"{shape} has no batch axis")
-            outs[name] = Elements(v.fmt, tuple(shape[1:]))
-        return outs
-
-    def _build(self):
-        m = Module()
-        be = AmaranthBackend(self._cfg, m)
-        vals = {n: be.input(getattr(self, n), self._elements[n].fmt, self._elements[n].shape)
-                for n in self.inputs}
-        res = self._datapath(be, **vals)
-        lat = max(v.lat for v in res.values())
-        for name, v in res.items():
-            e = self._elements[name]
-            v = be.delay(v, lat)
-            if v.raw.shape != e.shape:        # e.g. a constant output: broadcast it
-                v = AVal(np.broadcast_to(v.raw, e.shape), v.fmt, v.lat)
-            m.d.comb += getattr(self, name).eq(be.pack(v))
-        m.d.comb += self.o_valid.eq(be.delay_valid(self.i_valid, lat))
-        return m, lat
-
-    def _cs_port(self):
-        """The Chebyshev variable's port: ``i_c`` (var ``c``) or ``i_s`` (var ``s``)."""
-        v = self._cfg.var
-        return f"i_{v}", self._cfg.derived.formats[v]
+def _vec(name, role, doc, source):
+    return P(name, "normal", ("xyz",), role, doc, source)
 
 
-def _f(cfg, name) -> Fmt:
-    return cfg.derived.formats[name]
+def _light(cfg):
+    """The light inputs of the shading unit and the processor."""
+    return [_vec("i_l", "light_l", "unit vector towards the light L", "l"),
+            _vec("i_h", "light_h", "unit half-way vector H", "h"),
+            P("i_il", "light", (), "i_l", "light intensity I_l in [0, 1]", "il"),
+            P("i_ka", "light", (), "k_a", "ambient coefficient k_a in [0, 1]", "ka"),
+            P("i_kd", "light", (), "k_d", "diffuse coefficient k_d in [0, 1]", "kd"),
+            P("i_ks", "light", (), "k_s", "specular coefficient k_s in [0, 1]", "ks")]
+
+
+def _row_ends(cfg):
+    return [_vec("i_a", "normal_a", "end normal A = N_1", "na"),
+            _vec("i_b", "normal_b", f"end normal B = N_{cfg.w}", "nb")]
+
+
+def _triangle(cfg):
+    S = cfg.S
+    return [_vec("i_na", "normal_a", "vertex normal A (lattice point i=0, j=0)", "na"),
+            _vec("i_nb", "normal_b", f"vertex normal B (i={S - 1}, j=0)", "nb"),
+            _vec("i_nc", "normal_c", f"vertex normal C (i=0, j={S - 1})", "nc")]
+
+
+def _block_normals():
+    return P("o_normals", "normal", ("j", "i", "xyz"), "normals",
+             "interpolated normals; i along A->B, j along A->C; points outside the triangle "
+             "(lattice.valid false) are 0")
 
 
 class CosPhi(_Block):
@@ -190,9 +80,16 @@ class CosPhi(_Block):
     (format ``u``) -> ``o_s = 1 - c`` (``s``).
     """
 
+    UNIT = True
+
     def _inputs(self):
-        return [("i_x", _f(self.cfg, "x"), ())] if self.cfg.var == "c" else \
-            [("i_u", _f(self.cfg, "u"), ())]
+        return [P("i_x", "x", (), "cos_theta", "cos(theta) = A.B", "trace:x")] \
+            if self.cfg.var == "c" else \
+            [P("i_u", "u", (), "one_minus_cos_theta", "1 - cos(theta)", "trace:u")]
+
+    def _outputs(self, produced):
+        cs = self._cs()
+        return [P(f"o_{self.cfg.var}", cs.format, (), cs.role, cs.doc)]
 
     def _datapath(self, be, i_x=None, i_u=None):
         return {f"o_{self.cfg.var}": mb.cos_phi(be, self.cfg, i_x, i_u)}
@@ -201,11 +98,16 @@ class CosPhi(_Block):
 class Recip(_Block):
     """(11): ``o_r ~ 1/U_{w-2}(c)`` (format ``r``) from ``i_c`` or ``i_s``."""
 
+    UNIT = True
+
     def _inputs(self):
-        return [self._cs_port() + ((),)]
+        return [self._cs()]
+
+    def _outputs(self, produced):
+        return [P("o_r", "r", (), "recip", "r ~ 1/U_{w-2}(c)")]
 
     def _datapath(self, be, **ins):
-        return {"o_r": mb.recip(be, self.cfg, ins[self._cs_port()[0]])}
+        return {"o_r": mb.recip(be, self.cfg, ins[self._cs().name])}
 
 
 class Cheb(_Block):
@@ -213,11 +115,21 @@ class Cheb(_Block):
     ``U<j>``) and ``o_t<j> = T_j(c)`` (``T<j>``) for the ``j`` the configuration's form uses
     (none for ``recurrence``)."""
 
+    UNIT = True
+
     def _inputs(self):
-        return [self._cs_port() + ((),)]
+        return [self._cs()]
+
+    def _outputs(self, produced):
+        out = []
+        for kind in ("u", "t"):
+            js = sorted(int(n[3:]) for n in produced if n.startswith(f"o_{kind}"))
+            out += [P(f"o_{kind}{j}", f"{kind.upper()}{j}", (), f"cheb_{kind}",
+                      f"{kind.upper()}_{j}(c)") for j in js]
+        return out
 
     def _datapath(self, be, **ins):
-        U, T = mb.cheb(be, self.cfg, ins[self._cs_port()[0]])
+        U, T = mb.cheb(be, self.cfg, ins[self._cs().name])
         out = {f"o_u{j}": v for j, v in sorted(U.items()) if v is not None}
         out.update({f"o_t{j}": v for j, v in sorted(T.items()) if v is not None})
         return out
@@ -228,13 +140,23 @@ class N2(_Block):
     ``i_r`` (``r``): ``o_n2`` = N_2 rounded to ``normal``, ``o_d`` = D (3 x ``D``) and, except
     for the orthogonal form, ``o_n2i`` = N_2 in the guarded ``n2`` format."""
 
+    UNIT = True
+
     def _inputs(self):
-        fn = _f(self.cfg, "normal")
-        return [("i_a", fn, (3,)), ("i_b", fn, (3,)), ("i_x", _f(self.cfg, "x"), ()),
-                self._cs_port() + ((),), ("i_r", _f(self.cfg, "r"), ())]
+        return [_vec("i_a", "normal_a", "end normal A = N_1", "trace:a"),
+                _vec("i_b", "normal_b", "end normal B = N_w", "trace:b"),
+                P("i_x", "x", (), "cos_theta", "cos(theta) = A.B", "trace:x"),
+                self._cs(), P("i_r", "r", (), "recip", "r ~ 1/U_{w-2}(c)", "trace:r")]
+
+    def _outputs(self, produced):
+        out = [_vec("o_n2", "normal_2", "N_2 = A c + D", None),
+               P("o_d", "D", ("xyz",), "d", "D = (B - A cos theta) / U_{w-2}(c)")]
+        if "o_n2i" in produced:
+            out.append(P("o_n2i", "n2", ("xyz",), "normal_2_guarded", "N_2 in the guarded format"))
+        return out
 
     def _datapath(self, be, i_a, i_b, i_x, i_r, **ins):
-        n2i, n2o, d = mb.n2(be, self.cfg, i_a, i_b, i_x, ins[self._cs_port()[0]], i_r)
+        n2i, n2o, d = mb.n2(be, self.cfg, i_a, i_b, i_x, ins[self._cs().name], i_r)
         out = {"o_n2": n2o, "o_d": d}
         if n2i is not None:
             out["o_n2i"] = n2i
@@ -251,7 +173,12 @@ class Nk(_Block):
       ``o_n = T_{k-1} A + U_{k-2} D``;
     - ``recurrence``: ``i_a``, ``i_n2i``, ``i_c``/``i_s``; the serial chain (3) up to ``k``
       (the recurrence has no independent per-point unit).
+
+    :meth:`default` builds the unit of the last interior point, ``k = w - 1`` (the widest
+    coefficients).
     """
+
+    UNIT = True
 
     def __init__(self, *, cfg: Config, k: int):
         if not isinstance(cfg, Config):
@@ -264,23 +191,33 @@ class Nk(_Block):
         self._k = k
         super().__init__(cfg=cfg)
 
+    @classmethod
+    def default(cls, cfg: Config):
+        return cls(cfg=cfg, k=cfg.w - 1)
+
     @property
     def k(self) -> int:
         return self._k
 
     def _inputs(self):
         cfg, k = self.cfg, self._k
-        fn = _f(cfg, "normal")
+        a = _vec("i_a", "normal_a", "N_1 = A", "trace:a")
+        n2i = P("i_n2i", "n2", ("xyz",), "normal_2_guarded", "N_2 in the guarded format",
+                "trace:n2")
+
+        def u(name, j):
+            return P(name, f"U{j}", (), "cheb_u", f"U_{j}(c)", f"trace:U{j}")
         if cfg.form == "paper":
-            ins = [("i_a", fn, (3,)), ("i_n2i", _f(cfg, "n2"), (3,)),
-                   ("i_uh", _f(cfg, f"U{k - 2}"), ())]
-            if k >= 4:
-                ins.append(("i_ul", _f(cfg, f"U{k - 3}"), ()))
-            return ins
+            return [a, n2i, u("i_uh", k - 2)] + ([u("i_ul", k - 3)] if k >= 4 else [])
         if cfg.form == "orthogonal":
-            return [("i_a", fn, (3,)), ("i_d", _f(cfg, "D"), (3,)),
-                    ("i_t", _f(cfg, f"T{k - 1}"), ()), ("i_u", _f(cfg, f"U{k - 2}"), ())]
-        return [("i_a", fn, (3,)), ("i_n2i", _f(cfg, "n2"), (3,)), self._cs_port() + ((),)]
+            return [a, P("i_d", "D", ("xyz",), "d", "D = (B - A cos theta) / U_{w-2}(c)",
+                         "trace:D"),
+                    P("i_t", f"T{k - 1}", (), "cheb_t", f"T_{k - 1}(c)", f"trace:T{k - 1}"),
+                    u("i_u", k - 2)]
+        return [a, n2i, self._cs()]
+
+    def _outputs(self, produced):
+        return [_vec("o_n", "normal_k", f"N_{self._k}", None)]
 
     def _datapath(self, be, i_a, i_n2i=None, i_d=None, i_uh=None, i_ul=None, i_t=None,
                   i_u=None, **ins):
@@ -290,8 +227,7 @@ class Nk(_Block):
             return {"o_n": mb.nk(be, cfg, k, U, {}, i_a, i_n2i, None)}
         if cfg.form == "orthogonal":
             return {"o_n": mb.nk(be, cfg, k, {k - 2: i_u}, {k - 1: i_t}, i_a, None, i_d)}
-        outs = mb._recurrence(be, cfg, i_a, i_n2i, ins[self._cs_port()[0]])
-        return {"o_n": outs[k]}
+        return {"o_n": mb.recurrence(be, cfg, i_a, i_n2i, ins[self._cs().name])[k]}
 
 
 class BasicBlock(_Block):
@@ -301,9 +237,16 @@ class BasicBlock(_Block):
     ``N_1 = A`` ... ``N_w = B``), ``o_flag`` = ``A.B < cos(theta_max)``.
     """
 
+    ITEM = "row"
+    UNIT = True
+
     def _inputs(self):
-        fn = _f(self.cfg, "normal")
-        return [("i_a", fn, (3,)), ("i_b", fn, (3,))]
+        return _row_ends(self.cfg)
+
+    def _outputs(self, produced):
+        w = self.cfg.w
+        return [P("o_normals", "normal", ("t", "xyz"), "normals",
+                  f"the row N_1 .. N_{w} (t = 0 is A, t = {w - 1} is B)"), _FLAG]
 
     def _datapath(self, be, i_a, i_b):
         normals, flag = mb.basic_block(be, self.cfg, i_a, i_b)
@@ -314,9 +257,16 @@ class Dichotomy(_Block):
     """Unit midpoint ``o_m`` (3 x ``normal``) of ``i_a``, ``i_b`` by the polynomial
     ``(A + B) g(A.B)``; ``o_flag`` = ``A.B < cos(theta_max)``."""
 
+    ITEM = "edge"
+    UNIT = True
+
     def _inputs(self):
-        fn = _f(self.cfg, "normal")
-        return [("i_a", fn, (3,)), ("i_b", fn, (3,))]
+        return [_vec("i_a", "normal_a", "edge end normal A", "na"),
+                _vec("i_b", "normal_b", "edge end normal B", "nb")]
+
+    def _outputs(self, produced):
+        return [_vec("o_m", "midpoint", "unit midpoint (A + B) / |A + B| (polynomial scale, no "
+                     "square root)", None), _FLAG]
 
     def _datapath(self, be, i_a, i_b):
         m, flag = mb.dichotomy(be, self.cfg, i_a, i_b)
@@ -325,12 +275,20 @@ class Dichotomy(_Block):
 
 class MatrixBlock(_Block):
     """MB: ``w x w`` normals from the corners ``i_tl``, ``i_tr``, ``i_bl``, ``i_br``
-    (3 x ``normal`` each) -> ``o_normals`` (packed ``[j][i][xyz]``), ``o_flag`` (any of the
-    ``w + 2`` rows out of range)."""
+    (3 x ``normal`` each) -> ``o_normals`` (packed ``[j][i][xyz]``, here ``j``, ``i`` in
+    ``[0, w)``), ``o_flag`` (any of the ``w + 2`` rows out of range)."""
+
+    ITEM = "block"
 
     def _inputs(self):
-        fn = _f(self.cfg, "normal")
-        return [(n, fn, (3,)) for n in ("i_tl", "i_tr", "i_bl", "i_br")]
+        return [_vec("i_tl", "corner_tl", "top-left corner (A of the triangle)", "na"),
+                _vec("i_tr", "corner_tr", "top-right corner", "nb"),
+                _vec("i_bl", "corner_bl", "bottom-left corner", "nc"),
+                _vec("i_br", "corner_br", "bottom-right corner", "mid_bc")]
+
+    def _outputs(self, produced):
+        return [P("o_normals", "normal", ("t", "t", "xyz"), "normals",
+                  "the w x w normals, [row j][point i][xyz]"), _FLAG]
 
     def _datapath(self, be, i_tl, i_tr, i_bl, i_br):
         normals, flag = mb.matrix_block(be, self.cfg, i_tl, i_tr, i_bl, i_br)
@@ -342,9 +300,13 @@ class NormalBlock(_Block):
     -> ``o_normals`` (S x S x 3 ``normal``, ``[j][i][xyz]``, 0 outside the triangle) and
     ``o_flag`` (any row or edge out of range)."""
 
+    ITEM = "triangle"
+
     def _inputs(self):
-        fn = _f(self.cfg, "normal")
-        return [(n, fn, (3,)) for n in ("i_na", "i_nb", "i_nc")]
+        return _triangle(self.cfg)
+
+    def _outputs(self, produced):
+        return [_block_normals(), _FLAG]
 
     def _datapath(self, be, i_na, i_nb, i_nc):
         normals, flag = mb.normal_block(be, self.cfg, i_na, i_nb, i_nc)
@@ -356,9 +318,15 @@ class Normalise(_Block):
     ``normal``) = ``p y`` with ``y ~ 1/|p|`` by the ``rsqrt`` polynomial and ``newton`` steps."""
 
     ARCHS = ("lerp",)
+    ITEM = "point"
+    UNIT = True
 
     def _inputs(self):
-        return [("i_p", _f(self.cfg, "p"), (3,))]
+        return [P("i_p", "p", ("xyz",), "unnormalised", "interpolated, unnormalised normal",
+                  "lerp_p")]
+
+    def _outputs(self, produced):
+        return [_vec("o_n", "normal", "p / |p| (rsqrt polynomial and Newton steps)", None)]
 
     def _datapath(self, be, i_p):
         return {"o_n": mb.normalise(be, self.cfg, i_p)}
@@ -369,10 +337,14 @@ class LerpRow(_Block):
     = normalised linear interpolation, ``o_flag`` as the basic block's."""
 
     ARCHS = ("lerp",)
+    ITEM = "row"
 
     def _inputs(self):
-        fn = _f(self.cfg, "normal")
-        return [("i_a", fn, (3,)), ("i_b", fn, (3,))]
+        return _row_ends(self.cfg)
+
+    def _outputs(self, produced):
+        return [P("o_normals", "normal", ("t", "xyz"), "normals",
+                  "the row, normalised linear interpolation of A and B"), _FLAG]
 
     def _datapath(self, be, i_a, i_b):
         normals, flag = mb.lerp_row(be, self.cfg, i_a, i_b)
@@ -385,10 +357,13 @@ class LerpBlock(_Block):
     range)."""
 
     ARCHS = ("lerp",)
+    ITEM = "triangle"
 
     def _inputs(self):
-        fn = _f(self.cfg, "normal")
-        return [(n, fn, (3,)) for n in ("i_na", "i_nb", "i_nc")]
+        return _triangle(self.cfg)
+
+    def _outputs(self, produced):
+        return [_block_normals(), _FLAG]
 
     def _datapath(self, be, i_na, i_nb, i_nc):
         normals, flag = mb.lerp_block(be, self.cfg, i_na, i_nb, i_nc)
@@ -400,11 +375,16 @@ class Shade(_Block):
     ``i_ka``, ``i_kd``, ``i_ks`` (``light``) -> ``o_diffuse``, ``o_specular`` (``out``)."""
 
     ARCHS = ("cheb", "lerp")
+    ITEM = "point"
+    UNIT = True
 
     def _inputs(self):
-        fn, fl = _f(self.cfg, "normal"), _f(self.cfg, "light")
-        return [("i_n", fn, (3,)), ("i_l", fn, (3,)), ("i_h", fn, (3,))] + \
-            [(n, fl, ()) for n in ("i_il", "i_ka", "i_kd", "i_ks")]
+        return [_vec("i_n", "normal", "the normal N (need not be unit)", "na")] + _light(self.cfg)
+
+    def _outputs(self, produced):
+        n = self.cfg.spec_exp
+        return [P("o_diffuse", "out", (), "diffuse", "I_l (k_a + k_d max(0, N.L)), saturated"),
+                P("o_specular", "out", (), "specular", f"I_l k_s max(0, N.H)^{n}, saturated")]
 
     def _datapath(self, be, i_n, i_l, i_h, i_il, i_ka, i_kd, i_ks):
         d, s = mb.shade(be, self.cfg, i_n, i_l, i_h, i_il, i_ka, i_kd, i_ks)
@@ -424,11 +404,18 @@ class Processor(_Block):
     """
 
     ARCHS = ("cheb", "lerp")
+    ITEM = "triangle"
 
     def _inputs(self):
-        fn, fl = _f(self.cfg, "normal"), _f(self.cfg, "light")
-        return [(n, fn, (3,)) for n in ("i_na", "i_nb", "i_nc", "i_l", "i_h")] + \
-            [(n, fl, ()) for n in ("i_il", "i_ka", "i_kd", "i_ks")]
+        return _triangle(self.cfg) + _light(self.cfg)
+
+    def _outputs(self, produced):
+        n = self.cfg.spec_exp
+        return [_block_normals(),
+                P("o_diffuse", "out", ("j", "i"), "diffuse",
+                  "I_l (k_a + k_d max(0, N.L)), saturated; 0 outside the triangle"),
+                P("o_specular", "out", ("j", "i"), "specular",
+                  f"I_l k_s max(0, N.H)^{n}, saturated; 0 outside"), _FLAG]
 
     def _datapath(self, be, i_na, i_nb, i_nc, i_l, i_h, i_il, i_ka, i_kd, i_ks):
         nrm, dif, spc, flag = mb.processor(be, self.cfg, i_na, i_nb, i_nc, i_l, i_h,
@@ -436,7 +423,7 @@ class Processor(_Block):
         return {"o_normals": nrm, "o_diffuse": dif, "o_specular": spc, "o_flag": flag}
 
 
-#: CLI/test names of the blocks (the model function names).
+#: CLI/test names of the blocks (the model function names): the only block registry.
 BLOCKS = {"cos_phi": CosPhi, "recip": Recip, "cheb": Cheb, "n2": N2, "nk": Nk,
           "basic_block": BasicBlock, "dichotomy": Dichotomy, "matrix_block": MatrixBlock,
           "normal_block": NormalBlock, "shade": Shade, "processor": Processor,

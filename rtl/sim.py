@@ -225,14 +225,21 @@ def random_raw(dut, n: int, rng: np.random.Generator) -> dict:
 
 
 def stimulus(dut, n: int, seed: int = 0, raw_fraction: float = 0.0) -> dict:
-    """Seeded inputs for ``n`` items of ``dut``: from ``n`` random triangles within
-    ``theta_max`` and random lights (``model.triangles``): the processor and the normal
-    block (and the baseline's lerp block) get the triangle, the basic block, the dichotomy and
-    the lerp row its edge AB, the matrix block the corners (A, B, C, mid(B, C)), the shading
-    unit vertex A and the light; the polynomial, Chebyshev, ``n2`` and ``nk`` units get the
-    signals the model computes for edge AB (its trace), the baseline's normalisation one
-    interpolated point of that edge.  A fraction ``raw_fraction`` of the items (at the end) are
-    replaced by :func:`random_raw` words."""
+    """Seeded inputs for ``n`` items of ``dut``, each input made as its :class:`rtl.blocks.Port`
+    declares (``source``), from ``n`` random triangles within ``theta_max`` and random lights
+    (``model.triangles``, quantised by :func:`model.api.quantise_inputs`):
+
+    - ``na``, ``nb``, ``nc``, ``l``, ``h``, ``il``, ``ka``, ``kd``, ``ks``: that quantised input
+      (so the basic block and the dichotomy get the triangle's edge AB, the shading unit
+      vertex A and the light);
+    - ``trace:<signal>``: the signal the model computes for the basic block of edge AB
+      (``a``, ``b``: its ends), for the polynomial, Chebyshev, ``n2`` and ``nk`` units;
+    - ``mid_bc``: the normalised midpoint of B and C (the matrix block's fourth corner);
+    - ``lerp_p``: one interpolated, unnormalised point of the baseline's row AB (item ``k``
+      takes point ``k mod w``).
+
+    A fraction ``raw_fraction`` of the items (at the end) are replaced by :func:`random_raw`
+    words."""
     from ..model.api import quantise_inputs
     from ..model.fixed import IntBackend
     from ..model import blocks as mb
@@ -241,43 +248,38 @@ def stimulus(dut, n: int, seed: int = 0, raw_fraction: float = 0.0) -> dict:
     tris = random_triangles(n, cfg.theta_max_deg, seed=seed)
     light = random_lights(tris, seed=seed)
     q = quantise_inputs(tris, cfg, light)
-    name = type(dut).__name__
-    if name == "Processor":
-        ins = {f"i_{k}": v for k, v in q.items()}
-    elif name in ("NormalBlock", "LerpBlock"):
-        ins = {"i_na": q["na"], "i_nb": q["nb"], "i_nc": q["nc"]}
-    elif name in ("BasicBlock", "Dichotomy", "LerpRow"):
-        ins = {"i_a": q["na"], "i_b": q["nb"]}
-    elif name == "MatrixBlock":
-        mid = tris[:, 1] + tris[:, 2]
-        mid /= np.linalg.norm(mid, axis=-1, keepdims=True)
-        br = quantise_inputs(np.stack([mid, mid, mid], axis=1), cfg)["na"]
-        ins = {"i_tl": q["na"], "i_tr": q["nb"], "i_bl": q["nc"], "i_br": br}
-    elif name == "Shade":
-        ins = {"i_n": q["na"], "i_l": q["l"], "i_h": q["h"], "i_il": q["il"],
-               "i_ka": q["ka"], "i_kd": q["kd"], "i_ks": q["ks"]}
-    elif name == "Normalise":
-        be = IntBackend(cfg.rounding, cfg.overflow, trace=True)
-        fn = cfg.derived.formats["normal"]
-        mb.lerp_row(be, cfg, be.value(q["na"], fn), be.value(q["nb"], fn))
-        p = be.trace["p"]                                  # (n, w, 3): every row point
-        ins = {"i_p": p.reshape(-1, 3)[np.arange(n) * p.shape[1] + np.arange(n) % p.shape[1]]}
-    else:
-        be = IntBackend(cfg.rounding, cfg.overflow, trace=True)
-        fn = cfg.derived.formats["normal"]
-        mb.basic_block(be, cfg, be.value(q["na"], fn), be.value(q["nb"], fn))
-        t = dict(be.trace)
-        t.update(a=q["na"], b=q["nb"])
-        k = getattr(dut, "k", None)
-        if name == "Nk" and cfg.form == "orthogonal":
-            ports = {"i_a": "a", "i_d": "D", "i_t": f"T{k - 1}", "i_u": f"U{k - 2}"}
-        else:
-            ports = {"i_a": "a", "i_b": "b", "i_x": "x", "i_u": "u", "i_c": "c", "i_s": "s",
-                     "i_r": "r", "i_n2i": "n2", "i_d": "D"}
-            if k is not None:
-                ports.update(i_uh=f"U{k - 2}", i_ul=f"U{k - 3}")
-        ins = {p: t[ports[p]] for p in dut.inputs}
-    ins = {p: np.array(v, dtype=np.int64) for p, v in ins.items()}
+    fn = cfg.derived.formats["normal"]
+    cache = {}
+
+    def bb_trace():
+        if "trace" not in cache:
+            be = IntBackend(cfg.rounding, cfg.overflow, trace=True)
+            mb.basic_block(be, cfg, be.value(q["na"], fn), be.value(q["nb"], fn))
+            cache["trace"] = dict(be.trace, a=q["na"], b=q["nb"])
+        return cache["trace"]
+
+    def make(src):
+        if src in q:
+            return q[src]
+        if src.startswith("trace:"):
+            return bb_trace()[src[6:]]
+        if src == "mid_bc":
+            mid = tris[:, 1] + tris[:, 2]
+            mid /= np.linalg.norm(mid, axis=-1, keepdims=True)
+            return quantise_inputs(np.stack([mid, mid, mid], axis=1), cfg)["na"]
+        if src == "lerp_p":
+            be = IntBackend(cfg.rounding, cfg.overflow, trace=True)
+            mb.lerp_row(be, cfg, be.value(q["na"], fn), be.value(q["nb"], fn))
+            pts = be.trace["p"]                                  # (n, w, 3): every row point
+            return pts[np.arange(n), np.arange(n) % pts.shape[1]]
+        raise ValueError(f"{type(dut).__name__}: unknown stimulus source {src!r}")
+
+    ins = {}
+    for name in dut.inputs:
+        src = dut.ports[name].source
+        if src is None:
+            raise ValueError(f"{type(dut).__name__}.{name} declares no stimulus source")
+        ins[name] = np.array(make(src), dtype=np.int64)
     m = int(round(n * raw_fraction))
     if m:
         rnd = random_raw(dut, m, np.random.default_rng(seed + 104729))

@@ -138,31 +138,38 @@ def test_cli_verilog_unknown_preset(tmp_path, capsys):
     assert "unknown preset" in capsys.readouterr().err
 
 
-# --- drift: a wrong sidecar is refused at generation time -----------------------------------
-def test_layout_table_drift_is_refused(monkeypatch, tmp_path):
+# --- drift: a port declaration that disagrees with the datapath is refused --------------------
+def test_port_shape_drift_is_refused(monkeypatch):
+    """A declaration whose axes do not match what the datapath computes cannot be built."""
+    from chebyshade.rtl import blocks as rb
     cfg = model.preset("default")
-    orig = gv._layouts
+    orig = rb.BasicBlock._outputs
 
-    def wrong(c):
-        t = orig(c)
-        t["basic_block"]["o_normals"] = gv.Layout("normal", (("t", c.w - 1), ("xyz", 3)), "x")
-        return t
-    monkeypatch.setattr(gv, "_layouts", wrong)
-    with pytest.raises(ValueError, match="o_normals"):
-        _emit(cfg, "basic_block", tmp_path)
+    def wrong(self, produced):
+        decl = orig(self, produced)
+        return [rb.P("o_normals", "normal", ("xyz",), "normals", "wrong")] + decl[1:]
+    monkeypatch.setattr(rb.BasicBlock, "_outputs", wrong)
+    with pytest.raises(ValueError, match="o_normals: declared normal .* x \\(3,\\)"):
+        gv.elaborate(cfg, "basic_block")
 
 
-def test_layout_format_drift_is_refused(monkeypatch, tmp_path):
+def test_port_format_drift_is_refused(monkeypatch):
+    from chebyshade.rtl import blocks as rb
     cfg = model.preset("default")
-    orig = gv._layouts
 
-    def wrong(c):
-        t = orig(c)
-        t["dichotomy"]["o_m"] = gv.Layout("n2", (("xyz", 3),), "x")   # a different format
-        return t
-    monkeypatch.setattr(gv, "_layouts", wrong)
-    with pytest.raises(ValueError, match="o_m"):
-        _emit(cfg, "dichotomy", tmp_path)
+    def wrong(self, produced):
+        return [rb.P("o_m", "n2", ("xyz",), "midpoint", "a different format"), rb._FLAG]
+    monkeypatch.setattr(rb.Dichotomy, "_outputs", wrong)
+    with pytest.raises(ValueError, match="o_m: declared n2"):
+        gv.elaborate(cfg, "dichotomy")
+
+
+def test_undeclared_output_is_refused(monkeypatch):
+    from chebyshade.rtl import blocks as rb
+    cfg = model.preset("default")
+    monkeypatch.setattr(rb.Dichotomy, "_outputs", lambda self, produced: [rb._FLAG])
+    with pytest.raises(ValueError, match="declared outputs \\['o_flag'\\], the datapath produces"):
+        gv.elaborate(cfg, "dichotomy")
 
 
 def test_netlist_port_disagreement_is_refused():
