@@ -7,7 +7,12 @@ are collapsed, duplicates dropped, invalid combinations skipped with their reaso
 triangles and extremes, the derived bound, multipliers of the row unit and the processor)
 and returns one flat row; :func:`run` evaluates a list of configurations with a cache
 directory (one JSON file per configuration and measurement setting, so an interrupted or
-extended sweep resumes), over local processes or a Dask cluster.  Synthesis is a second,
+extended sweep resumes), over local processes or a Dask cluster.  Cache files are written
+atomically and hold their key and a checksum of their row; a file that fails either check
+is reported by name and recomputed; the key includes a hash of this package's sources
+(:func:`model_source_hash`), so a model change recomputes.  Ctrl-C cancels the queued jobs,
+stops the running ones and raises :class:`SweepInterrupted` (``chebyshade`` exits 130);
+finished results stay cached.  Synthesis is a second,
 optional phase: :func:`select_for_synth` picks the rows worth synthesising (by default the
 cheapest of each form at each accuracy target) and :func:`run_synth` adds the ECP5 area and
 Fmax of their row units (cached the same way; a synthesis takes minutes, an error
