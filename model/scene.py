@@ -293,6 +293,12 @@ def load_mesh(spec: str) -> Mesh:
     import trimesh
     from trimesh.exchange.load import mesh_loaders
     warn = []
+    if ext == "ply":       # a non-UTF-8 header (a Latin-1 comment): trimesh wants UTF-8
+        head, sep, body = data.partition(b"end_header")
+        if sep and any(b > 127 for b in head):
+            _decode(head, spec, warn)
+            # non-ASCII bytes (comments, names) become '?': the header keeps its length
+            data = bytes(b if b < 128 else 63 for b in head) + sep + body
     try:
         if ext in mesh_loaders:
             result = mesh_loaders[ext](io.BytesIO(data), file_type=ext)

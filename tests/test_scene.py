@@ -362,6 +362,17 @@ def test_quad_only_ply_is_triangulated(tmp_path, binary):
     assert any("triangulated 6 faces" in w for w in p.warnings)
 
 
+@pytest.mark.parametrize("binary", [False, True])
+def test_latin1_ply_header_loads(tmp_path, binary):
+    path = _ply(tmp_path / "l.ply", [[i - 1 for i in q] for q in CUBE_QUADS], binary)
+    data = open(path, "rb").read().replace(
+        b"element vertex", "comment modélisé\nelement vertex".encode("latin-1"), 1)
+    open(path, "wb").write(data)
+    m = sc.load_mesh(path)
+    assert m.faces.tolist() == _fan_expected(CUBE_QUADS)
+    assert any("not UTF-8" in w for w in m.warnings)
+
+
 def test_mixed_ply_keeps_the_file_order_and_a_bad_index_names_the_face(tmp_path):
     faces = [[0, 3, 2, 1], [4, 5, 6], [4, 6, 7]]
     m = sc.load_mesh(_ply(tmp_path / "mixed.ply", faces))
