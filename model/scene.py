@@ -3,8 +3,11 @@ given accuracy out (issue 6).
 
 Pipeline (each step a plain function, tested on its own):
 
-1. :func:`load_mesh` -- an OBJ/PLY/STL/OFF file (through ``trimesh``'s loaders) or a built-in
-   example made from ``trimesh.creation`` primitives (:data:`BUILTINS`).
+1. :func:`load_mesh` -- an OBJ file (its own reader), a PLY/STL/OFF file (through
+   ``trimesh``'s loaders) or a built-in example made from ``trimesh.creation`` primitives
+   (:data:`BUILTINS`).  Quads and n-gons are fan-triangulated with a warning; a file that is
+   not UTF-8 is read as Latin-1; every message names the file's own 1-based vertex and face
+   numbers (a face index out of range too).
 2. :func:`prepare` -- validation and repair.  Errors (:class:`SceneError`, an
    ``InputError``): no triangles, non-finite vertex positions, non-manifold edges (unless
    allowed), antiparallel normals on an edge.  Repairs, each reported with a warning that
