@@ -23,6 +23,7 @@ import tempfile
 from pathlib import Path
 
 from ..model import Config, ConfigError, preset
+from ..model.bounds import vacuous_message
 
 __all__ = ["add_config_args", "config_from_args", "UsageError", "positive_int", "nonneg_int",
            "positive_float", "check_output", "check_outputs", "write_json", "write_text_atomic",
@@ -49,7 +50,17 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
 def config_from_args(args):
     """The Config named by ``--preset``/``--config`` (default preset if neither).  A config
     file that is missing, a directory, unreadable, not UTF-8 or not a valid configuration
-    raises :class:`ConfigError` naming the file."""
+    raises :class:`ConfigError` naming the file.  A configuration whose derived error bound
+    is vacuous (:func:`model.bounds.vacuous_message`) is accepted with a one-line warning on
+    standard error."""
+    cfg = _load_config(args)
+    msg = vacuous_message(cfg)
+    if msg:
+        print(f"chebyshade: warning: {msg}", file=sys.stderr)
+    return cfg
+
+
+def _load_config(args):
     path = getattr(args, "config", None)
     if not path:
         return preset(args.preset or "default")

@@ -22,7 +22,8 @@ Every component takes the configuration and nothing else (``Nk`` also its point 
   numpy integers) on batches of raw port values, for checking the hardware against.
 
 Outputs are defined for every input word (normals need not be unit: results saturate or
-wrap as the configuration says); ``o_flag`` marks rows wider than ``theta_max``.
+wrap as the configuration says); ``o_flag`` marks input pairs (edges, corners, row ends)
+wider than ``theta_max``.
 
 :data:`BLOCKS` (CLI name -> class) is the only block registry.
 """
@@ -37,8 +38,8 @@ __all__ = ["Port", "P", "BIT", "CONTROL", "CosPhi", "Recip", "Cheb", "N2", "Nk",
            "MatrixBlock", "NormalBlock", "Shade", "Processor", "Normalise", "LerpRow",
            "LerpBlock", "BLOCKS"]
 
-_FLAG = P("o_flag", "bit", (), "flag", "out-of-range: some edge spans more than theta_max "
-          "(outputs still defined)")
+_FLAG = P("o_flag", "bit", (), "flag", "out-of-range: an edge (input pair) spans more than "
+          "theta_max (outputs still defined)")
 
 
 def _vec(name, role, doc, source):
@@ -276,7 +277,8 @@ class Dichotomy(_Block):
 class MatrixBlock(_Block):
     """MB: ``w x w`` normals from the corners ``i_tl``, ``i_tr``, ``i_bl``, ``i_br``
     (3 x ``normal`` each) -> ``o_normals`` (packed ``[j][i][xyz]``, here ``j``, ``i`` in
-    ``[0, w)``), ``o_flag`` (any of the ``w + 2`` rows out of range)."""
+    ``[0, w)``), ``o_flag`` (a pair of its corners wider than ``theta_max``: both columns and
+    rows 0 and w-1)."""
 
     ITEM = "block"
 
@@ -298,7 +300,7 @@ class MatrixBlock(_Block):
 class NormalBlock(_Block):
     """BVN: the ``S x S`` normals of a triangle from ``i_na``, ``i_nb``, ``i_nc``
     -> ``o_normals`` (S x S x 3 ``normal``, ``[j][i][xyz]``, 0 outside the triangle) and
-    ``o_flag`` (any row or edge out of range)."""
+    ``o_flag`` (an edge of the triangle out of range)."""
 
     ITEM = "triangle"
 
@@ -398,7 +400,7 @@ class Processor(_Block):
     half-way vectors), each 3 x ``normal`` packed ``[x, y, z]``; ``i_il``, ``i_ka``, ``i_kd``,
     ``i_ks`` (``light``).  Outputs: ``o_normals`` (S x S x 3 ``normal``, ``[j][i][xyz]``),
     ``o_diffuse``, ``o_specular`` (S x S ``out``, ``[j][i]``), 0 outside the triangle, and
-    ``o_flag`` (an edge or row wider than ``theta_max``).  ``o_valid`` follows ``i_valid``
+    ``o_flag`` (an edge of the triangle wider than ``theta_max``).  ``o_valid`` follows ``i_valid``
     after :attr:`latency` cycles.  With ``cfg.arch == "lerp"`` the normals come from the
     baseline (:class:`LerpBlock`) instead of the three matrix blocks; the ports are the same.
     """

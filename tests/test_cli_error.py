@@ -160,3 +160,17 @@ def test_interrupt_exits_130_in_one_line(monkeypatch, capsys):
     assert main(["error", "-n", "1"]) == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == "chebyshade error: interrupted" and "Traceback" not in "".join(err)
+
+
+def test_vacuous_configuration_is_warned_about_on_the_command_line(tmp_path, capsys):
+    """A configuration whose derived bound is vacuous runs, with one warning line naming it;
+    a bounded one gets no warning."""
+    from chebyshade.model import preset
+    vac = tmp_path / "vacuous.json"
+    vac.write_text(preset("default").replace(name="tiny", normal_frac=6, coef_frac=8,
+                                             guard=0).to_json())
+    assert main(["error", "--config", str(vac), "-n", "20", "--no-bound"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("warning: configuration 'tiny': the derived error bound is vacuous") == 1
+    assert main(["error", "--preset", "default", "-n", "20", "--no-bound"]) == 0
+    assert "vacuous" not in capsys.readouterr().err
