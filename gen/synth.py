@@ -343,10 +343,10 @@ def _line(r: dict) -> str:
 def run(args) -> int:
     from .args import check_outputs, json_stdout
     check_outputs(args, files=("json",), dirs=("build_dir",))
-    return json_stdout(_run)(args)
+    return json_stdout(_run_cli)(args)
 
 
-def _run(args) -> int:
+def _run_cli(args) -> int:
     from .args import config_from_args
     cfg = config_from_args(args)
     log = lambda s: print(f"chebyshade synth: {s}", file=sys.stderr, flush=True)  # noqa: E731
