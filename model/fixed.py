@@ -148,40 +148,155 @@ def quantise_real(values, fmt: Fmt, rounding: str = "half_up") -> np.ndarray:
     return raw.astype(np.int64)
 
 
-def quantise_raw(raw: np.ndarray, src: Fmt, dst: Fmt, rounding: str, overflow: str) -> np.ndarray:
+#: The ``clip`` ufunc itself: ``np.clip`` wraps it in Python-level argument handling that
+#: costs more than the clipping of a small array (measured 3x on (512, 26, 3) int64).
+_clip = getattr(getattr(np, "_core", None) and np._core.umath, "clip", None) or np.clip
+
+
+def _shifted_range(src: Fmt, shift: int, rounding: str):
+    """Range ``(lo, hi)`` of raw values of ``src`` after the rounding shift of
+    :func:`quantise_raw` (before overflow handling); exact Python integers."""
+    lo, hi = src.min_raw, src.max_raw
+    if shift > 0:
+        h = (1 << (shift - 1)) if rounding == "half_up" else 0
+        return (lo + h) >> shift, (hi + h) >> shift
+    return lo << -shift, hi << -shift
+
+
+def quantise_raw(raw: np.ndarray, src: Fmt, dst: Fmt, rounding: str, overflow: str, *,
+                 trusted: bool = False) -> np.ndarray:
     """Quantise raw integers of format ``src`` into ``dst`` (numpy int64, vectorised).
 
     ``floor``: arithmetic shift right by ``src.frac - dst.frac``; ``half_up``: add
     ``2**(shift-1)`` first.  A negative shift is an exact left shift.  ``saturate`` clips to
     ``[dst.min_raw, dst.max_raw]``; ``wrap`` keeps the low ``dst.width`` bits (two's
     complement for signed formats).
+
+    ``trusted``: the caller guarantees that every value lies in ``src``'s range (true of every
+    exact result of :class:`IntBackend`, whose formats are sized by the :class:`Fmt` growth
+    rules, and of its checked inputs); the overflow step is then skipped where ``src``'s
+    shifted range already fits ``dst`` (it would change nothing).  The result never aliases
+    ``raw`` unless no step changes a value (then it is ``raw`` itself, as int64).
     """
     shift = src.frac_bits - dst.frac_bits
-    wide = src.width > MAX_WORD or dst.width - min(shift, 0) > MAX_WORD or \
-        np.asarray(raw).dtype == object
-    r = np.asarray(raw).astype(object if wide else np.int64)
-    k = (lambda v: v) if wide else np.int64            # constants in the array's kind
+    r = np.asarray(raw)
+    wide = src.width > MAX_WORD or dst.width - min(shift, 0) > MAX_WORD or r.dtype == object
+    if wide:
+        return _quantise_wide(r, src, dst, rounding, overflow, shift)
+    if r.dtype != np.int64:
+        r = r.astype(np.int64)
+    own = False                                        # may r be overwritten (allocated here)?
     if shift > 0:
         if rounding == "half_up":
-            r = r + k(1 << (shift - 1))
-        r = r >> k(shift)
+            r = r + (1 << (shift - 1))
+            own = True
+        if own:
+            np.right_shift(r, shift, out=r)
+        else:
+            r = r >> shift
+            own = True
     elif shift < 0:
-        r = r << k(-shift)
+        r = r << -shift
+        own = True
+    if trusted:
+        lo, hi = _shifted_range(src, shift, rounding)
+        if dst.min_raw <= lo and hi <= dst.max_raw:
+            return r
+    if r.ndim == 0:                                    # scalars: plain integer arithmetic
+        v = int(r)
+        if overflow == "saturate":
+            v = min(max(v, dst.min_raw), dst.max_raw)
+        else:
+            v &= (1 << dst.width) - 1
+            if dst.signed and v >= 1 << (dst.width - 1):
+                v -= 1 << dst.width
+        return np.asarray(v, dtype=np.int64)
     if overflow == "saturate":
-        r = np.minimum(np.maximum(r, k(dst.min_raw)), k(dst.max_raw))
+        return _clip(r, dst.min_raw, dst.max_raw, out=r if own else None)
+    # wrap: two's complement of the low dst.width bits; signed: ((r + H) mod 2^w) - H
+    if not own:
+        r = r.copy()
+    if dst.signed:
+        half = 1 << (dst.width - 1)
+        r += half
+        r &= (1 << dst.width) - 1
+        r -= half
     else:
-        r = r & k((1 << dst.width) - 1)
+        r &= (1 << dst.width) - 1
+    return r
+
+
+def _quant_plan(src: Fmt, dst: Fmt, rounding: str, overflow: str):
+    """The steps of :func:`quantise_raw` (``trusted``) for one format pair on int64 arrays,
+    precomputed: ``(shift, half, lo, hi, wrap)`` (``lo``/``hi`` None: no overflow step), or
+    None where Python integers are needed."""
+    shift = src.frac_bits - dst.frac_bits
+    if src.width > MAX_WORD or dst.width - min(shift, 0) > MAX_WORD:
+        return None
+    half = (1 << (shift - 1)) if shift > 0 and rounding == "half_up" else 0
+    lo, hi = _shifted_range(src, shift, rounding)
+    if dst.min_raw <= lo and hi <= dst.max_raw:
+        return shift, half, None, None, False
+    if overflow == "saturate":
+        return shift, half, dst.min_raw, dst.max_raw, False
+    return shift, half, (1 << (dst.width - 1)) if dst.signed else 0, (1 << dst.width) - 1, True
+
+
+def _quant_int64(r: np.ndarray, plan) -> np.ndarray:
+    """:func:`quantise_raw` by a :func:`_quant_plan` on an int64 array: the same integers,
+    in place on the one buffer it allocates (or ``r`` itself where nothing changes)."""
+    shift, half, lo, hi, wrap = plan
+    own = False
+    if shift > 0:
+        if half:
+            r = r + half
+            np.right_shift(r, shift, out=r)
+        else:
+            r = r >> shift
+        own = True
+    elif shift < 0:
+        r = r << -shift
+        own = True
+    if lo is None:
+        return r
+    if not wrap:
+        return _clip(r, lo, hi, out=r) if own else _clip(r, lo, hi)
+    if not own:
+        r = r.copy()
+    if lo:                                        # signed: ((r + H) mod 2^w) - H
+        r += lo
+        r &= hi
+        r -= lo
+    else:
+        r &= hi
+    return r
+
+
+def _quantise_wide(r, src: Fmt, dst: Fmt, rounding: str, overflow: str, shift: int):
+    """:func:`quantise_raw` on Python integers (object arrays): words over ``MAX_WORD``."""
+    r = r.astype(object)
+    if shift > 0:
+        if rounding == "half_up":
+            r = r + (1 << (shift - 1))
+        r = r >> shift
+    elif shift < 0:
+        r = r << -shift
+    if overflow == "saturate":
+        r = np.minimum(np.maximum(r, dst.min_raw), dst.max_raw)
+    else:
+        r = r & ((1 << dst.width) - 1)
         if dst.signed:
-            r = np.where(r >= k(1 << (dst.width - 1)), r - k(1 << dst.width), r)
+            r = np.where(r >= (1 << (dst.width - 1)), r - (1 << dst.width), r)
     return as_raw(r, dst)
 
 
 def as_raw(r, fmt: Fmt) -> np.ndarray:
     """Raw integers in the engine's array kind for ``fmt``: int64 up to ``MAX_WORD`` bits,
-    Python integers (object arrays) beyond."""
+    Python integers (object arrays) beyond.  No copy when ``r`` already is of that kind."""
+    r = np.asarray(r)
     if fmt.width > MAX_WORD:
-        return np.asarray(r).astype(object)          # elements become Python ints
-    return np.asarray(r).astype(np.int64)
+        return r if r.dtype == object else r.astype(object)     # elements become Python ints
+    return r if r.dtype == np.int64 else r.astype(np.int64)
 
 
 class _Val:
@@ -315,12 +430,42 @@ class Backend:
         return fmt
 
 
+def _obj(x):
+    """``x`` as an object array (Python integers), for words over ``MAX_WORD`` bits."""
+    x = np.asarray(x)
+    return x if x.dtype == object else x.astype(object)
+
+
 class IntBackend(Backend):
     """The fast engine: numpy int64 raw values (bit-identical to the fxpmath engine); exact
-    intermediates wider than ``MAX_WORD`` bits are computed on Python integers."""
+    intermediates wider than ``MAX_WORD`` bits are computed on Python integers.
 
+    Memory discipline: an array is never modified once a value holds it (values may share
+    arrays: views, pass-through signals, the caller's inputs), so data movement returns
+    views where numpy can (``take`` of one index, reshapes, ``expand``) and arithmetic works
+    in place only on buffers it allocated itself within the same operation (the alignment
+    shift of ``add``/``sub``, the products of ``dot``, the rounding shift and the clip of
+    ``quant``).  Inputs (:meth:`value`) are checked to lie in their format, so every raw
+    value of this engine lies in its format's range and :meth:`quant` skips the overflow
+    step where the source format's range already fits the destination (it would change
+    nothing; ``quantise_raw(trusted=True)``).
+    """
+
+    def __init__(self, rounding: str, overflow: str, trace: bool = False):
+        super().__init__(rounding, overflow, trace)
+        self._fmts: dict = {}
+        self._plans: dict = {}
+
+    # --- values -------------------------------------------------------------------------
     def value(self, raw, fmt: Fmt) -> _Val:
-        return _Val(as_raw(raw, fmt), fmt)
+        """A value from raw integers (inputs, constant arrays); they must lie in ``fmt``."""
+        r = as_raw(raw, fmt)
+        if r.size:
+            lo, hi = r.min(), r.max()
+            if lo < fmt.min_raw or hi > fmt.max_raw:
+                raise FormatError(f"raw values in [{lo}, {hi}] do not fit format {fmt} "
+                                  f"(raw range [{fmt.min_raw}, {fmt.max_raw}])")
+        return _Val(r, fmt)
 
     def const(self, raw: int, fmt: Fmt) -> _Val:
         return _Val(np.int64(raw) if fmt.width <= MAX_WORD else raw, fmt)
@@ -328,43 +473,164 @@ class IntBackend(Backend):
     def raw_of(self, v: _Val) -> np.ndarray:
         return as_raw(v.raw, v.fmt)
 
+    # --- data movement: views where numpy can, never a copy of a copy -------------------
+    def stack(self, vals, axis: int):
+        fmts = {v.fmt for v in vals}
+        if len(fmts) != 1:
+            raise FormatError(f"stacking values of different formats {sorted(map(str, fmts))}")
+        raws = [np.asarray(v.raw) for v in vals]
+        shape = raws[0].shape
+        if any(r.shape != shape for r in raws):
+            shape = np.broadcast_shapes(*(r.shape for r in raws))
+            raws = [np.broadcast_to(r, shape) for r in raws]
+        return _Val(np.stack(raws, axis=axis), vals[0].fmt)
+
+    def take(self, v, index, axis: int):
+        r = np.asarray(v.raw)
+        if isinstance(index, (int, np.integer)):          # one index: a view
+            return _Val(r[(slice(None),) * (axis % r.ndim) + (index,)], v.fmt)
+        return _Val(np.take(r, index, axis=axis), v.fmt)
+
+    def merge_axes(self, v, start: int, count: int):
+        r = np.asarray(v.raw)
+        sh = r.shape
+        a = start % len(sh)
+        new = sh[:a] + (int(np.prod(sh[a:a + count])),) + sh[a + count:]
+        return _Val(r.reshape(new), v.fmt)
+
+    def split_axis(self, v, axis: int, dims):
+        r = np.asarray(v.raw)
+        sh = r.shape
+        a = axis % len(sh)
+        return _Val(r.reshape(sh[:a] + tuple(dims) + sh[a + 1:]), v.fmt)
+
+    def expand(self, v, k: int, vector: bool = False):
+        r = np.asarray(v.raw)
+        for _ in range(k):
+            r = np.expand_dims(r, -2 if vector else -1)
+        return _Val(r, v.fmt)
+
+    def value_as(self, v, fmt: Fmt):
+        if fmt.width != v.fmt.width or fmt.signed != v.fmt.signed:
+            raise FormatError(f"cannot reinterpret {v.fmt} as {fmt}")
+        return _Val(v.raw, fmt)
+
+    def select(self, mask: np.ndarray, a, b):
+        if a.fmt != b.fmt:
+            raise FormatError(f"select of different formats {a.fmt}, {b.fmt}")
+        return _Val(np.where(mask, a.raw, b.raw), a.fmt)
+
+    def where(self, mask: np.ndarray, a):
+        return _Val(np.where(mask, a.raw, 0), a.fmt)
+
+    def max0(self, a):
+        r = np.asarray(a.raw)
+        if r.dtype == object:
+            return _Val(np.maximum(r, 0), a.fmt.max0())
+        return _Val(_clip(r, 0, np.iinfo(np.int64).max), a.fmt.max0())
+
+    def less(self, a, raw_threshold: int):
+        return _Val((np.asarray(a.raw) < raw_threshold).astype(np.int64), Fmt(False, 1, 0))
+
+    def any(self, flags, axis):
+        return _Val(np.any(np.asarray(flags.raw) != 0, axis=axis).astype(np.int64), Fmt(False, 1, 0))
+
+    def or_(self, a, b):
+        return _Val(((np.asarray(a.raw) != 0) | (np.asarray(b.raw) != 0)).astype(np.int64),
+                    Fmt(False, 1, 0))
+
+    # --- exact arithmetic ---------------------------------------------------------------
     @staticmethod
     def _kind(x, f: Fmt):
         """Operand in the array kind the result format ``f`` needs."""
-        return np.asarray(x).astype(object) if f.width > MAX_WORD else x
+        return _obj(x) if f.width > MAX_WORD else x
 
-    def _align(self, a: _Val, f: Fmt):
-        s = f.frac_bits - a.fmt.frac_bits
-        r = self._kind(a.raw, f)
-        return r << (s if f.width > MAX_WORD else np.int64(s)) if s else r
+    def _grown(self, op: str, fa: Fmt, fb, what: str):
+        """``(f, wide, sa, sb)``: exact result format of ``op``, whether it needs Python
+        integers, and the left shifts aligning each operand to it (``add``/``sub``).  Cached:
+        the block functions repeat few format pairs, and this is the per-operation cost
+        that does not shrink with the chunk."""
+        key = (op, fa, fb)
+        plan = self._fmts.get(key)
+        if plan is None:
+            if op == "dot":
+                f = fa.mul(fb).sum_of(3)
+            elif op == "shl":
+                f = fa.shl(fb)
+            else:
+                f = getattr(fa, op)(fb)
+            self.check_width(f, what)
+            sa = f.frac_bits - fa.frac_bits
+            sb = f.frac_bits - fb.frac_bits if isinstance(fb, Fmt) else 0
+            plan = self._fmts[key] = (f, f.width > MAX_WORD, sa, sb)
+        return plan
+
+    @staticmethod
+    def _into(op, x, own_x, y, own_y):
+        """``op(x, y)``, written into a buffer this operation owns when shapes allow."""
+        if own_x and type(x) is np.ndarray and (np.ndim(y) == 0 or x.shape == y.shape):
+            return op(x, y, out=x)
+        if own_y and type(y) is np.ndarray and (np.ndim(x) == 0 or x.shape == y.shape):
+            return op(x, y, out=y)
+        return op(x, y)
+
+    def _addsub(self, op, ufunc, a: _Val, b: _Val, what: str) -> _Val:
+        f, wide, sa, sb = self._grown(op, a.fmt, b.fmt, what)
+        x, y = (_obj(a.raw), _obj(b.raw)) if wide else (a.raw, b.raw)
+        if sa:
+            x = x << sa
+        if sb:
+            y = y << sb
+        return _Val(self._into(ufunc, x, bool(sa), y, bool(sb)), f)
 
     def mul(self, a: _Val, b: _Val) -> _Val:
-        f = self.check_width(a.fmt.mul(b.fmt), "product")
-        return _Val(self._kind(a.raw, f) * self._kind(b.raw, f), f)
+        f, wide, _, _ = self._grown("mul", a.fmt, b.fmt, "product")
+        if wide:
+            return _Val(_obj(a.raw) * _obj(b.raw), f)
+        return _Val(a.raw * b.raw, f)
 
     def scale(self, vec: _Val, s: _Val) -> _Val:
         """Vector (..., 3) times scalar (...)."""
-        f = self.check_width(vec.fmt.mul(s.fmt), "product")
-        return _Val(self._kind(vec.raw, f) * self._kind(np.asarray(s.raw)[..., None], f), f)
+        f, wide, _, _ = self._grown("mul", vec.fmt, s.fmt, "product")
+        sr = np.asarray(s.raw)[..., None]
+        if wide:
+            return _Val(_obj(vec.raw) * _obj(sr), f)
+        return _Val(vec.raw * sr, f)
 
     def add(self, a: _Val, b: _Val) -> _Val:
-        f = self.check_width(a.fmt.add(b.fmt), "sum")
-        return _Val(self._align(a, f) + self._align(b, f), f)
+        return self._addsub("add", np.add, a, b, "sum")
 
     def sub(self, a: _Val, b: _Val) -> _Val:
-        f = self.check_width(a.fmt.sub(b.fmt), "difference")
-        return _Val(self._align(a, f) - self._align(b, f), f)
+        return self._addsub("sub", np.subtract, a, b, "difference")
 
     def shl(self, a: _Val, k: int) -> _Val:
-        f = self.check_width(a.fmt.shl(k), "shift")
-        return _Val(self._kind(a.raw, f) << (k if f.width > MAX_WORD else np.int64(k)), f)
+        f, wide, _, _ = self._grown("shl", a.fmt, k, "shift")
+        return _Val((_obj(a.raw) if wide else a.raw) << k, f)
 
     def dot(self, a: _Val, b: _Val) -> _Val:
-        f = self.check_width(a.fmt.mul(b.fmt).sum_of(3), "dot product")
-        p = self._kind(a.raw, f) * self._kind(b.raw, f)
-        return _Val(p.sum(axis=-1), f)
+        """Exact ``a.b`` over the component axis: three products and two sums written out
+        (a reduction over a length-3 axis is several times slower in numpy)."""
+        f, wide, _, _ = self._grown("dot", a.fmt, b.fmt, "dot product")
+        ra, rb = (_obj(a.raw), _obj(b.raw)) if wide else (a.raw, b.raw)
+        acc = ra[..., 0] * rb[..., 0]
+        tmp = ra[..., 1] * rb[..., 1]
+        acc = self._into(np.add, acc, True, tmp, True)
+        if tmp is not acc and type(tmp) is np.ndarray and tmp.shape == acc.shape:
+            tmp = np.multiply(ra[..., 2], rb[..., 2], out=tmp)
+        else:
+            tmp = ra[..., 2] * rb[..., 2]
+        return _Val(self._into(np.add, acc, True, tmp, True), f)
 
     def quant(self, a: _Val, fmt: Fmt, name: str, level: int = 3) -> _Val:
-        v = _Val(quantise_raw(a.raw, a.fmt, fmt, self.rounding, self.overflow), fmt)
+        key = (a.fmt, fmt)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = _quant_plan(a.fmt, fmt, self.rounding, self.overflow)
+        r = a.raw
+        if plan is None or type(r) is not np.ndarray or r.dtype != np.int64:
+            r = quantise_raw(r, a.fmt, fmt, self.rounding, self.overflow, trusted=True)
+        else:
+            r = _quant_int64(r, plan)
+        v = _Val(r, fmt)
         self._record(name, v)
         return v
