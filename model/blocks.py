@@ -17,6 +17,7 @@ each ``N_k`` one rounding of the normal format plus the propagated errors of ``U
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -213,13 +214,19 @@ def matrix_block(be, cfg, tl, tr, bl, br):
     return rows, be.or_(be.any(fc, axis=-1), be.any(fr, axis=-1))
 
 
-def normal_block(be, cfg, na, nb, nc):
+#: ``lattice_map`` once per ``w`` (its arrays are only read here): it is Python loops that
+#: cost a fast-engine chunk more than some of its arithmetic.
+_layout = functools.lru_cache(maxsize=None)(lattice_map)
+
+
+def normal_block(be, cfg, na, nb, nc, compact=False):
     """BVN: the ``S x S`` normals of a triangle from its vertex normals (three MBs sharing
     a column and a row, DESIGN §3). Returns ``(normals (..., S, S, 3) [j][i], flag)``;
-    points outside the triangle are 0."""
+    points outside the triangle are 0.  ``compact``: only the ``P`` points inside the
+    triangle, ``(..., P, 3)`` in the row-major order of ``valid`` (the same integers)."""
     w = cfg.w
     S = 2 * w - 1
-    col_pairs, row_pairs, gather, valid = lattice_map(w)
+    col_pairs, row_pairs, gather, valid = _layout(w)
     with be.scope("dich"):
         mids, fd = dichotomy(be, cfg, be.stack([na, na, nb], axis=-2), be.stack([nb, nc, nc], axis=-2))
     pts = {"A": na, "B": nb, "C": nc, "M_AB": be.take(mids, 0, axis=-2),
@@ -233,9 +240,12 @@ def normal_block(be, cfg, na, nb, nc):
     right = be.take(flat, np.array([rc * w + j for _, rc, j in row_pairs]), axis=-2)
     with be.scope("rows"):
         rows, fr = basic_block(be, cfg, left, right)
-    lat = be.take(be.merge_axes(rows, -3, 2), gather.reshape(-1), axis=-2)
-    lat = be.split_axis(lat, -2, (S, S))
-    lat = be.where(valid[..., None], lat)
+    if compact:
+        lat = be.take(be.merge_axes(rows, -3, 2), gather.reshape(-1)[valid.reshape(-1)], axis=-2)
+    else:
+        lat = be.take(be.merge_axes(rows, -3, 2), gather.reshape(-1), axis=-2)
+        lat = be.split_axis(lat, -2, (S, S))
+        lat = be.where(valid[..., None], lat)
     flag = be.or_(be.or_(be.any(fd, axis=-1), be.any(fc, axis=-1)), be.any(fr, axis=-1))
     return lat, flag
 
@@ -349,29 +359,37 @@ def shade(be, cfg, n, l, h, il, ka, kd, ks):
     return be.reg(diffuse, 1), be.reg(specular, 1)
 
 
-def processor(be, cfg, na, nb, nc, l, h, il, ka, kd, ks):
+def processor(be, cfg, na, nb, nc, l, h, il, ka, kd, ks, compact=False):
     """The shading processor (Fig. 3): triangle + light -> ``S x S`` normals, diffuse and
     specular textures and the out-of-range flag.
 
     Inputs: vertex normals and ``L``, ``H`` (..., 3) in ``normal``; ``I_l``, ``k_a``, ``k_d``,
     ``k_s`` (...) in ``light``.  Outputs ``(normals (..., S, S, 3), diffuse (..., S, S),
     specular (..., S, S), flag (...))``, points outside the triangle 0.
+    ``compact``: the same integers for the ``P`` points inside the triangle only
+    (``(..., P, 3)``, ``(..., P)``, row-major order of ``lattice_map(w)[3]``), not traced; the
+    fast engine's path, which scatters them into preallocated outputs.
     """
     if cfg.arch == "lerp":
         lat, flag = lerp_block(be, cfg, na, nb, nc)
     else:
-        lat, flag = normal_block(be, cfg, na, nb, nc)
-    _, _, _, valid = lattice_map(cfg.w)
+        lat, flag = normal_block(be, cfg, na, nb, nc, compact=compact)
+    _, _, _, valid = _layout(cfg.w)
     S = cfg.S
     # shade only the lattice points inside the triangle, then put them back in place
     inside = np.flatnonzero(valid.reshape(-1))
     back = np.zeros(S * S, dtype=np.int64)
     back[inside] = np.arange(len(inside))
-    pts = be.take(be.merge_axes(lat, -3, 2), inside, axis=-2)          # (..., P, 3)
+    if compact and cfg.arch != "lerp":
+        pts = lat
+    else:
+        pts = be.take(be.merge_axes(lat, -3, 2), inside, axis=-2)      # (..., P, 3)
     lv, hv = be.expand(l, 1, vector=True), be.expand(h, 1, vector=True)
     il, ka, kd, ks = (be.expand(v, 1) for v in (il, ka, kd, ks))
     with be.scope("shade"):
         diffuse, specular = shade(be, cfg, pts, lv, hv, il, ka, kd, ks)
+    if compact:
+        return pts, diffuse, specular, flag
     diffuse = be.where(valid, be.split_axis(be.take(diffuse, back, axis=-1), -1, (S, S)))
     specular = be.where(valid, be.split_axis(be.take(specular, back, axis=-1), -1, (S, S)))
     return be.output(lat, "normals"), be.output(diffuse, "diffuse"), \
