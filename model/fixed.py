@@ -150,7 +150,10 @@ def quantise_real(values, fmt: Fmt, rounding: str = "half_up") -> np.ndarray:
 
 #: The ``clip`` ufunc itself: ``np.clip`` wraps it in Python-level argument handling that
 #: costs more than the clipping of a small array (measured 3x on (512, 26, 3) int64).
-_clip = getattr(getattr(np, "_core", None) and np._core.umath, "clip", None) or np.clip
+try:
+    from numpy._core.umath import clip as _clip
+except ImportError:                                   # other numpy layouts: the public wrapper
+    _clip = np.clip
 
 
 def _shifted_range(src: Fmt, shift: int, rounding: str):
@@ -185,57 +188,23 @@ def quantise_raw(raw: np.ndarray, src: Fmt, dst: Fmt, rounding: str, overflow: s
         return _quantise_wide(r, src, dst, rounding, overflow, shift)
     if r.dtype != np.int64:
         r = r.astype(np.int64)
-    own = False                                        # may r be overwritten (allocated here)?
-    if shift > 0:
-        if rounding == "half_up":
-            r = r + (1 << (shift - 1))
-            own = True
-        if own:
-            np.right_shift(r, shift, out=r)
-        else:
-            r = r >> shift
-            own = True
-    elif shift < 0:
-        r = r << -shift
-        own = True
-    if trusted:
-        lo, hi = _shifted_range(src, shift, rounding)
-        if dst.min_raw <= lo and hi <= dst.max_raw:
-            return r
-    if r.ndim == 0:                                    # scalars: plain integer arithmetic
-        v = int(r)
-        if overflow == "saturate":
-            v = min(max(v, dst.min_raw), dst.max_raw)
-        else:
-            v &= (1 << dst.width) - 1
-            if dst.signed and v >= 1 << (dst.width - 1):
-                v -= 1 << dst.width
-        return np.asarray(v, dtype=np.int64)
-    if overflow == "saturate":
-        return _clip(r, dst.min_raw, dst.max_raw, out=r if own else None)
-    # wrap: two's complement of the low dst.width bits; signed: ((r + H) mod 2^w) - H
-    if not own:
-        r = r.copy()
-    if dst.signed:
-        half = 1 << (dst.width - 1)
-        r += half
-        r &= (1 << dst.width) - 1
-        r -= half
-    else:
-        r &= (1 << dst.width) - 1
-    return r
+    plan = _quant_plan(src, dst, rounding, overflow, trusted)
+    if r.ndim == 0:                              # 0-d: through a one-element array
+        return _quant_int64(r.reshape(1), plan).reshape(())
+    return _quant_int64(r, plan)
 
 
-def _quant_plan(src: Fmt, dst: Fmt, rounding: str, overflow: str):
-    """The steps of :func:`quantise_raw` (``trusted``) for one format pair on int64 arrays,
-    precomputed: ``(shift, half, lo, hi, wrap)`` (``lo``/``hi`` None: no overflow step), or
-    None where Python integers are needed."""
+def _quant_plan(src: Fmt, dst: Fmt, rounding: str, overflow: str, trusted: bool = True):
+    """The steps of :func:`quantise_raw` for one format pair on int64 arrays, precomputed:
+    ``(shift, half, lo, hi, wrap)`` (``lo``/``hi`` None: no overflow step, only when
+    ``trusted`` and ``src``'s shifted range fits ``dst``), or None where Python integers are
+    needed."""
     shift = src.frac_bits - dst.frac_bits
     if src.width > MAX_WORD or dst.width - min(shift, 0) > MAX_WORD:
         return None
     half = (1 << (shift - 1)) if shift > 0 and rounding == "half_up" else 0
     lo, hi = _shifted_range(src, shift, rounding)
-    if dst.min_raw <= lo and hi <= dst.max_raw:
+    if trusted and dst.min_raw <= lo and hi <= dst.max_raw:
         return shift, half, None, None, False
     if overflow == "saturate":
         return shift, half, dst.min_raw, dst.max_raw, False
@@ -540,11 +509,6 @@ class IntBackend(Backend):
                     Fmt(False, 1, 0))
 
     # --- exact arithmetic ---------------------------------------------------------------
-    @staticmethod
-    def _kind(x, f: Fmt):
-        """Operand in the array kind the result format ``f`` needs."""
-        return _obj(x) if f.width > MAX_WORD else x
-
     def _grown(self, op: str, fa: Fmt, fb, what: str):
         """``(f, wide, sa, sb)``: exact result format of ``op``, whether it needs Python
         integers, and the left shifts aligning each operand to it (``add``/``sub``).  Cached:

@@ -97,3 +97,42 @@ def test_wide_configuration_runs_in_the_fast_engine_only():
     assert out.normals.dtype == np.int64
     with pytest.raises(FormatError, match="fxpmath engine cannot hold"):
         run_raw(raw, cfg, "fxpmath")
+
+
+@pytest.mark.parametrize("rounding", ["floor", "half_up"])
+@pytest.mark.parametrize("overflow", ["saturate", "wrap"])
+@pytest.mark.parametrize("src,dst", [
+    (Fmt(True, 3, 5), Fmt(True, 4, 5)), (Fmt(True, 3, 5), Fmt(True, 4, 3)),
+    (Fmt(False, 2, 4), Fmt(True, 4, 2)), (Fmt(True, 2, 2), Fmt(True, 2, 4)),
+    (Fmt(True, 3, 5), Fmt(True, 2, 2)), (Fmt(True, 2, 3), Fmt(True, 2, 2))])
+def test_trusted_quantise_skips_only_steps_that_change_nothing(src, dst, rounding, overflow):
+    """``trusted=True`` (the fast engine's path: values inside their format) gives the exact
+    result for every in-range raw value, where the overflow step is skipped (the source
+    range fits) and where it is not; and neither path writes into its input."""
+    raws = np.arange(src.min_raw, src.max_raw + 1)
+    keep = raws.copy()
+    want = [exact_quant(int(r), src, dst, rounding, overflow) for r in raws]
+    for trusted in (False, True):
+        assert quantise_raw(raws, src, dst, rounding, overflow, trusted=trusted).tolist() == want
+        assert np.array_equal(raws, keep)
+    one = quantise_raw(np.int64(raws[-1]), src, dst, rounding, overflow, trusted=True)
+    assert one.shape == () and int(one) == want[-1]
+
+
+def test_int_backend_checks_its_inputs_and_shares_no_buffer_it_writes():
+    from chebyshade.model.fixed import IntBackend
+    be = IntBackend("half_up", "saturate")
+    f = Fmt(True, 2, 4)
+    with pytest.raises(FormatError, match=r"raw values in \[-3, 32\] do not fit format s\(2,4\)"):
+        be.value(np.array([-3, 32]), f)
+    a = np.array([[5, -7, 31], [-32, 0, 1]])
+    keep = a.copy()
+    x = be.value(a, f)
+    y = be.add(be.shl(x, 1), x)                     # an own buffer written in place
+    d = be.dot(x, x)
+    q = be.quant(be.mul(x, x), Fmt(True, 3, 2), "q")
+    assert np.array_equal(a, keep)
+    assert be.raw_of(y).tolist() == (3 * keep).tolist()
+    assert be.raw_of(d).tolist() == (keep * keep).sum(axis=-1).tolist()
+    # exact: (a/16)^2 = a^2/256 at 2 fraction bits, half-up = floor(a^2/64 + 1/2), in s(3,2)
+    assert be.raw_of(q).tolist() == [[min(15, (v * v + 32) // 64) for v in row] for row in keep.tolist()]
