@@ -12,11 +12,22 @@ round-half-up and saturation (vertex normals, ``L`` and ``H`` to ``normal``; ``I
 ``k_d``, ``k_s`` to ``light``).  Outputs come as raw integers (``*_raw``: normals in
 ``normal``, diffuse and specular in ``out``) and as real values; lattice points outside the
 triangle (``~res.valid``) are 0.
+
+Large batches: :func:`run_raw` and :func:`shade_triangles` work in chunks of ``chunk``
+triangles written into outputs allocated once (peak memory = the outputs + one chunk's
+working set); :func:`shade_stream` yields one :class:`Result` per chunk for any number of
+triangles (an array or an iterable of arrays) in memory bounded by the chunk size.
+
+Bad input raises :class:`InputError` naming the field, the triangle and the value: wrong
+shapes or types, ragged lists, strings, complex numbers (refused, never truncated),
+non-finite or non-unit vectors, coefficients outside [0, 1].
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
+from typing import Iterator
 
 import numpy as np
 
@@ -25,10 +36,14 @@ from .config import Config
 from .fixed import IntBackend, quantise_real
 
 __all__ = ["Light", "InputError", "Result", "RawResult", "quantise_inputs", "validate_triangles",
-           "run_raw", "shade_triangles", "ENGINES", "edge_angles"]
+           "run_raw", "shade_triangles", "shade_stream", "ENGINES", "edge_angles",
+           "DEFAULT_CHUNK"]
 
 ENGINES = ("fast", "fxpmath")
 UNIT_TOL = 1e-3
+#: Triangles per chunk of the fast engine: its working set (~30 KB a triangle at w = 9)
+#: then stays in the second-level cache (measured by bench/bench_model.py --chunks).
+DEFAULT_CHUNK = 512
 
 
 class InputError(ValueError):
@@ -49,6 +64,49 @@ class Light:
     k_s: object = 0.3
 
 
+VECTOR_FIELDS = ("L", "H")
+SCALAR_FIELDS = ("I_l", "k_a", "k_d", "k_s")
+
+
+def _real_array(x, what: str) -> np.ndarray:
+    """``x`` as a float64 array, or :class:`InputError` naming ``what``: strings, dicts,
+    ``None``, booleans, ragged nesting, non-numeric objects and complex numbers are refused
+    (complex values are never truncated to their real part)."""
+    if isinstance(x, (str, bytes)):
+        raise InputError(f"{what} must be numbers, not the string {x!r}")
+    if x is None or isinstance(x, (dict, set)):
+        raise InputError(f"{what} must be numbers, not {type(x).__name__} {x!r:.80}")
+    try:
+        a = np.asarray(x)
+    except (ValueError, TypeError) as e:
+        raise InputError(f"{what} is ragged or not numeric (rows of different lengths?): {e}") from None
+    kind = a.dtype.kind
+    if kind == "O":
+        for e in a.flat:
+            if isinstance(e, (str, bytes, complex, np.complexfloating, dict, set)) or e is None or \
+                    isinstance(e, (bool, np.bool_)):
+                raise InputError(f"{what} holds a non-real element {e!r}; give real numbers")
+        try:
+            a = a.astype(np.float64)
+        except (ValueError, TypeError) as e:
+            raise InputError(f"{what} holds non-numeric elements: {e}") from None
+        return a
+    if kind == "c":
+        raise InputError(f"{what} is complex ({a.dtype}); give real numbers (the imaginary part "
+                         "is not dropped)")
+    if kind in "US":
+        raise InputError(f"{what} holds strings (first {a.flat[0]!r}); give numbers")
+    if kind not in "iuf":
+        raise InputError(f"{what} must be real numbers, not {a.dtype} values")
+    return a.astype(np.float64, copy=False)
+
+
+def _check_cfg(cfg):
+    if not isinstance(cfg, Config):
+        raise InputError(f"cfg must be a model.Config (e.g. model.preset('default')), not "
+                         f"{type(cfg).__name__} {cfg!r:.60}")
+
+
 def edge_angles(normals: np.ndarray) -> np.ndarray:
     """Angles (radians) of edges AB, AC, BC per triangle: shape (N, 3)."""
     n = np.asarray(normals, dtype=np.float64)
@@ -61,60 +119,139 @@ def edge_angles(normals: np.ndarray) -> np.ndarray:
     return np.stack(out, axis=-1)
 
 
-def validate_triangles(normals, cfg: Config, strict: bool = True, unit_tol: float = UNIT_TOL):
+def _triangle_array(normals, what: str = "triangles") -> np.ndarray:
+    n = _real_array(normals, what)
+    if n.ndim != 3 or n.shape[1:] != (3, 3):
+        raise InputError(f"{what} must have shape (N, 3, 3) = (triangle, vertex A/B/C, xyz), "
+                         f"not {n.shape}")
+    return n
+
+
+def validate_triangles(normals, cfg: Config, strict: bool = True, unit_tol: float = UNIT_TOL,
+                       first: int = 0):
     """Check a (N, 3, 3) batch of vertex normals; raise :class:`InputError` naming the first
     bad triangle.  Non-finite and non-unit normals are always errors; with ``strict`` an edge
-    wider than ``theta_max`` is one too (without it, the processor's flag reports it)."""
-    n = np.asarray(normals, dtype=np.float64)
-    if n.ndim != 3 or n.shape[1:] != (3, 3):
-        raise InputError(f"triangles must have shape (N, 3, 3) = (triangle, vertex A/B/C, xyz), "
-                         f"not {n.shape}")
+    wider than ``theta_max`` is one too (without it, the processor's flag reports it).
+    ``first``: index of the batch's first triangle in messages (a chunk of a stream)."""
+    _check_cfg(cfg)
+    n = _triangle_array(normals)
     bad = ~np.isfinite(n).all(axis=-1)
     if bad.any():
         t, v = np.argwhere(bad)[0]
-        raise InputError(f"triangle {t}: vertex {'ABC'[v]} normal {n[t, v].tolist()} is not finite")
+        raise InputError(f"triangle {t + first}: vertex {'ABC'[v]} normal {n[t, v].tolist()} "
+                         "is not finite")
     ln = np.linalg.norm(n, axis=-1)
     bad = np.abs(ln - 1) > unit_tol
     if bad.any():
         t, v = np.argwhere(bad)[0]
-        raise InputError(f"triangle {t}: vertex {'ABC'[v]} normal has length {ln[t, v]:.6g}, "
-                         f"not 1 (tolerance {unit_tol:g}); normalise the vertex normals")
+        raise InputError(f"triangle {t + first}: vertex {'ABC'[v]} normal has length "
+                         f"{ln[t, v]:.6g}, not 1 (tolerance {unit_tol:g}); normalise the vertex normals")
     if strict and len(n):
         ang = edge_angles(n)
         over = ang > math.radians(cfg.theta_max_deg) + 1e-9
         if over.any():
             t, e = np.argwhere(over)[0]
-            raise InputError(f"triangle {t}: edge {['AB', 'AC', 'BC'][e]} spans "
+            raise InputError(f"triangle {t + first}: edge {['AB', 'AC', 'BC'][e]} spans "
                              f"{math.degrees(ang[t, e]):.4f} deg > theta_max = {cfg.theta_max_deg}"
                              f" deg; split the triangle or raise theta_max")
 
 
+class _LightFields:
+    """The checked fields of a :class:`Light`: per field a float64 array and whether it is
+    one value per triangle (first axis = triangle) or one value for all."""
+
+    def __init__(self, light):
+        if light is None:
+            light = Light()
+        if not isinstance(light, Light):
+            hint = "; use model.Light(**d)" if isinstance(light, dict) else ""
+            raise InputError(f"light must be a model.Light, not {type(light).__name__} "
+                             f"{light!r:.80}{hint}")
+        self.fields = {}
+        for name in VECTOR_FIELDS + SCALAR_FIELDS:
+            vec = name in VECTOR_FIELDS
+            what = f"light.{name}"
+            v = _real_array(getattr(light, name), what)
+            if vec and v.shape in ((3,), (1, 3)):
+                per, v = False, v.reshape(3)
+            elif not vec and v.shape in ((), (1,)):
+                per, v = False, v.reshape(())
+            elif vec and v.ndim == 2 and v.shape[1] == 3:
+                per = True
+            elif not vec and v.ndim == 1:
+                per = True
+            else:
+                want = "(3,) or (N, 3)" if vec else "() or (N,)"
+                raise InputError(f"{what} must have shape {want} (one value, or one per "
+                                 f"triangle), not {v.shape}")
+            self._check_values(name, v, per)
+            self.fields[name] = (v, per)
+
+    @staticmethod
+    def _check_values(name, v, per):
+        what = f"light.{name}"
+
+        def at(idx):
+            return f"{what}[{idx}] (triangle {idx})" if per else what
+
+        vec = name in VECTOR_FIELDS
+        fin = np.isfinite(v).all(axis=-1) if vec else np.isfinite(v)
+        if not np.all(fin):
+            t = int(np.argwhere(~np.atleast_1d(fin))[0][0])
+            val = v[t] if per else v
+            raise InputError(f"{at(t)} is not finite: {np.asarray(val).tolist()}")
+        if vec:
+            ln = np.linalg.norm(v, axis=-1)
+            bad = np.atleast_1d(np.abs(ln - 1) > UNIT_TOL)
+            if bad.any():
+                t = int(np.argmax(bad))
+                val, lt = (v[t], ln[t]) if per else (v, float(ln))
+                raise InputError(f"{at(t)} must be a unit vector (tolerance {UNIT_TOL:g}): "
+                                 f"{np.asarray(val).tolist()} has length {lt:.6g}")
+        else:
+            bad = np.atleast_1d((v < 0) | (v > 1))
+            if bad.any():
+                t = int(np.argmax(bad))
+                val = v[t] if per else v
+                raise InputError(f"{at(t)} must be in [0, 1], got {float(val)!r}")
+
+    def rows(self) -> int | None:
+        """The common number of per-triangle rows (None if every field is one value)."""
+        ns = {name: len(v) for name, (v, per) in self.fields.items() if per}
+        if len(set(ns.values())) > 1:
+            raise InputError(f"per-triangle light fields disagree in length: {ns}")
+        return next(iter(ns.values()), None)
+
+    def check_count(self, n: int):
+        """Every per-triangle field has exactly ``n`` rows."""
+        for name, (v, per) in self.fields.items():
+            if per and len(v) != n:
+                raise InputError(f"light.{name} has {len(v)} per-triangle values for {n} "
+                                 f"triangles (give one value, or exactly one per triangle)")
+
+    def slice(self, start: int, n: int) -> dict:
+        """Arrays for triangles ``start .. start + n``: (n, 3) and (n,)."""
+        out = {}
+        for name, (v, per) in self.fields.items():
+            shape = (n, 3) if name in VECTOR_FIELDS else (n,)
+            if per:
+                if len(v) < start + n:
+                    raise InputError(f"light.{name} has {len(v)} per-triangle values; triangle "
+                                     f"{max(start, len(v))} has none")
+                v = v[start:start + n]
+            out[name] = np.broadcast_to(v, shape)
+        return out
+
+
 def _light_arrays(light: Light, n: int):
-    out = {}
-    for name in ("L", "H"):
-        v = np.broadcast_to(np.asarray(getattr(light, name), dtype=np.float64), (n, 3))
-        if not np.isfinite(v).all():
-            raise InputError(f"light.{name} is not finite")
-        ln = np.linalg.norm(v, axis=-1)
-        if n and np.max(np.abs(ln - 1)) > UNIT_TOL:
-            raise InputError(f"light.{name} must be a unit vector (length {ln.max():.6g})")
-        out[name] = v
-    for name in ("I_l", "k_a", "k_d", "k_s"):
-        v = np.broadcast_to(np.asarray(getattr(light, name), dtype=np.float64), (n,))
-        if not np.isfinite(v).all() or (n and (v.min() < 0 or v.max() > 1)):
-            raise InputError(f"light.{name} must be in [0, 1], got {np.asarray(getattr(light, name)).tolist()}")
-        out[name] = v
-    return out
+    lf = _LightFields(light)
+    lf.check_count(n)
+    return lf.slice(0, n)
 
 
-def quantise_inputs(normals, cfg: Config, light: Light | None = None) -> dict:
-    """Raw integer inputs of the processor (the ports of the RTL): ``na``, ``nb``, ``nc``,
-    ``l``, ``h`` of shape (N, 3) in ``normal``; ``il``, ``ka``, ``kd``, ``ks`` (N,) in
-    ``light``."""
-    n = np.asarray(normals, dtype=np.float64)
+def _quantise(n: np.ndarray, cfg: Config, la: dict) -> dict:
     fn = cfg.derived.formats["normal"]
     fl = cfg.derived.formats["light"]
-    la = _light_arrays(light or Light(), n.shape[0])
     return {"na": quantise_real(n[:, 0], fn), "nb": quantise_real(n[:, 1], fn),
             "nc": quantise_real(n[:, 2], fn), "l": quantise_real(la["L"], fn),
             "h": quantise_real(la["H"], fn), "il": quantise_real(la["I_l"], fl),
@@ -122,7 +259,61 @@ def quantise_inputs(normals, cfg: Config, light: Light | None = None) -> dict:
             "ks": quantise_real(la["k_s"], fl)}
 
 
+def quantise_inputs(normals, cfg: Config, light: Light | None = None) -> dict:
+    """Raw integer inputs of the processor (the ports of the RTL): ``na``, ``nb``, ``nc``,
+    ``l``, ``h`` of shape (N, 3) in ``normal``; ``il``, ``ka``, ``kd``, ``ks`` (N,) in
+    ``light``.  Checks types and shapes (not unit length: see :func:`validate_triangles`)."""
+    _check_cfg(cfg)
+    n = _triangle_array(normals)
+    return _quantise(n, cfg, _light_arrays(light, n.shape[0]))
+
+
 INPUT_ORDER = ("na", "nb", "nc", "l", "h", "il", "ka", "kd", "ks")
+VECTOR_INPUTS = ("na", "nb", "nc", "l", "h")
+
+
+def _check_raw_inputs(inputs, cfg: Config) -> dict:
+    """The raw input dict as int64 arrays, checked: every key, integer values, shapes (N, 3)
+    / (N,) with one N, each value inside its format (``normal`` or ``light``)."""
+    if not hasattr(inputs, "keys"):
+        raise InputError(f"raw inputs must be a dict of the keys {list(INPUT_ORDER)} "
+                         f"(see quantise_inputs), not {type(inputs).__name__}")
+    missing = [k for k in INPUT_ORDER if k not in inputs]
+    extra = sorted(set(inputs) - set(INPUT_ORDER))
+    if missing or extra:
+        raise InputError(f"raw inputs need exactly the keys {list(INPUT_ORDER)}; "
+                         + (f"missing {missing}" if missing else "") + ("; " if missing and extra else "")
+                         + (f"unknown {extra}" if extra else ""))
+    fm = cfg.derived.formats
+    out = {}
+    n = None
+    for k in INPUT_ORDER:
+        v = inputs[k]
+        if isinstance(v, (str, bytes, dict)) or v is None:
+            raise InputError(f"raw input {k!r} must be an integer array, not {type(v).__name__}")
+        try:
+            a = np.asarray(v)
+        except (ValueError, TypeError) as e:
+            raise InputError(f"raw input {k!r} is ragged or not numeric: {e}") from None
+        if a.dtype.kind not in "iu":
+            raise InputError(f"raw input {k!r} must hold integers (raw words, see quantise_inputs), "
+                             f"not {a.dtype}")
+        want = (3,) if k in VECTOR_INPUTS else ()
+        if a.ndim != 1 + len(want) or a.shape[1:] != want:
+            raise InputError(f"raw input {k!r} must have shape {('N',) + want}, not {a.shape}")
+        if n is None:
+            n = a.shape[0]
+        elif a.shape[0] != n:
+            raise InputError(f"raw input {k!r} has {a.shape[0]} triangles, 'na' has {n}")
+        f = fm["normal"] if k in VECTOR_INPUTS else fm["light"]
+        if a.size:
+            bad = (a < f.min_raw) | (a > f.max_raw)
+            if bad.any():
+                idx = tuple(np.argwhere(bad)[0])
+                raise InputError(f"raw input {k!r} of triangle {idx[0]} is {int(a[idx])}, outside "
+                                 f"format {f} (raw [{f.min_raw}, {f.max_raw}])")
+        out[k] = a if a.dtype == np.int64 else a.astype(np.int64)
+    return out
 
 
 @dataclass
@@ -146,27 +337,97 @@ def _backend(cfg: Config, engine: str, trace: bool):
     raise InputError(f"unknown engine {engine!r}; expected one of {list(ENGINES)}")
 
 
+def _check_chunk(chunk):
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise InputError(f"chunk must be a positive integer (triangles per chunk), not {chunk!r}")
+    return int(chunk)
+
+
+def _process(be, cfg: Config, inputs: dict, compact: bool):
+    fm = cfg.derived.formats
+    args = [be.value(inputs[k], fm["normal"] if k in VECTOR_INPUTS else fm["light"])
+            for k in INPUT_ORDER]
+    return processor(be, cfg, *args, compact=compact)
+
+
+def _empty(cfg: Config, n: int):
+    S = cfg.S
+    return RawResult(np.zeros((n, S, S, 3), dtype=np.int64), np.zeros((n, S, S), dtype=np.int64),
+                     np.zeros((n, S, S), dtype=np.int64), np.zeros(n, dtype=bool))
+
+
+@functools.lru_cache(maxsize=None)
+def _valid_runs(w: int) -> tuple:
+    """Runs ``(a, b, p)`` of consecutive valid lattice points: flat points ``a .. b`` of the
+    ``S x S`` block are compact points ``p .. p + b - a`` (8 runs at w = 9)."""
+    inside = np.flatnonzero(lattice_map(w)[3].reshape(-1))
+    runs, p = [], 0
+    while p < len(inside):
+        q = p
+        while q + 1 < len(inside) and inside[q + 1] == inside[q] + 1:
+            q += 1
+        runs.append((int(inside[p]), int(inside[q]) + 1, p))
+        p = q + 1
+    return tuple(runs)
+
+
+def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: str):
+    """Compute triangles ``i0 .. i0 + len(inputs['na'])`` into the preallocated ``out``.
+
+    The fast engine computes only the lattice points inside the triangle
+    (``processor(compact=True)``) and scatters them into place (``out`` starts at zero); the
+    fxpmath engine runs the full ``S x S`` datapath, which the equivalence tests compare."""
+    c = len(inputs["na"])
+    sl = slice(i0, i0 + c)
+    if engine == "fast":
+        S = cfg.S
+        nrm, dif, spc, flag = _process(be, cfg, inputs, compact=True)
+        on = out.normals[sl].reshape(c, S * S, 3)
+        od = out.diffuse[sl].reshape(c, S * S)
+        os_ = out.specular[sl].reshape(c, S * S)
+        rn, rd, rs = be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc)
+        for a, b, p in _valid_runs(cfg.w):               # slices: ~15x faster than fancy indexing
+            on[:, a:b] = rn[:, p:p + b - a]
+            od[:, a:b] = rd[:, p:p + b - a]
+            os_[:, a:b] = rs[:, p:p + b - a]
+    else:
+        nrm, dif, spc, flag = _process(be, cfg, inputs, compact=False)
+        out.normals[sl] = be.raw_of(nrm)
+        out.diffuse[sl] = be.raw_of(dif)
+        out.specular[sl] = be.raw_of(spc)
+    out.flag[sl] = be.raw_of(flag) != 0
+
+
 def run_raw(inputs: dict, cfg: Config, engine: str = "fast", trace: bool = False,
-            chunk: int = 2048) -> RawResult:
+            chunk: int = DEFAULT_CHUNK) -> RawResult:
     """Run the processor on raw integer inputs (see :func:`quantise_inputs`).
 
     ``engine``: ``fast`` (numpy int64) or ``fxpmath``; both give identical integers.
-    Work is split into chunks of ``chunk`` triangles to bound memory (not with ``trace``).
-    """
-    n = len(inputs["na"])
-    if trace or n <= chunk:
-        be = _backend(cfg, engine, trace)
-        fm = cfg.derived.formats
-        args = [be.value(np.asarray(inputs[k], dtype=np.int64),
-                         fm["normal"] if k in ("na", "nb", "nc", "l", "h") else fm["light"])
-                for k in INPUT_ORDER]
-        nrm, dif, spc, flag = processor(be, cfg, *args)
+    Work is split into chunks of ``chunk`` triangles written into outputs allocated once
+    (not with ``trace``, which runs the whole batch at once and returns every named internal
+    signal).  Raw inputs are checked (keys, integer type, shapes, each word inside its
+    format: an out-of-range word has no meaning on a port of that width).  An empty batch
+    gives empty outputs (and, with ``trace``, every signal with zero rows)."""
+    _check_cfg(cfg)
+    chunk = _check_chunk(chunk)
+    ins = _check_raw_inputs(inputs, cfg)
+    be = _backend(cfg, engine, trace)
+    n = len(ins["na"])
+    if n == 0:
+        # fxpmath cannot hold empty arrays: run one all-zero triangle (defined for every
+        # format) and keep zero rows of every output and signal
+        one = run_raw({k: np.zeros((1,) + v.shape[1:], dtype=np.int64) for k, v in ins.items()},
+                      cfg, engine, trace, chunk)
+        return RawResult(one.normals[:0], one.diffuse[:0], one.specular[:0], one.flag[:0],
+                         None if one.trace is None else {k: v[:0] for k, v in one.trace.items()})
+    if trace:
+        nrm, dif, spc, flag = _process(be, cfg, ins, compact=False)
         return RawResult(be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc),
                          be.raw_of(flag).astype(bool), be.trace)
-    parts = [run_raw({k: v[i:i + chunk] for k, v in inputs.items()}, cfg, engine, False, chunk)
-             for i in range(0, n, chunk)]
-    return RawResult(*(np.concatenate([getattr(p, f) for p in parts])
-                       for f in ("normals", "diffuse", "specular", "flag")))
+    out = _empty(cfg, n)
+    for i in range(0, n, chunk):
+        _run_into(out, i, be, cfg, {k: v[i:i + chunk] for k, v in ins.items()}, engine)
+    return out
 
 
 @dataclass
@@ -177,6 +438,8 @@ class Result:
     (i along A->B, j along A->C); ``diffuse_raw``/``specular_raw`` (N, S, S) in ``out``;
     ``flag`` (N,) the out-of-range flag; ``valid`` (S, S) the lattice points inside the
     triangle.  ``normals``, ``diffuse``, ``specular`` are the same as real values.
+    ``start``: index of the first of these triangles in the whole input (a chunk of
+    :func:`shade_stream`; 0 for :func:`shade_triangles`).
     """
 
     cfg: Config
@@ -186,6 +449,7 @@ class Result:
     specular_raw: np.ndarray
     flag: np.ndarray
     valid: np.ndarray = field(repr=False, default=None)
+    start: int = 0
 
     @property
     def normals(self) -> np.ndarray:
@@ -201,15 +465,104 @@ class Result:
 
 
 def shade_triangles(normals, cfg: Config, light: Light | None = None, engine: str = "fast",
-                    strict: bool = True) -> Result:
+                    strict: bool = True, chunk: int = DEFAULT_CHUNK) -> Result:
     """Lighting textures of a batch of triangles.
 
     ``normals``: float array (N, 3, 3) of unit vertex normals [triangle][A, B, C][xyz].
     ``strict``: reject triangles with an edge wider than ``theta_max`` (else compute them and
     report ``flag``).  Raises :class:`InputError` naming the first bad triangle or field.
+    Outputs take 11.6 KB a triangle at w = 9 (int64); for more triangles than fit in memory
+    use :func:`shade_stream`.
     """
-    validate_triangles(normals, cfg, strict=strict)
-    raw = quantise_inputs(normals, cfg, light)
-    out = run_raw(raw, cfg, engine)
+    _check_cfg(cfg)
+    n = _triangle_array(normals)
+    lf = _LightFields(light)
+    lf.check_count(len(n))
+    if engine not in ENGINES:
+        _backend(cfg, engine, False)
+    validate_triangles(n, cfg, strict=strict)
+    raw = _quantise(n, cfg, lf.slice(0, len(n)))
+    out = run_raw(raw, cfg, engine, chunk=chunk)
     return Result(cfg, raw, out.normals, out.diffuse, out.specular, out.flag,
                   lattice_map(cfg.w)[3])
+
+
+def _triangle_chunks(triangles, chunk: int):
+    """``(start, array (n <= chunk, 3, 3))`` pieces of an array (N, 3, 3) or of an iterable
+    of arrays (n, 3, 3) / single triangles (3, 3)."""
+    if isinstance(triangles, np.ndarray):
+        arr = _triangle_array(triangles)
+        return ((i, arr[i:i + chunk]) for i in range(0, len(arr), chunk))
+    if isinstance(triangles, (str, bytes, dict)) or triangles is None:
+        raise InputError(f"triangles must be an array (N, 3, 3) or an iterable of arrays "
+                         f"(n, 3, 3), not {type(triangles).__name__}")
+    try:
+        it = iter(triangles)
+    except TypeError:
+        raise InputError(f"triangles must be an array (N, 3, 3) or an iterable of arrays "
+                         f"(n, 3, 3), not {type(triangles).__name__}") from None
+    return _rechunk(it, chunk)
+
+
+def _rechunk(it, chunk: int):
+    buf, nbuf, start, total = [], 0, 0, 0
+    for k, item in enumerate(it):
+        a = _real_array(item, f"triangles item {k} (from triangle {total})")
+        if a.shape == (3, 3):
+            a = a[None]
+        if a.ndim != 3 or a.shape[1:] != (3, 3):
+            raise InputError(f"triangles item {k} (from triangle {total}) has shape {a.shape}; "
+                             "expected (n, 3, 3) or one triangle (3, 3)")
+        total += len(a)
+        while len(a):
+            m = min(chunk - nbuf, len(a))
+            buf.append(a[:m])
+            nbuf += m
+            a = a[m:]
+            if nbuf == chunk:
+                yield start, np.concatenate(buf)
+                start += nbuf
+                buf, nbuf = [], 0
+    if nbuf:
+        yield start, np.concatenate(buf)
+
+
+def shade_stream(triangles, cfg: Config, light: Light | None = None, engine: str = "fast",
+                 strict: bool = True, chunk: int = DEFAULT_CHUNK) -> Iterator[Result]:
+    """Lighting textures of any number of triangles, one :class:`Result` per chunk of (at
+    most) ``chunk`` triangles, in order; ``Result.start`` is the chunk's first triangle.
+
+    ``triangles``: an array (N, 3, 3) or an iterable (e.g. a generator) of arrays (n, 3, 3)
+    or single triangles (3, 3), re-chunked.  ``light``: single values, or per-triangle
+    arrays covering the whole stream (checked chunk by chunk, and their length at the end).
+    Memory is bounded by the chunk: the working set of one chunk plus the arrays of the
+    results the caller keeps (bench/bench_model.py measures the peak for 10^6 triangles).
+    The integers are those of :func:`shade_triangles` on the whole batch.  Bad arguments
+    (configuration, engine, chunk, light, an array of the wrong shape) raise
+    :class:`InputError` at the call; bad triangles in a stream when their chunk is reached,
+    named by their index in the whole stream.
+    """
+    _check_cfg(cfg)
+    chunk = _check_chunk(chunk)
+    _backend(cfg, engine, False)                       # an unknown engine fails here
+    lf = _LightFields(light)
+    lf.rows()                                          # per-triangle fields agree in length
+    if isinstance(triangles, np.ndarray):
+        lf.check_count(len(_triangle_array(triangles)))
+    pieces = _triangle_chunks(triangles, chunk)        # a non-iterable fails here
+    return _stream(pieces, cfg, lf, engine, strict, chunk)
+
+
+def _stream(pieces, cfg: Config, lf: _LightFields, engine: str, strict: bool, chunk: int):
+    valid = lattice_map(cfg.w)[3]
+    total = 0
+    for start, tri in pieces:
+        validate_triangles(tri, cfg, strict=strict, first=start)
+        raw = _quantise(tri, cfg, lf.slice(start, len(tri)))
+        out = run_raw(raw, cfg, engine, chunk=chunk)
+        total = start + len(tri)
+        yield Result(cfg, raw, out.normals, out.diffuse, out.specular, out.flag, valid, start)
+    rows = lf.rows()
+    if rows is not None and rows != total:
+        raise InputError(f"per-triangle light fields have {rows} values for a stream of "
+                         f"{total} triangles")

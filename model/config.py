@@ -160,6 +160,9 @@ class Config:
                     raise ConfigError(f"name must be a non-empty string, not {self.name!r}")
                 continue
             v = getattr(self, f.name)
+            if isinstance(v, (np.integer, np.floating)):       # numpy scalars -> JSON-able
+                v = v.item()
+                object.__setattr__(self, f.name, v)
             allowed = self.FIELDS[f.name]
             if isinstance(allowed[0], str) or f.name == "w":
                 if v not in allowed:
