@@ -1,6 +1,7 @@
 """The Python API: batches of triangles in, lighting textures out (what the CLI calls).
 
->>> import numpy as np, model
+>>> import numpy as np
+>>> from chebyshade import model
 >>> cfg = model.preset("default")
 >>> tri = np.array([[[0, 0, 1], [0.6, 0, 0.8], [0, 0.6, 0.8]]])      # (N, 3 vertices, xyz)
 >>> res = model.shade_triangles(tri, cfg, model.Light(L=(0, 0, 1)))
