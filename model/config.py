@@ -122,6 +122,10 @@ class Config:
       otherwise build: barycentric linear interpolation of the vertex normals at every
       lattice point, then normalisation by ``y0 = rsqrt`` polynomial (degree ``deg_rsqrt``)
       and ``newton`` Newton steps ``y <- y (3 - q y^2) / 2``; ``form``/``var`` do not apply.
+    - ``row_units``: R, 1..31, the basic-block units of the streaming processor
+      (``rtl.stream.StreamProcessor``), time-shared over the ``3w + 4`` basic-block evaluations
+      of a triangle (31 at w = 9) by the static schedule of :mod:`model.schedule`; 31 = one
+      unit per evaluation (the fully parallel reading).  The arithmetic does not depend on it.
     """
 
     name: str = "custom"
@@ -144,6 +148,7 @@ class Config:
     arch: str = "cheb"
     deg_rsqrt: int = 2
     newton: int = 1
+    row_units: int = 31
 
     FIELDS = {
         "w": W_CHOICES, "theta_max_deg": (0.5, 90.0), "form": FORMS, "var": VARS, "fit": FITS,
@@ -152,6 +157,7 @@ class Config:
         "rounding": ROUNDINGS, "overflow": OVERFLOWS, "spec_exp": (1, 256),
         "pipeline": (0, MAX_PIPELINE), "arch": ARCHS, "deg_rsqrt": (1, 6), "newton": (0, 2),
     }
+    FIELDS["row_units"] = (1, 31)
 
     def __post_init__(self):
         for f in dataclasses.fields(self):

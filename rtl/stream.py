@@ -1,0 +1,510 @@
+"""The streaming, folded shading processor (DESIGN §3 "Buildable processor").
+
+:class:`StreamProcessor` computes exactly what :func:`model.blocks.processor` computes (the
+same :mod:`rtl.blocks` units, so the same raw integers for every ``row_units``), with
+``units = min(cfg.row_units, 3w + 4)`` basic-block units time-shared over the ``3w + 4``
+basic-block evaluations of a triangle, one dichotomy unit and a bank of ``P`` shade units, by
+the static modulo schedule of :mod:`model.schedule`.
+
+Ports (``amaranth.lib.stream`` valid/ready streams; payloads are ``amaranth.lib.data``
+layouts, so the packing rule is the port type: fields at increasing offsets in the order
+listed, array element ``k`` at ``[k*W, (k+1)*W)``, signed elements two's complement):
+
+- ``i_tri`` (in): one triangle per beat, :meth:`StreamProcessor.in_layout`: ``na``, ``nb``,
+  ``nc``, ``l``, ``h`` (3 x ``normal``, ``[x, y, z]``), ``il``, ``ka``, ``kd``, ``ks``
+  (``light``): the raw inputs of :func:`model.api.quantise_inputs`.
+- ``o_row`` (out): one beat per texture row ``j = 0 .. S-1`` of each triangle, in order,
+  :meth:`StreamProcessor.out_layout`: ``normals`` (S x 3 ``normal``, ``[i][xyz]``),
+  ``diffuse``, ``specular`` (S x ``out``, ``[i]``), ``valid`` (S bits, bit ``i`` = lattice point
+  ``(i, j)`` inside the triangle; outside points are 0 in every field), ``row`` (= j), ``first``
+  (j = 0), ``last`` (j = S-1), ``flag`` (the whole triangle's out-of-range flag, on every beat).
+
+Protocol: ``i_tri.ready`` is high for one clock every ``II`` clocks (the start of a triangle
+slot) while the pipeline advances, whatever ``i_tri.valid``; a triangle is taken when both are
+high.  A slot whose input is not valid is a bubble: it produces no beats.  The pipeline
+advances in every clock in which its output buffer (a 2-entry FIFO) has room; when
+``o_row.ready`` is held low the buffer fills and then the **whole pipeline stalls** (a global
+clock enable), so nothing is lost, duplicated or reordered.  With the output never stalled and
+the input always valid a triangle is taken every :attr:`ii` clocks and its first beat is valid
+:attr:`latency` clocks after it was taken; its ``S`` beats follow at the schedule's clocks
+(``schedule.push``; consecutive for ``P`` = S).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from amaranth.hdl import Cat, ClockDomain, EnableInserter, Module, Mux, Signal, signed, unsigned
+from amaranth.lib import data, stream, wiring
+from amaranth.lib.fifo import SyncFIFO
+from amaranth.lib.wiring import In, Out
+
+from ..model import schedule as ms
+from ..model.config import Config
+from ..model.lattice import lattice_map
+
+from .blocks import BasicBlock, Dichotomy, Shade
+
+__all__ = ["StreamProcessor", "in_layout", "out_layout", "OUT_FIFO_DEPTH", "StreamRun",
+           "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
+
+#: output buffer entries: 2 keeps one beat per clock with ``o_row.ready`` always high while the
+#: pipeline's enable depends on registered state only (the FIFO level), not on ``o_row.ready``
+OUT_FIFO_DEPTH = 2
+
+
+def _shape(fmt):
+    return signed(fmt.width) if fmt.signed else unsigned(fmt.width)
+
+
+def in_layout(cfg: Config) -> data.StructLayout:
+    """Input beat: the triangle and its light, raw words in ``normal`` / ``light``."""
+    f = cfg.derived.formats
+    vec = data.ArrayLayout(_shape(f["normal"]), 3)
+    lt = _shape(f["light"])
+    return data.StructLayout({"na": vec, "nb": vec, "nc": vec, "l": vec, "h": vec,
+                              "il": lt, "ka": lt, "kd": lt, "ks": lt})
+
+
+def out_layout(cfg: Config) -> data.StructLayout:
+    """Output beat: one texture row (see the module docstring)."""
+    f = cfg.derived.formats
+    S = cfg.S
+    return data.StructLayout({
+        "normals": data.ArrayLayout(data.ArrayLayout(_shape(f["normal"]), 3), S),
+        "diffuse": data.ArrayLayout(_shape(f["out"]), S),
+        "specular": data.ArrayLayout(_shape(f["out"]), S),
+        "valid": unsigned(S), "row": unsigned(max(1, (S - 1).bit_length())),
+        "first": unsigned(1), "last": unsigned(1), "flag": unsigned(1)})
+
+
+class StreamProcessor(wiring.Component):
+    """The folded processor with stream ports; ``cfg.row_units`` basic-block units.
+
+    ``schedule`` (for tests only): a :class:`model.schedule.Schedule` to build instead of
+    :func:`model.schedule.from_config`'s; it is checked (:func:`model.schedule.check`) unless
+    ``unchecked=True``, which builds even a wrong schedule (to show that the simulation
+    catches it).
+    """
+
+    def __init__(self, *, cfg: Config, schedule=None, unchecked: bool = False):
+        if not isinstance(cfg, Config):
+            self._MustUse__silence = True
+            raise TypeError(f"cfg must be a model.Config, not {cfg!r}")
+        if cfg.arch != "cheb":
+            self._MustUse__silence = True
+            raise ValueError(f"StreamProcessor needs arch 'cheb'; configuration {cfg.name!r} has "
+                             f"arch {cfg.arch!r}")
+        self._cfg = cfg
+        bb, di, sh = BasicBlock(cfg=cfg), Dichotomy(cfg=cfg), Shade(cfg=cfg)
+        for u in (bb, di, sh):
+            u._MustUse__silence = True       # built to read latencies; the units come later
+        self._lat = {"dich": di.latency, "bb": bb.latency, "shade": sh.latency}
+        if schedule is None:
+            schedule = ms.from_config(cfg, self._lat)
+        else:
+            if schedule.w != cfg.w or schedule.lat != self._lat:
+                self._MustUse__silence = True
+                raise ValueError(f"schedule for w={schedule.w}, latencies {schedule.lat} does not "
+                                 f"fit configuration w={cfg.w}, unit latencies {self._lat}")
+            if not unchecked:
+                ms.check(schedule)
+        self._sched = schedule
+        super().__init__({"i_tri": In(stream.Signature(in_layout(cfg))),
+                          "o_row": Out(stream.Signature(out_layout(cfg)))})
+
+    @property
+    def cfg(self) -> Config:
+        return self._cfg
+
+    @property
+    def schedule(self) -> ms.Schedule:
+        return self._sched
+
+    @property
+    def ii(self) -> int:
+        """Initiation interval: clocks per triangle."""
+        return self._sched.II
+
+    @property
+    def latency(self) -> int:
+        """Clocks from a triangle's input handshake to its first beat's ``o_row.valid`` (output
+        never stalled)."""
+        return self._sched.latency
+
+    @property
+    def unit_latency(self) -> dict:
+        return dict(self._lat)
+
+    # --- hardware -------------------------------------------------------------------------
+    def elaborate(self, platform):
+        cfg, s = self._cfg, self._sched
+        II, S, w = s.II, cfg.S, cfg.w
+        Ld, Lb, Ls = self._lat["dich"], self._lat["bb"], self._lat["shade"]
+        dich_src, col_src, row_src = ms.evaluations(w)
+        pts = ms.row_points(w)
+        fn = cfg.derived.formats["normal"]
+        W = fn.width
+        VW = 3 * W
+
+        m = Module()
+        core = Module()
+        fifo = SyncFIFO(width=out_layout(cfg).size, depth=OUT_FIFO_DEPTH)
+        m.submodules.fifo = fifo
+        en = Signal()
+        m.d.comb += en.eq(fifo.w_rdy)
+        m.submodules.core = EnableInserter(en)(core)
+
+        phase = Signal(range(II), name="phase")
+        core.d.sync += phase.eq(Mux(phase == II - 1, 0, phase + 1))
+
+        def at(t):
+            return phase == (t % II)
+
+        def store(value, written, reads, name, reset_less=True):
+            """Capture ``value`` in clock ``written`` (mod II) into a chain of copies; return
+            ``{read clock: the copy that holds it then}``."""
+            k = max(max(0, (r - written - 1) // II) for r in reads) + 1 if reads else 1
+            regs = [Signal(len(value), name=f"{name}_c{i}", reset_less=reset_less)
+                    for i in range(k)]
+            with core.If(at(written)):
+                core.d.sync += regs[0].eq(value)
+                for i in range(1, k):
+                    core.d.sync += regs[i].eq(regs[i - 1])
+            return {r: regs[max(0, (r - written - 1) // II)] for r in reads}
+
+        def mux(target, cases, name):
+            """``target`` = the value of the case whose clock residue is now (the first case's
+            value in the other residues; with one case, that value always)."""
+            if len(cases) == 1:
+                core.d.comb += target.eq(cases[0][1])
+                return
+            with core.Switch(phase):
+                for t, v in cases[1:]:
+                    with core.Case(t % II):
+                        core.d.comb += target.eq(v)
+                with core.Default():
+                    core.d.comb += target.eq(cases[0][1])
+
+        # --- input: taken at clock 0 of a slot --------------------------------------------
+        lay = in_layout(cfg)
+        m.d.comb += self.i_tri.ready.eq(en & (phase == 0))
+        in_val = Signal(name="in_valid")
+        core.d.comb += in_val.eq(self.i_tri.valid)
+        in_bits = self.i_tri.payload.as_value()
+
+        # who reads the input when
+        writer = {}                             # kind, dest -> op (the op that writes it)
+        for o in s.ops:
+            writer[(o.kind, o.dest)] = o
+        L = {"dich": Ld, "col": Lb, "row": Lb}
+
+        def written(kind, idx):
+            o = writer[(kind, idx)]
+            return o.issue + L[kind]
+
+        in_reads = [o.issue for o in s.dich] + \
+            [o.issue for o in s.cols if set(col_src[o.index]) & {"A", "B", "C"}] + \
+            [c.issue for c in s.chunks]
+        tri = store(in_bits, 0, sorted(set(in_reads)), "tri")
+        valid_rd = store(in_val, 0, sorted(set(s.push)), "tri_valid", reset_less=False)
+
+        def tri_field(t, name):
+            v = data.View(lay, tri[t])[name]
+            return v.as_value() if isinstance(v, data.View) else v
+
+        # --- flags of every evaluation, formed into the triangle's flag at flag_time ----------
+        flag_bits = []
+
+        # --- dichotomy unit -------------------------------------------------------------
+        dunits = []
+        for u in range(ms.DICH_UNITS):
+            d = Dichotomy(cfg=cfg)
+            core.submodules[f"dich{u}"] = d
+            core.d.comb += d.i_valid.eq(1)
+            dunits.append(d)
+        for u, d in enumerate(dunits):
+            ops = [o for o in s.dich if o.unit == u]
+            mux(d.i_a, [(o.issue, tri_field(o.issue, {"A": "na", "B": "nb", "C": "nc"}[dich_src[o.index][1]]))
+                        for o in ops], f"dich{u}_a")
+            mux(d.i_b, [(o.issue, tri_field(o.issue, {"A": "na", "B": "nb", "C": "nc"}[dich_src[o.index][2]]))
+                        for o in ops], f"dich{u}_b")
+
+        # readers of each midpoint
+        col_reads = {}                          # point name -> read clocks
+        for o in s.cols:
+            for p in col_src[o.index]:
+                col_reads.setdefault(p, []).append(o.issue)
+        mids = {}
+        for idx, (name, _, _) in enumerate(dich_src):
+            o = writer[("dich", idx)]
+            wt = o.issue + Ld
+            unit = dunits[o.unit]
+            mids[name] = store(unit.o_m, wt, sorted(set(col_reads.get(name, []))), f"mid_{name}")
+            flag_bits.append(store(unit.o_flag, wt, [s.flag_time], f"flag_dich{idx}")[s.flag_time])
+
+        def point(name, t):
+            if name in ("A", "B", "C"):
+                return tri_field(t, {"A": "na", "B": "nb", "C": "nc"}[name])
+            return mids[name][t]
+
+        # --- basic-block units: columns then rows --------------------------------------------
+        bunits = []
+        for u in range(s.units):
+            b = BasicBlock(cfg=cfg)
+            core.submodules[f"bb{u}"] = b
+            core.d.comb += b.i_valid.eq(1)
+            bunits.append(b)
+        row_reads = {}                          # column index -> read clocks
+        for o in s.rows:
+            lc, rc, _ = row_src[o.index]
+            row_reads.setdefault(lc, []).append(o.issue)
+            row_reads.setdefault(rc, []).append(o.issue)
+        cols = {}
+        for c in range(len(col_src)):
+            o = writer[("col", c)]
+            wt = o.issue + Lb
+            cols[c] = store(bunits[o.unit].o_normals, wt, sorted(set(row_reads.get(c, []))),
+                            f"col{c}")
+            flag_bits.append(store(bunits[o.unit].o_flag, wt, [s.flag_time], f"flag_col{c}")[s.flag_time])
+        chunk_reads = {}                        # row eval -> read clocks (shading and beats)
+        for c in s.chunks:
+            for i in range(c.lo, c.hi):
+                chunk_reads.setdefault(pts[c.j][1][i][0], []).append(c.issue)
+        for j, (cnt, src) in enumerate(pts):
+            for r, _ in src:
+                chunk_reads.setdefault(r, []).append(s.push[j])
+        rows = {}
+        for r in range(len(row_src)):
+            o = writer[("row", r)]
+            wt = o.issue + Lb
+            rows[r] = store(bunits[o.unit].o_normals, wt, sorted(set(chunk_reads[r])), f"row{r}")
+            flag_bits.append(store(bunits[o.unit].o_flag, wt, [s.flag_time], f"flag_row{r}")[s.flag_time])
+        for u, b in enumerate(bunits):
+            ops = sorted([o for o in s.cols + s.rows if o.unit == u], key=lambda o: o.issue % II)
+            a_cases, b_cases = [], []
+            for o in ops:
+                if o.kind == "col":
+                    top, bot = col_src[o.index]
+                    a_cases.append((o.issue, point(top, o.issue)))
+                    b_cases.append((o.issue, point(bot, o.issue)))
+                else:
+                    lc, rc, jj = row_src[o.index]
+                    a_cases.append((o.issue, cols[lc][o.issue][jj * VW:(jj + 1) * VW]))
+                    b_cases.append((o.issue, cols[rc][o.issue][jj * VW:(jj + 1) * VW]))
+            mux(b.i_a, a_cases, f"bb{u}_a")
+            mux(b.i_b, b_cases, f"bb{u}_b")
+
+        tri_flag_now = Signal(name="tri_flag_now")
+        core.d.comb += tri_flag_now.eq(Cat(*flag_bits).any())
+        flag_rd = store(tri_flag_now, s.flag_time, sorted(set(s.push)), "tri_flag")
+
+        # --- shade bank ---------------------------------------------------------------------
+        shades = []
+        for p in range(s.shade_units):
+            sh = Shade(cfg=cfg)
+            core.submodules[f"shade{p}"] = sh
+            core.d.comb += sh.i_valid.eq(1)
+            shades.append(sh)
+        light_port = {"i_l": "l", "i_h": "h", "i_il": "il", "i_ka": "ka", "i_kd": "kd", "i_ks": "ks"}
+        for p, sh in enumerate(shades):
+            for port in sh.inputs:
+                cases = []
+                for c in s.chunks:
+                    if port == "i_n":
+                        i = c.lo + p
+                        if i >= c.hi:
+                            continue
+                        r, t = pts[c.j][1][i]
+                        cases.append((c.issue, rows[r][c.issue][t * VW:(t + 1) * VW]))
+                    elif port in light_port:
+                        cases.append((c.issue, tri_field(c.issue, light_port[port])))
+                    else:
+                        raise KeyError(f"StreamProcessor does not know how to drive Shade port "
+                                       f"{port!r}")
+                if cases:
+                    mux(getattr(sh, port), cases, f"shade{p}_{port}")
+        fo = cfg.derived.formats["out"].width
+        dif = [Signal(fo, name=f"dif{i}", reset_less=True) for i in range(S)]
+        spc = [Signal(fo, name=f"spc{i}", reset_less=True) for i in range(S)]
+        with core.Switch(phase):
+            by_res = {}
+            for c in s.chunks:
+                by_res.setdefault((c.issue + Ls) % II, []).append(c)
+            for res, cs in sorted(by_res.items()):
+                with core.Case(res):
+                    for c in cs:
+                        for i in range(c.lo, c.hi):
+                            core.d.sync += [dif[i].eq(shades[i - c.lo].o_diffuse),
+                                            spc[i].eq(shades[i - c.lo].o_specular)]
+
+        # --- beats -----------------------------------------------------------------------------
+        _, _, _, valid = lattice_map(w)
+        olay = out_layout(cfg)
+        beat = Signal(olay, name="beat")
+        push_now = Signal(name="push_now")
+        with core.Switch(phase):
+            for j in range(S):
+                t = s.push[j]
+                cnt, src = pts[j]
+                with core.Case(t % II):
+                    core.d.comb += push_now.eq(valid_rd[t])
+                    for i in range(S):
+                        if i < cnt:
+                            r, tt = src[i]
+                            core.d.comb += [beat.normals[i].as_value().eq(rows[r][t][tt * VW:(tt + 1) * VW]),
+                                            beat.diffuse[i].eq(dif[i]), beat.specular[i].eq(spc[i])]
+                    mask = sum(1 << i for i in range(S) if valid[j, i])
+                    core.d.comb += [beat.valid.eq(mask), beat.row.eq(j), beat.first.eq(j == 0),
+                                    beat.last.eq(j == S - 1), beat.flag.eq(flag_rd[t])]
+        m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(en & push_now),
+                     self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
+                     fifo.r_en.eq(self.o_row.ready)]
+        return m
+
+
+# --- simulation harness (Amaranth simulator) -------------------------------------------------
+def _fields(layout, prefix=""):
+    """Flat ``[(name, offset, width, signed)]`` of a layout's leaves (arrays indexed ``name[k]``)."""
+    out = []
+    if isinstance(layout, data.StructLayout):
+        for name, fld in layout:
+            for n, o, wd, sg in _fields(fld.shape, f"{prefix}{name}" if not prefix else f"{prefix}.{name}"):
+                out.append((n, fld.offset + o, wd, sg))
+        return out
+    if isinstance(layout, data.ArrayLayout):
+        el = layout.elem_shape
+        size = data.Layout.cast(el).size if isinstance(el, data.Layout) else el.width
+        for k in range(layout.length):
+            for n, o, wd, sg in _fields(el, f"{prefix}[{k}]"):
+                out.append((n, k * size + o, wd, sg))
+        return out
+    sh = layout if not isinstance(layout, int) else unsigned(layout)
+    return [(prefix, 0, sh.width, sh.signed)]
+
+
+def pack_inputs(cfg: Config, inputs: dict) -> list:
+    """Raw inputs (``model.api.quantise_inputs`` keys, arrays (N, 3) / (N,)) -> one int per
+    triangle in :func:`in_layout`."""
+    lay = in_layout(cfg)
+    n = len(inputs["na"])
+    words = [0] * n
+    for name, fld in lay:
+        arr = np.asarray(inputs[name], dtype=np.int64).reshape(n, -1)
+        wd = fld.shape.elem_shape.width if isinstance(fld.shape, data.ArrayLayout) else fld.shape.width
+        mask = (1 << wd) - 1
+        for t in range(n):
+            for k, e in enumerate(arr[t].tolist()):
+                words[t] |= (e & mask) << (fld.offset + k * wd)
+    return words
+
+
+def unpack_beat(cfg: Config, word: int) -> dict:
+    """One output beat (int) -> ``{"normals": (S, 3), "diffuse": (S,), "specular": (S,),
+    "valid", "row", "first", "last", "flag"}`` raw integers."""
+    S = cfg.S
+    out = {"normals": np.zeros((S, 3), dtype=np.int64), "diffuse": np.zeros(S, dtype=np.int64),
+           "specular": np.zeros(S, dtype=np.int64)}
+    for name, off, wd, sg in _fields(out_layout(cfg)):
+        v = (word >> off) & ((1 << wd) - 1)
+        if sg and v >> (wd - 1):
+            v -= 1 << wd
+        base, _, rest = name.partition("[")
+        if not rest:
+            out[base] = v
+        else:
+            idx = tuple(int(x) for x in rest.rstrip("]").split("]["))
+            out[base][idx] = v
+    return out
+
+
+def expected_beats(cfg: Config, inputs: dict) -> list:
+    """The fast model's beats (:func:`model.api.run_raw`), in stream order: per triangle, per
+    texture row ``j``, the dict :func:`unpack_beat` returns."""
+    from ..model.api import run_raw
+    res = run_raw(inputs, cfg)
+    _, _, _, valid = lattice_map(cfg.w)
+    S = cfg.S
+    beats = []
+    for t in range(len(inputs["na"])):
+        for j in range(S):
+            beats.append({"normals": res.normals[t, j], "diffuse": res.diffuse[t, j],
+                          "specular": res.specular[t, j],
+                          "valid": sum(1 << i for i in range(S) if valid[j, i]), "row": j,
+                          "first": int(j == 0), "last": int(j == S - 1),
+                          "flag": int(res.flag[t])})
+    return beats
+
+
+@dataclass
+class StreamRun:
+    """Result of :func:`simulate`: the output ``beats`` (ints, in order), the clock of each
+    input handshake (``accepted``) and of each output handshake (``emitted``), the clock of
+    each beat's first ``valid`` (``first_valid``), cycles and wall seconds."""
+
+    beats: list
+    accepted: list
+    emitted: list
+    first_valid: list
+    cycles: int
+    seconds: float
+
+    def triangles_per_second(self) -> float:
+        return len(self.accepted) / self.seconds if self.seconds else 0.0
+
+
+def simulate(dut: StreamProcessor, inputs: dict, *, p_valid: float = 1.0, p_ready: float = 1.0,
+             seed: int = 0, max_cycles: int | None = None) -> StreamRun:
+    """Drive ``dut`` in Amaranth's simulator with the triangles ``inputs`` (raw, as
+    :func:`model.api.quantise_inputs`): the source offers the next triangle in a clock with
+    probability ``p_valid`` and then holds it until taken; the sink is ready in a clock with
+    probability ``p_ready``; both seeded.  Runs until every beat is out (or ``max_cycles``)."""
+    from amaranth.sim import Simulator
+    words = pack_inputs(dut.cfg, inputs)
+    n = len(words)
+    total = n * dut.cfg.S
+    if max_cycles is None:
+        max_cycles = (n + 2) * dut.ii * 4 / max(1e-3, min(p_valid, p_ready)) + 4 * dut.latency + 100
+    rng = np.random.default_rng(seed)
+    beats, accepted, emitted, first_valid = [], [], [], []
+    i_bits = dut.i_tri.payload.as_value()
+    o_bits = dut.o_row.payload.as_value()
+    state = {"cycles": 0}
+
+    async def bench(ctx):
+        nxt, presenting, seen = 0, False, False
+        c = 0
+        while len(beats) < total and c < max_cycles:
+            if not presenting and nxt < n and rng.random() < p_valid:
+                presenting = True
+                ctx.set(i_bits, words[nxt])
+            ctx.set(dut.i_tri.valid, int(presenting))
+            rdy = int(rng.random() < p_ready)
+            ctx.set(dut.o_row.ready, rdy)
+            if presenting and ctx.get(dut.i_tri.ready):
+                accepted.append(c)
+                presenting = False
+                nxt += 1
+            if ctx.get(dut.o_row.valid):
+                if not seen:
+                    first_valid.append(c)
+                    seen = True
+                if rdy:
+                    beats.append(ctx.get(o_bits))
+                    emitted.append(c)
+                    seen = False
+            await ctx.tick()
+            c += 1
+        state["cycles"] = c
+
+    top = Module()
+    top.domains.sync = ClockDomain("sync")
+    top.submodules.dut = dut
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    t0 = time.perf_counter()
+    sim.run()
+    return StreamRun(beats, accepted, emitted, first_valid, state["cycles"],
+                     time.perf_counter() - t0)
