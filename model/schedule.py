@@ -6,7 +6,8 @@ One triangle is (with ``n = w - 1``, ``S = 2w - 1``, layout of :func:`model.latt
 
 - 3 dichotomy evaluations (midpoints of AB, AC, BC) on ``DICH_UNITS = 1`` unit;
 - 5 column basic-block evaluations, then ``3w - 1`` row evaluations, ``3w + 4`` in all (31 at
-  w = 9), on ``units = min(R, 3w + 4)`` basic-block units;
+  w = 9), on at most ``R`` basic-block units (``Schedule.units``: those the greedy fills; at
+  w = 9, R = 31 fills 26, since all 26 rows become ready in the same clock);
 - the ``S`` texture rows shaded in chunks of ``P`` points on one bank of ``P`` shade units,
   and emitted as one output beat per texture row ``j = 0 .. S-1``, in order.
 
@@ -40,6 +41,7 @@ free unit residue) and checked independently of the construction (:func:`check`)
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from dataclasses import dataclass, field, replace
 
 from .lattice import lattice_map
@@ -91,7 +93,7 @@ class Schedule:
 
     w: int
     row_units: int                 # R as configured
-    units: int                     # basic-block units instantiated, min(R, 3w + 4)
+    units: int                     # basic-block units used (and instantiated), <= min(R, 3w + 4)
     shade_units: int               # P
     II: int
     lat: dict
@@ -147,6 +149,7 @@ def bb_evaluations(w: int) -> int:
     return len(cols) + len(rows)
 
 
+@lru_cache(maxsize=None)
 def row_points(w: int) -> tuple:
     """``(count, sources)`` per texture row ``j``: the number of lattice points inside the
     triangle (they are ``i = 0 .. count-1``) and, per point, ``(row evaluation, t)`` it is
@@ -163,12 +166,13 @@ def row_points(w: int) -> tuple:
     return tuple(out)
 
 
-def _chunks(w: int, P: int) -> list:
+@lru_cache(maxsize=None)
+def _chunks(w: int, P: int) -> tuple:
     out = []
     for j, (cnt, _) in enumerate(row_points(w)):
         for lo in range(0, cnt, P):
             out.append((j, lo, min(cnt, lo + P)))
-    return out
+    return tuple(out)
 
 
 def initiation_interval(w: int, units: int, P: int) -> int:
@@ -251,6 +255,9 @@ def build(w: int, row_units: int, lat: dict) -> Schedule:
         lc, rc, _ = row_src[r]
         rows.append(place("row", r, max(col_ready[lc], col_ready[rc])))
     rows.sort(key=lambda o: o.index)
+    # the greedy fills the lowest-numbered free unit: units beyond what the dependencies keep
+    # busy stay empty and are not instantiated
+    units = 1 + max(o.unit for o in cols + rows)
     row_ready = {o.index: o.issue + Lb + 1 for o in rows}
     flag_time = max([o.issue + Ld + 1 for o in dich] + [o.issue + Lb + 1 for o in cols + rows])
     chunks = _chunks(w, P)
