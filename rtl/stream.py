@@ -176,16 +176,19 @@ class StreamProcessor(wiring.Component):
 
         def mux(target, cases, name):
             """``target`` = the value of the case whose clock residue is now (the first case's
-            value in the other residues; with one case, that value always)."""
+            value in the other residues; with one case, that value always).  Each mux is its
+            own module: the simulator then re-evaluates only the muxes whose inputs changed."""
+            mm = Module()
+            core.submodules[f"mux_{name}"] = mm
             if len(cases) == 1:
-                core.d.comb += target.eq(cases[0][1])
+                mm.d.comb += target.eq(cases[0][1])
                 return
-            with core.Switch(phase):
+            with mm.Switch(phase):
                 for t, v in cases[1:]:
-                    with core.Case(t % II):
-                        core.d.comb += target.eq(v)
-                with core.Default():
-                    core.d.comb += target.eq(cases[0][1])
+                    with mm.Case(t % II):
+                        mm.d.comb += target.eq(v)
+                with mm.Default():
+                    mm.d.comb += target.eq(cases[0][1])
 
         # --- input: taken at clock 0 of a slot --------------------------------------------
         lay = in_layout(cfg)
@@ -297,7 +300,9 @@ class StreamProcessor(wiring.Component):
             mux(b.i_b, b_cases, f"bb{u}_b")
 
         tri_flag_now = Signal(name="tri_flag_now")
-        core.d.comb += tri_flag_now.eq(Cat(*flag_bits).any())
+        fm = Module()
+        core.submodules.flag_or = fm
+        fm.d.comb += tri_flag_now.eq(Cat(*flag_bits).any())
         flag_rd = store(tri_flag_now, s.flag_time, sorted(set(s.push)), "tri_flag")
 
         # --- shade bank ---------------------------------------------------------------------
@@ -344,19 +349,21 @@ class StreamProcessor(wiring.Component):
         olay = out_layout(cfg)
         beat = Signal(olay, name="beat")
         push_now = Signal(name="push_now")
-        with core.Switch(phase):
+        bm = Module()
+        core.submodules.beat = bm
+        with bm.Switch(phase):
             for j in range(S):
                 t = s.push[j]
                 cnt, src = pts[j]
-                with core.Case(t % II):
-                    core.d.comb += push_now.eq(valid_rd[t])
+                with bm.Case(t % II):
+                    bm.d.comb += push_now.eq(valid_rd[t])
                     for i in range(S):
                         if i < cnt:
                             r, tt = src[i]
-                            core.d.comb += [beat.normals[i].as_value().eq(rows[r][t][tt * VW:(tt + 1) * VW]),
+                            bm.d.comb += [beat.normals[i].as_value().eq(rows[r][t][tt * VW:(tt + 1) * VW]),
                                             beat.diffuse[i].eq(dif[i]), beat.specular[i].eq(spc[i])]
                     mask = sum(1 << i for i in range(S) if valid[j, i])
-                    core.d.comb += [beat.valid.eq(mask), beat.row.eq(j), beat.first.eq(j == 0),
+                    bm.d.comb += [beat.valid.eq(mask), beat.row.eq(j), beat.first.eq(j == 0),
                                     beat.last.eq(j == S - 1), beat.flag.eq(flag_rd[t])]
         m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(en & push_now),
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
@@ -455,17 +462,19 @@ class StreamRun:
 
 
 def simulate(dut: StreamProcessor, inputs: dict, *, p_valid: float = 1.0, p_ready: float = 1.0,
-             seed: int = 0, max_cycles: int | None = None) -> StreamRun:
+             seed: int = 0, calm: int = 0, max_cycles: int | None = None) -> StreamRun:
     """Drive ``dut`` in Amaranth's simulator with the triangles ``inputs`` (raw, as
     :func:`model.api.quantise_inputs`): the source offers the next triangle in a clock with
     probability ``p_valid`` and then holds it until taken; the sink is ready in a clock with
-    probability ``p_ready``; both seeded.  Runs until every beat is out (or ``max_cycles``)."""
+    probability ``p_ready``; both seeded.  In the first ``calm`` clocks the source is always
+    valid and the sink always ready (to measure II and latency in the same run).  Runs until
+    every beat is out (or ``max_cycles``)."""
     from amaranth.sim import Simulator
     words = pack_inputs(dut.cfg, inputs)
     n = len(words)
     total = n * dut.cfg.S
     if max_cycles is None:
-        max_cycles = (n + 2) * dut.ii * 4 / max(1e-3, min(p_valid, p_ready)) + 4 * dut.latency + 100
+        max_cycles = calm + (n + 2) * dut.ii * 4 / max(1e-3, min(p_valid, p_ready)) + 4 * dut.latency + 100
     rng = np.random.default_rng(seed)
     beats, accepted, emitted, first_valid = [], [], [], []
     i_bits = dut.i_tri.payload.as_value()
@@ -476,11 +485,12 @@ def simulate(dut: StreamProcessor, inputs: dict, *, p_valid: float = 1.0, p_read
         nxt, presenting, seen = 0, False, False
         c = 0
         while len(beats) < total and c < max_cycles:
-            if not presenting and nxt < n and rng.random() < p_valid:
+            pv, pr = (1.0, 1.0) if c < calm else (p_valid, p_ready)
+            if not presenting and nxt < n and rng.random() < pv:
                 presenting = True
                 ctx.set(i_bits, words[nxt])
             ctx.set(dut.i_tri.valid, int(presenting))
-            rdy = int(rng.random() < p_ready)
+            rdy = int(rng.random() < pr)
             ctx.set(dut.o_row.ready, rdy)
             if presenting and ctx.get(dut.i_tri.ready):
                 accepted.append(c)

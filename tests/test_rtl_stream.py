@@ -1,0 +1,158 @@
+"""The folded streaming processor equals the fully parallel model, bit for bit, at every R.
+
+Each case drives :class:`rtl.stream.StreamProcessor` in Amaranth's simulator with >= 20
+triangles (random ones plus every named extreme of ``model.triangles``, some under the
+extreme lights) with random input bubbles and random output backpressure, and checks every
+output beat against the fast model's texture row (:func:`model.api.run_raw`, the same
+``model.blocks.processor`` the parallel RTL is checked against): raw integers of the normals,
+diffuse, specular, the valid mask, the row index, first/last and the triangle's flag; beats in
+order, none lost or duplicated (the count and the per-beat row index).  A run without bubbles
+or backpressure measures II (clocks between input handshakes) and the latency (handshake to
+the first beat's valid) and compares them with the schedule's.  A schedule with two row units'
+destinations swapped is built (unchecked) and the same comparison must fail.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from chebyshade.model import preset
+from chebyshade.model import schedule as ms
+from chebyshade.model.api import quantise_inputs
+from chebyshade.model.triangles import extreme_lights, extreme_triangles, random_lights, random_triangles
+from chebyshade.rtl.stream import StreamProcessor, expected_beats, simulate, unpack_beat
+
+FIELDS = ("normals", "diffuse", "specular", "valid", "row", "first", "last", "flag")
+
+
+def _inputs(cfg, n_random, seed):
+    """Raw inputs: every named extreme (random lights), the first three extremes again under
+    each extreme light, then ``n_random`` random triangles."""
+    ex = extreme_triangles(cfg.theta_max_deg)
+    tris = np.concatenate(list(ex.values()))
+    parts = [quantise_inputs(tris, cfg, random_lights(tris, seed=seed))]
+    few = tris[:3]
+    for light in extreme_lights(few).values():
+        parts.append(quantise_inputs(few, cfg, light))
+    if n_random:
+        rt = random_triangles(n_random, cfg.theta_max_deg, seed=seed)
+        parts.append(quantise_inputs(rt, cfg, random_lights(rt, seed=seed + 1)))
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _mismatches(cfg, run, want):
+    """Beat-by-beat differences (first few) between the simulation and the model."""
+    bad = []
+    if len(run.beats) != len(want):
+        bad.append(f"{len(run.beats)} beats out, {len(want)} expected")
+    for k, (word, e) in enumerate(zip(run.beats, want)):
+        g = unpack_beat(cfg, word)
+        for f in FIELDS:
+            if not np.array_equal(np.asarray(g[f]), np.asarray(e[f])):
+                bad.append(f"beat {k} (triangle {k // cfg.S}, row {k % cfg.S}): {f} "
+                           f"rtl {np.asarray(g[f]).tolist()} != model {np.asarray(e[f]).tolist()}")
+        if len(bad) > 4:
+            break
+    return bad
+
+
+def _check(cfg, n_random=8, seed=0, p_valid=0.7, p_ready=0.6, subset=None):
+    """Simulate; the first 3 triangles at full rate (II and latency measured), the rest with
+    bubbles and backpressure; every beat checked."""
+    dut = StreamProcessor(cfg=cfg)
+    q = _inputs(cfg, n_random, seed)
+    if subset is not None:
+        q = {k: v[subset] for k, v in q.items()}
+    n = len(q["na"])
+    S, II = cfg.S, dut.ii
+    calm = 3 * II + dut.latency + S
+    run = simulate(dut, q, p_valid=p_valid, p_ready=p_ready, seed=seed, calm=calm)
+    assert len(run.accepted) == n
+    bad = _mismatches(cfg, run, expected_beats(cfg, q))
+    assert not bad, bad
+    # full rate: II and latency as the schedule states, beat j at the schedule's clock
+    assert np.diff(run.accepted[:3]).tolist() == [II] * 2
+    assert [run.first_valid[t * S] - run.accepted[t] for t in range(3)] == [dut.latency] * 3
+    assert [run.emitted[j] - run.accepted[0] for j in range(S)] == [p + 1 for p in dut.schedule.push]
+    assert run.emitted[3 * S - 1] < calm
+    # with bubbles and backpressure, triangles are never taken faster than II
+    assert min(np.diff(run.accepted)) >= II
+    return n
+
+
+_D = preset("default")
+_P = preset("paper")
+#: cheap cases for the default tier: w = 3 (S = 5, 13 evaluations); 12 of the 22 extreme cases
+FAST = {
+    "default3-R1-p1": _D.replace(name="d3", w=3, row_units=1, pipeline=1),
+    "default3-R2-p2": _D.replace(name="d3", w=3, row_units=2, pipeline=2),
+    "paper3-R4-p3": _D.replace(name="p3", w=3, form="paper", var="c", row_units=4, pipeline=3),
+}
+
+
+@pytest.mark.parametrize("name", list(FAST))
+def test_stream_equals_parallel_model(name):
+    assert _check(FAST[name], n_random=2, subset=slice(10, None)) >= 12
+
+
+SLOW = {f"{p}-R{R}-p{pl}": base.replace(row_units=R, pipeline=pl)
+        for p, base in (("default", _D), ("paper", _P)) for R in (1, 2, 4, 31)
+        for pl in ((1,) if p == "default" else (3,))}
+SLOW["default-R4-p3"] = _D.replace(row_units=4, pipeline=3)
+SLOW["paper-R2-p0"] = _P.replace(row_units=2, pipeline=0)
+SLOW["default3-R31-p0"] = _D.replace(name="d3", w=3, row_units=31, pipeline=0)
+SLOW["default5-R1-p1"] = _D.replace(name="d5", w=5, row_units=1, pipeline=1)
+SLOW["paper5-R4-p3"] = _D.replace(name="p5", w=5, form="paper", var="c", row_units=4, pipeline=3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(SLOW))
+def test_stream_equals_parallel_model_w9(name):
+    assert _check(SLOW[name], n_random=8, seed=5) >= 20
+
+
+def _swapped(cfg):
+    """The schedule of ``cfg`` with two row evaluations issued in the same clock on different
+    units exchanging their result registers."""
+    dut = StreamProcessor(cfg=cfg)
+    dut._MustUse__silence = True
+    s = dut.schedule
+    by = {}
+    for o in s.rows:
+        by.setdefault(o.issue, []).append(o)
+    a, b = next(v for v in by.values() if len(v) >= 2)[:2]
+    assert a.unit != b.unit
+    return ms.corrupt_swap_rows(s, a.index, b.index), (a, b)
+
+
+def test_corrupted_schedule_is_caught():
+    cfg = _D.replace(name="d3", w=3, row_units=2, pipeline=1)
+    bad, (a, b) = _swapped(cfg)
+    with pytest.raises(ms.ScheduleError, match="routed to result register"):
+        StreamProcessor(cfg=cfg, schedule=bad)
+    dut = StreamProcessor(cfg=cfg, schedule=bad, unchecked=True)
+    q = _inputs(cfg, 2, seed=3)
+    q = {k: v[-4:] for k, v in q.items()}            # random triangles: distinct rows
+    run = simulate(dut, q, p_valid=0.8, p_ready=0.8, seed=1)
+    bad_beats = _mismatches(cfg, run, expected_beats(cfg, q))
+    assert bad_beats and all("normals" in x or "diffuse" in x or "specular" in x
+                             for x in bad_beats), bad_beats
+
+
+def test_ports_and_errors():
+    cfg = _D.replace(name="d3", w=3, row_units=3, pipeline=1)
+    dut = StreamProcessor(cfg=cfg)
+    dut._MustUse__silence = True
+    F = cfg.derived.formats
+    # input: 5 vectors of 3 normals + 4 light words; output: S normals, 2 x S out, mask, ...
+    assert len(dut.i_tri.payload.as_value()) == 15 * F["normal"].width + 4 * F["light"].width
+    S = cfg.S
+    assert len(dut.o_row.payload.as_value()) == \
+        S * 3 * F["normal"].width + 2 * S * F["out"].width + S + math.ceil(math.log2(S)) + 3
+    with pytest.raises(TypeError, match="cfg must be a model.Config"):
+        StreamProcessor(cfg="default")
+    with pytest.raises(ValueError, match="arch 'cheb'"):
+        StreamProcessor(cfg=_D.replace(arch="lerp", fit="minimax"))
+    other = ms.build(9, 3, dut.unit_latency)
+    with pytest.raises(ValueError, match="does not fit"):
+        StreamProcessor(cfg=cfg, schedule=other)
