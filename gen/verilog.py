@@ -50,6 +50,10 @@ RTL_CLASSES = {
 #: stand-in with the same port contract)
 RTL_MODULE = "chebyshade.rtl.blocks"
 
+#: blocks of other RTL modules: block -> module (the class name is in RTL_CLASSES)
+RTL_MODULES = {"stream_processor": "chebyshade.rtl.stream"}
+RTL_CLASSES["stream_processor"] = "StreamProcessor"
+
 
 @dataclass(frozen=True)
 class Layout:
@@ -127,6 +131,13 @@ WAIVERS = {
                     "(b) named copies of internal signals (K_0, D_1, N3_2, ...) that Yosys keeps "
                     "for waveform debugging.  gen.verilog.lint checks separately that no port "
                     "of the top is unused",
+    "DECLFILENAME": "the streaming processor (block stream_processor) is emitted as a "
+                    "hierarchy in one file: one module per unit, named <top>.<path> by Amaranth; "
+                    "only <top> matches the file name",
+    "CASEINCOMPLETE": "the streaming processor's muxes switch on the slot phase (0 .. II-1, II "
+                      "not a power of two) and assign a signal in some phases only: Yosys writes "
+                      "the signal's default (or its hold) before the `casez` and leaves out the "
+                      "empty default branch, which is the Amaranth semantics",
     "PROCASSINIT": "pipeline registers are declared with their reset value as initial value "
                    "(`reg x = 0;`, Amaranth's power-on state) and assigned in an always block",
 }
@@ -141,13 +152,14 @@ def rtl_class(block: str):
     from ..model import ConfigError
     if block not in RTL_CLASSES:
         raise ConfigError(f"unknown block {block!r}; known blocks: {sorted(RTL_CLASSES)}")
+    modname = RTL_MODULES.get(block, RTL_MODULE)
     try:
-        mod = importlib.import_module(RTL_MODULE)
+        mod = importlib.import_module(modname)
     except ModuleNotFoundError as e:
-        raise ConfigError(f"the RTL ({RTL_MODULE}) is not available: {e}") from None
+        raise ConfigError(f"the RTL ({modname}) is not available: {e}") from None
     cls = getattr(mod, RTL_CLASSES[block], None)
     if cls is None:
-        raise ConfigError(f"{RTL_MODULE} has no class {RTL_CLASSES[block]} for block {block!r}")
+        raise ConfigError(f"{modname} has no class {RTL_CLASSES[block]} for block {block!r}")
     return cls
 
 
@@ -265,9 +277,64 @@ def _port_entry(name, direction, width, layout, cfg):
     return e
 
 
+def stream_sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None) -> dict:
+    """The sidecar of a streaming core (``stream_processor``): the ports as the Verilog
+    declares them, checked against the component's own protocol description
+    (``comp.protocol()``: payload fields with offsets and formats, beats, order, first/last,
+    II, latency, beat offsets, the stall rule), which is recorded under ``protocol``."""
+    import amaranth
+    from ..model.blocks import lattice_map
+    top = top_name(block)
+    vports = verilog_ports(text, top)
+    vmap = {n: (d, w) for n, d, w in vports}
+    proto = comp.protocol()
+    want = {"clk": ("in", 1), "rst": ("in", 1)}
+    for side, d in (("input", "in"), ("output", "out")):
+        st = proto[side]
+        back = "out" if d == "in" else "in"
+        want.update({st["payload"]: (d, st["width"]), st["valid"]: (d, 1), st["ready"]: (back, 1)})
+        end = max(f["offset"] + f["width"] for f in st["fields"])
+        if end != st["width"]:
+            raise ValueError(f"{top}: {side} fields end at bit {end}, payload has {st['width']}")
+    if vmap != want:
+        raise ValueError(f"{top}: Verilog ports {vmap} != protocol ports {want}")
+    docs = {proto["input"]["payload"]: "input payload (one triangle); fields in protocol.input",
+            proto["input"]["valid"]: "input beat valid", proto["input"]["ready"]: "input taken",
+            proto["output"]["payload"]: "output payload (one texture row); fields in "
+                                        "protocol.output",
+            proto["output"]["valid"]: "output beat valid", proto["output"]["ready"]: "output taken",
+            "clk": "clock", "rst": "reset"}
+    ports = [{"name": n, "dir": d, "width": w, "doc": docs[n]} for n, d, w in vports]
+    valid = lattice_map(cfg.w)[3]
+    return {
+        "format": "chebyshade-sidecar/1", "top": top, "block": block, "file": f"{top}.v",
+        "config_hash": config_hash(cfg), "config": cfg.to_dict(),
+        "derived": cfg.derived.to_json(),
+        "latency": proto["latency"],
+        "clock": {"port": "clk", "edge": "posedge"},
+        "reset": {"port": "rst", "active": "high", "synchronous": True,
+                  "doc": "clears the pipeline's valid bits, slot phase and output FIFO; hold "
+                         ">= 1 clock"},
+        "throughput": {"items_per_clock": 1 / proto["initiation_interval"], "item": "triangle",
+                       "initiation_interval": proto["initiation_interval"],
+                       "doc": f"one triangle every {proto['initiation_interval']} clocks, "
+                              f"{proto['output']['beats_per_triangle']} output beats each"},
+        "ports": ports,
+        "protocol": proto,
+        "packing": proto["packing"],
+        "lattice": {"S": cfg.S, "w": cfg.w, "index": "[j][i]",
+                    "valid": [[int(v) for v in row] for row in valid]},
+        "generator": {"tool": "chebyshade", "amaranth": amaranth.__version__,
+                      "source_hash": source_hash()},
+        **({"expected_error": expected_error} if expected_error is not None else {}),
+    }
+
+
 def sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None) -> dict:
     """The JSON sidecar of ``block`` (DESIGN §6) from the component and its Verilog."""
     import amaranth
+    if block in RTL_MODULES:
+        return stream_sidecar(cfg, block, comp, text, expected_error)
     from amaranth.hdl import Shape
     from ..model.blocks import lattice_map
     top = top_name(block)
@@ -407,7 +474,8 @@ def emit(cfg, block: str, outdir, error_triangles: int = 2000, log=None) -> dict
     log("converting to Verilog ...")
     text = to_verilog(comp, top)
     t1 = time.perf_counter()
-    err = _expected_error(cfg, error_triangles) if (block == "processor" and error_triangles) else None
+    err = _expected_error(cfg, error_triangles) if (block in ("processor", "stream_processor")
+                                                   and error_triangles) else None
     sc = sidecar(cfg, block, comp, text, err)
     sc["generator"]["convert_seconds"] = round(t1 - t0, 2)
     paths = {"verilog": out / f"{top}.v", "sidecar": out / f"{top}.json",
@@ -496,7 +564,9 @@ def _summary(sc: dict) -> list:
         f"form={cfg['form']}, var={cfg['var']}, pipeline={cfg['pipeline']}",
         f"  widths: normal {fs('normal')} = {fm['normal']['width']} b, light {fs('light')}, "
         f"out {fs('out')}",
-        f"  latency {sc['latency']} clock(s), 1 {sc['throughput']['item']}/clock, " +
+        (f"  latency {sc['latency']} clock(s), 1 {sc['throughput']['item']} every "
+         f"{sc['protocol']['initiation_interval']} clocks (II), " if "protocol" in sc else
+         f"  latency {sc['latency']} clock(s), 1 {sc['throughput']['item']}/clock, ") +
         (f"clock {sc['clock']['port']} (posedge), reset {sc['reset']['port']} (sync, high)"
          if sc["clock"] else "combinational (no clock, no reset)"),
         f"  ports: {len(sc['ports'])} ({len(ins)} in, {sum(p['width'] for p in ins)} bits; "

@@ -137,6 +137,96 @@ class StreamProcessor(wiring.Component):
     def unit_latency(self) -> dict:
         return dict(self._lat)
 
+    def protocol(self) -> dict:
+        """The stream protocol as plain data (for the JSON sidecar): Verilog port names, the
+        fields of each payload with their bit offsets and element formats, beat order,
+        first/last, II, latency, the clock offset of every beat, and the stall rule."""
+        cfg, s = self._cfg, self._sched
+        S = cfg.S
+        f = cfg.derived.formats
+        _, _, _, valid = lattice_map(cfg.w)
+
+        def fmt(name):
+            x = f[name]
+            return {"format": name, "signed": x.signed, "int_bits": x.int_bits,
+                    "frac_bits": x.frac_bits, "width": x.width}
+
+        def fields(layout, table):
+            out = []
+            for name, fld in layout:
+                fmt_name, dims, doc = table[name]
+                width = data.Layout.cast(fld.shape).size if isinstance(fld.shape, data.Layout) \
+                    else fld.shape.width
+                e = {"name": name, "offset": fld.offset, "width": width, "doc": doc}
+                if fmt_name is not None:
+                    count = int(np.prod([n for _, n in dims])) if dims else 1
+                    e.update({"element": fmt(fmt_name), "count": count,
+                              "dims": [{"name": d, "size": n} for d, n in dims],
+                              "order": "".join(f"[{d}]" for d, _ in dims)})
+                    if count * e["element"]["width"] != width:
+                        raise AssertionError(f"field {name}: {count} elements != {width} bits")
+                else:
+                    e["element"] = {"signed": False, "width": width}
+                out.append(e)
+            return out
+
+        xyz = (("xyz", 3),)
+        tin = {"na": ("normal", xyz, "vertex normal A (lattice point i=0, j=0)"),
+               "nb": ("normal", xyz, f"vertex normal B (i={S - 1}, j=0)"),
+               "nc": ("normal", xyz, f"vertex normal C (i=0, j={S - 1})"),
+               "l": ("normal", xyz, "unit vector towards the light L"),
+               "h": ("normal", xyz, "unit half-way vector H"),
+               "il": ("light", (), "light intensity I_l in [0, 1]"),
+               "ka": ("light", (), "ambient coefficient k_a"),
+               "kd": ("light", (), "diffuse coefficient k_d"),
+               "ks": ("light", (), "specular coefficient k_s")}
+        tout = {"normals": ("normal", (("i", S), ("xyz", 3)),
+                            "normals of texture row j, i along A->B (0 outside the triangle)"),
+                "diffuse": ("out", (("i", S),), "I_l (k_a + k_d max(0, N.L)), saturated"),
+                "specular": ("out", (("i", S),), f"I_l k_s max(0, N.H)^{cfg.spec_exp}, saturated"),
+                "valid": (None, (), "bit i = 1: lattice point (i, j) is inside the triangle"),
+                "row": (None, (), "texture row index j"),
+                "first": (None, (), "1 on the beat of row 0 (first beat of a triangle)"),
+                "last": (None, (), f"1 on the beat of row {S - 1} (last beat of a triangle)"),
+                "flag": (None, (), "the triangle's out-of-range flag (some edge or row wider "
+                                   "than theta_max), the same on all its beats")}
+        return {
+            "kind": "valid/ready streams (amaranth.lib.stream)",
+            "handshake": "a beat moves on a rising clock edge where its stream's valid and "
+                         "ready are both 1; a source holds valid and payload until then",
+            "input": {"stream": "i_tri", "payload": "i_tri__payload", "valid": "i_tri__valid",
+                      "ready": "i_tri__ready", "beat": "one triangle",
+                      "width": in_layout(cfg).size, "fields": fields(in_layout(cfg), tin),
+                      "ready_rule": f"i_tri__ready is 1 in one clock of every {s.II} (the "
+                                    f"start of a triangle slot) while the pipeline advances, "
+                                    f"independent of i_tri__valid; a slot without a valid "
+                                    f"input is a bubble (no beats)"},
+            "output": {"stream": "o_row", "payload": "o_row__payload", "valid": "o_row__valid",
+                       "ready": "o_row__ready", "beat": "one texture row",
+                       "beats_per_triangle": S, "width": out_layout(cfg).size,
+                       "fields": fields(out_layout(cfg), tout),
+                       "order": f"per triangle, in input order: rows j = 0 .. {S - 1}; first "
+                                f"on j = 0, last on j = {S - 1}",
+                       "valid_mask": [sum(1 << i for i in range(S) if valid[j, i])
+                                      for j in range(S)]},
+            "initiation_interval": s.II,
+            "latency": s.latency,
+            "latency_doc": "clocks from a triangle's input handshake to its first beat's "
+                           "o_row__valid, when the output is never stalled",
+            "beat_offsets": [p + 1 for p in s.push],
+            "beat_offsets_doc": "clock of beat j relative to the input handshake at full rate",
+            "backpressure": f"the output has a {OUT_FIFO_DEPTH}-entry FIFO; when it is full "
+                            f"(o_row__ready held low) the whole pipeline stalls (input ready "
+                            f"included): nothing is lost, duplicated or reordered",
+            "packing": "payload fields at [offset, offset + width); array element k "
+                       "(row-major over dims) at [offset + k*W, offset + (k+1)*W); signed "
+                       "elements two's complement; value = raw / 2**frac_bits",
+            "units": {"row_units": s.row_units, "basic_block_units": s.units,
+                      "dichotomy_units": ms.DICH_UNITS, "shade_units": s.shade_units,
+                      "unit_latency": dict(self._lat)},
+            "schedule": s.to_json(),
+        }
+
     # --- hardware -------------------------------------------------------------------------
     def elaborate(self, platform):
         cfg, s = self._cfg, self._sched
@@ -157,10 +247,12 @@ class StreamProcessor(wiring.Component):
         m.submodules.core = EnableInserter(en)(core)
 
         phase = Signal(range(II), name="phase")
-        core.d.sync += phase.eq(Mux(phase == II - 1, 0, phase + 1))
+        # slot start (phase == 0) as a register: one flip-flop instead of a compare
+        at0 = Signal(init=1, name="slot_start")
+        core.d.sync += [phase.eq(Mux(phase == II - 1, 0, phase + 1)), at0.eq(phase == II - 1)]
 
         def at(t):
-            return phase == (t % II)
+            return at0 if t % II == 0 else phase == (t % II)
 
         def store(value, written, reads, name, reset_less=True):
             """Capture ``value`` in clock ``written`` (mod II) into a chain of copies; return
@@ -192,9 +284,9 @@ class StreamProcessor(wiring.Component):
 
         # --- input: taken at clock 0 of a slot --------------------------------------------
         lay = in_layout(cfg)
-        m.d.comb += self.i_tri.ready.eq(en & (phase == 0))
+        m.d.comb += self.i_tri.ready.eq(en & at0)
         in_val = Signal(name="in_valid")
-        core.d.comb += in_val.eq(self.i_tri.valid)
+        m.d.comb += in_val.eq(self.i_tri.valid)
         in_bits = self.i_tri.payload.as_value()
 
         # who reads the input when
@@ -343,6 +435,8 @@ class StreamProcessor(wiring.Component):
                         for i in range(c.lo, c.hi):
                             core.d.sync += [dif[i].eq(shades[i - c.lo].o_diffuse),
                                             spc[i].eq(shades[i - c.lo].o_specular)]
+            with core.Default():                      # hold (a complete case for lint)
+                core.d.sync += dif[0].eq(dif[0])
 
         # --- beats -----------------------------------------------------------------------------
         _, _, _, valid = lattice_map(w)
@@ -365,6 +459,8 @@ class StreamProcessor(wiring.Component):
                     mask = sum(1 << i for i in range(S) if valid[j, i])
                     bm.d.comb += [beat.valid.eq(mask), beat.row.eq(j), beat.first.eq(j == 0),
                                     beat.last.eq(j == S - 1), beat.flag.eq(flag_rd[t])]
+            with bm.Default():                        # no beat in this clock
+                bm.d.comb += push_now.eq(0)
         m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(en & push_now),
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
