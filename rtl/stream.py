@@ -46,7 +46,7 @@ from ..model.lattice import lattice_map
 
 from .blocks import BasicBlock, Dichotomy, Shade
 
-__all__ = ["StreamProcessor", "in_layout", "out_layout", "OUT_FIFO_DEPTH", "StreamRun",
+__all__ = ["StreamProcessor", "STREAMS", "in_layout", "out_layout", "OUT_FIFO_DEPTH", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
 #: output buffer entries: 2 keeps one beat per clock with ``o_row.ready`` always high while the
@@ -87,6 +87,17 @@ class StreamProcessor(wiring.Component):
     ``unchecked=True``, which builds even a wrong schedule (to show that the simulation
     catches it).
     """
+
+    #: the block descriptor's class attributes (see rtl.component._Block)
+    ARCHS = ("cheb",)
+    ITEM = "triangle"
+    UNIT = False
+
+    @classmethod
+    def default(cls, cfg: Config):
+        """The block with its default arguments (what ``chebyshade verilog --block
+        stream_processor`` builds): the schedule of ``cfg.row_units``."""
+        return cls(cfg=cfg)
 
     def __init__(self, *, cfg: Config, schedule=None, unchecked: bool = False):
         if not isinstance(cfg, Config):
@@ -465,6 +476,11 @@ class StreamProcessor(wiring.Component):
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
         return m
+
+
+#: the streaming blocks (CLI name -> class); ``gen.verilog`` emits them next to
+#: :data:`rtl.blocks.BLOCKS` (which holds the one-item-per-clock ``_Block`` components)
+STREAMS = {"stream_processor": StreamProcessor}
 
 
 # --- simulation harness (Amaranth simulator) -------------------------------------------------
