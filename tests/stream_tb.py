@@ -30,6 +30,7 @@ Usage: ``stream_tb.py --sidecar TOP.json --verilog TOP.v [--waivers TOP.vlt] --v
 when every beat matches; 1 and ``FAIL ...`` lines otherwise; 3 if the testbench does not build.
 """
 import argparse
+import hashlib
 import json
 import os
 import shutil
@@ -40,7 +41,7 @@ import sys
 def pick(data, axes, fixed):
     """Index nested lists ``data`` (over ``axes``) with the named indices ``fixed``; axes not
     in ``fixed`` stay (returned as (sub-data, remaining axes))."""
-    if not fixed:
+    if not any(a in fixed for a in axes):
         return data, axes
     a = axes[0]
     if a in fixed:
@@ -130,23 +131,20 @@ def beat_words(proto, vec):
     return words
 
 
-def testbench(sc, n, seed, p_valid, p_ready):
+def testbench(sc, n):
     proto = sc["protocol"]
     top = sc["top"]
     clk = sc["clock"]["port"]
     rst = (sc.get("reset") or {}).get("port")
     inp, out = proto["input"], proto["output"]
     S = out["beats_per_triangle"]
-    II, LAT = int(proto["initiation_interval"]), int(proto["latency"])
-    offs = proto["beat_offsets"]
     wi, wo = inp["width"], out["width"]
-    calm = 3 * II + LAT + S
-    maxc = calm + int(n * II * 4 / max(0.01, min(p_valid, p_ready))) + 10 * II + 1000
+    # II, latency, beat offsets, seed and probabilities are run-time plusargs (one build serves
+    # every run of the same core and vectors)
     L = ["// external testbench generated from the sidecar only", "module tb;",
          f"  localparam int NT = {n};", f"  localparam int S = {S};",
-         f"  localparam int NB = {n * S};", f"  localparam int II = {II};",
-         f"  localparam int LAT = {LAT};", f"  localparam int CALM = {calm};",
-         f"  localparam int MAXC = {maxc};",
+         f"  localparam int NB = {n * S};",
+         "  int II, LAT, CALM, MAXC, SEED, PV, PR;",
          f"  logic {clk} = 1'b0;"]
     if rst:
         L.append(f"  logic {rst} = 1'b1;")
@@ -154,7 +152,7 @@ def testbench(sc, n, seed, p_valid, p_ready):
           f"  logic [{wi - 1}:0] {inp['payload']} = '0;", f"  logic {inp['valid']} = 1'b0;",
           f"  logic {inp['ready']};", f"  logic [{wo - 1}:0] {out['payload']};",
           f"  logic {out['valid']};", f"  logic {out['ready']} = 1'b0;",
-          f"  int offs [S] = '{{{', '.join(str(o) for o in offs)}}};",
+          "  int offs [S];",
           "  int acc [NT];", "  int emit [NB];", "  int fv [NB];",
           "  int nin = 0, nout = 0, errors = 0, cycle = 0, idle = 0;",
           "  bit presenting = 0, seen = 0;"]
@@ -176,19 +174,30 @@ def testbench(sc, n, seed, p_valid, p_ready):
     L.append("  function automatic bit chance(int percent); return $urandom_range(99) < percent; "
              "endfunction")
     L += ["  initial begin",
-          f"    void'($urandom({seed}));",
+          "    if (!$value$plusargs(\"II=%d\", II) || !$value$plusargs(\"LAT=%d\", LAT) ||",
+          "        !$value$plusargs(\"SEED=%d\", SEED) || !$value$plusargs(\"PV=%d\", PV) ||",
+          "        !$value$plusargs(\"PR=%d\", PR)) begin",
+          '      $display("FAIL missing plusargs"); $finish;',
+          "    end",
+          "    for (int j = 0; j < S; j++) begin",
+          "      string key = $sformatf(\"OFF%0d=%%d\", j);",
+          "      if (!$value$plusargs(key, offs[j])) begin $display(\"FAIL missing %s\", key); "
+          "$finish; end",
+          "    end",
+          "    CALM = 3 * II + LAT + S;",
+          "    MAXC = CALM + NT * II * 400 / ((PV < PR ? PV : PR) + 1) + 10 * II + 1000;",
+          "    void'($urandom(SEED));",
           '    $readmemh("in.hex", in_mem);', '    $readmemh("exp.hex", exp_mem);',
           f"    repeat (3) begin #1 {clk} = 1'b1; #1 {clk} = 1'b0; end"]
     if rst:
         L.append(f"    {rst} = 1'b0;")
-    pv, pr = int(round(p_valid * 100)), int(round(p_ready * 100))
     L += ["    while (cycle < MAXC && (nout < NB || idle < 3 * II)) begin",
-          "      if (!presenting && nin < NT && (cycle < CALM || chance(%d))) begin" % pv,
+          "      if (!presenting && nin < NT && (cycle < CALM || chance(PV))) begin",
           "        presenting = 1;",
           f"        {inp['payload']} = in_mem[nin];",
           "      end",
           f"      {inp['valid']} = presenting;",
-          f"      {out['ready']} = (cycle < CALM || nout >= NB) ? 1'b1 : chance({pr});",
+          f"      {out['ready']} = (cycle < CALM || nout >= NB) ? 1'b1 : chance(PR);",
           "      #1;",
           f"      if (presenting && {inp['ready']}) begin",
           "        acc[nin] = cycle; nin++; presenting = 0;",
@@ -286,19 +295,34 @@ def main(argv=None):
         digits = (width + 3) // 4
         with open(os.path.join(a.work, f"{name}.hex"), "w") as f:
             f.write("".join(format(x, f"0{digits}x") + "\n" for x in words))
+    tb = testbench(sc, n)
     with open(os.path.join(a.work, "tb.sv"), "w") as f:
-        f.write(testbench(sc, n, a.seed, a.p_valid, a.p_ready))
+        f.write(tb)
     files = [os.path.abspath(x) for x in ([a.waivers] if a.waivers else []) + [a.verilog]]
     cmd = [a.verilator, "--binary", "--timing", "-Wall", "--top-module", "tb", "-j", "2",
            "-Mdir", "obj", "-o", "tb", "-CFLAGS", a.cflags, *make_fixes(a.verilator), *files,
            "tb.sv"]
-    b = subprocess.run(cmd, cwd=a.work, capture_output=True, text=True)
-    if b.returncode != 0:
-        print("FAIL build: " + "\n".join(ln for ln in (b.stdout + b.stderr).splitlines()
-                                          if ln.startswith("%"))[:3000])
-        return 3
-    r = subprocess.run([os.path.join(a.work, "obj", "tb")], cwd=a.work, capture_output=True,
-                       text=True)
+    # rebuild only when the testbench, the netlist or the command changed
+    h = hashlib.sha256(tb.encode() + " ".join(cmd).encode())
+    for x in files:
+        with open(x, "rb") as f:
+            h.update(f.read())
+    stamp = os.path.join(a.work, "obj", "build.sha256")
+    exe = os.path.join(a.work, "obj", "tb")
+    cached = os.path.exists(exe) and os.path.exists(stamp) and open(stamp).read() == h.hexdigest()
+    if not cached:
+        b = subprocess.run(cmd, cwd=a.work, capture_output=True, text=True)
+        if b.returncode != 0:
+            print("FAIL build: " + "\n".join(ln for ln in (b.stdout + b.stderr).splitlines()
+                                              if ln.startswith("%"))[:3000])
+            return 3
+        with open(stamp, "w") as f:
+            f.write(h.hexdigest())
+    plus = [f"+II={int(proto['initiation_interval'])}", f"+LAT={int(proto['latency'])}",
+            f"+SEED={a.seed}", f"+PV={int(round(a.p_valid * 100))}",
+            f"+PR={int(round(a.p_ready * 100))}"] + \
+        [f"+OFF{j}={int(o)}" for j, o in enumerate(proto["beat_offsets"])]
+    r = subprocess.run([exe, *plus], cwd=a.work, capture_output=True, text=True)
     done = [ln for ln in r.stdout.splitlines() if ln.startswith("DONE")]
     fails = [ln for ln in r.stdout.splitlines() if ln.startswith("FAIL")]
     for ln in fails:
