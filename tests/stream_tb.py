@@ -155,7 +155,7 @@ def testbench(sc, n):
           "  int offs [S];",
           "  int acc [NT];", "  int emit [NB];", "  int fv [NB];",
           "  int nin = 0, nout = 0, errors = 0, cycle = 0, idle = 0;",
-          "  bit presenting = 0, seen = 0;"]
+          "  bit presenting = 0, seen = 0;", "  string key;"]
     conns = [f".{clk}({clk})"] + ([f".{rst}({rst})"] if rst else []) + \
         [f".{p}({p})" for p in (inp["payload"], inp["valid"], inp["ready"], out["payload"],
                                 out["valid"], out["ready"])]
@@ -180,7 +180,7 @@ def testbench(sc, n):
           '      $display("FAIL missing plusargs"); $finish;',
           "    end",
           "    for (int j = 0; j < S; j++) begin",
-          "      string key = $sformatf(\"OFF%0d=%%d\", j);",
+          "      key = $sformatf(\"OFF%0d=%%d\", j);",
           "      if (!$value$plusargs(key, offs[j])) begin $display(\"FAIL missing %s\", key); "
           "$finish; end",
           "    end",
