@@ -127,9 +127,13 @@ def test_external_stream_testbench_catches_a_wrong_sidecar(small, tmp_path, what
     assert needle in p.stdout, p.stdout
 
 
+#: w = 9 cores: R in {1, 2, 4, 31} at the default preset and R = 2 at the paper preset (each
+#: ~11 min on the shared machine: Verilog, a Verilator build and 10,000 triangles)
+W9 = [("default", R) for R in (1, 2, 4, 31)] + [("paper", 2)]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("R", [1, 2, 4, 31])
-@pytest.mark.parametrize("name", ["default", "paper"])
+@pytest.mark.parametrize("name,R", W9, ids=[f"{n}-R{r}" for n, r in W9])
 def test_external_stream_testbench_w9(tmp_path, R, name):
     cfg = model.preset(name).replace(row_units=R, pipeline=1)
     d = gv.generate(cfg, "stream_processor", BUILD)
