@@ -33,6 +33,7 @@ from pathlib import Path
 
 from ..model import ConfigError
 from ..rtl.blocks import BLOCKS, CONTROL
+from ..rtl.stream import STREAMS
 
 __all__ = ["WAIVERS", "top_name", "block_class", "elaborate", "to_verilog", "verilog_ports",
            "sidecar", "waiver_text", "emit", "generate", "source_hash", "config_hash", "lint",
@@ -56,15 +57,33 @@ WAIVERS = {
 }
 
 
+#: further waivers of the streaming cores' netlists only (STREAMS blocks)
+STREAM_WAIVERS = {
+    "DECLFILENAME": "a streaming core is emitted as a hierarchy in one file: one module per "
+                    "unit, named <top>.<path> by Amaranth; only <top> matches the file name",
+    "CASEINCOMPLETE": "its muxes switch on the slot phase (0 .. II-1, II not a power of two) "
+                      "and assign a signal in some phases only: Yosys writes the signal's "
+                      "default (or its hold) before the `casez` and leaves out the empty "
+                      "default branch, which is the Amaranth semantics",
+}
+
+
+def _waivers(top: str) -> dict:
+    if top in {top_name(b) for b in STREAMS}:
+        return {**WAIVERS, **STREAM_WAIVERS}
+    return WAIVERS
+
+
 def top_name(block: str) -> str:
     return f"chebyshade_{block}"
 
 
 def block_class(block: str):
     """The :data:`rtl.blocks.BLOCKS` class of CLI block ``block`` (clear error if unknown)."""
-    if block not in BLOCKS:
-        raise ConfigError(f"unknown block {block!r}; known blocks: {sorted(BLOCKS)}")
-    return BLOCKS[block]
+    known = {**BLOCKS, **STREAMS}
+    if block not in known:
+        raise ConfigError(f"unknown block {block!r}; known blocks: {sorted(known)}")
+    return known[block]
 
 
 def elaborate(cfg, block: str):
@@ -142,9 +161,66 @@ def _port_entry(name, direction, width, port):
     return e
 
 
+def stream_sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None) -> dict:
+    """The sidecar of a streaming core (:data:`rtl.stream.STREAMS`): the ports as the Verilog
+    declares them, checked against the component's own protocol description
+    (``comp.protocol()``: payload fields with offsets and formats, beats, order, first/last,
+    II, latency, beat offsets, the stall rule), which is recorded under ``protocol``."""
+    import amaranth
+    from ..model.lattice import lattice_map
+    top = top_name(block)
+    vports = verilog_ports(text, top)
+    vmap = {n: (d, w) for n, d, w in vports}
+    proto = comp.protocol()
+    want = {"clk": ("in", 1), "rst": ("in", 1)}
+    roles = {"clk": ("clock", "clock"), "rst": ("reset", "reset")}
+    for side, d in (("input", "in"), ("output", "out")):
+        st = proto[side]
+        back = "out" if d == "in" else "in"
+        want.update({st["payload"]: (d, st["width"]), st["valid"]: (d, 1), st["ready"]: (back, 1)})
+        roles.update({st["payload"]: (f"{side}_payload", f"{side} payload ({st['beat']}); "
+                                                         f"fields in protocol.{side}"),
+                      st["valid"]: (f"{side}_valid", f"{side} beat valid"),
+                      st["ready"]: (f"{side}_ready", f"{side} beat accepted")})
+        end = max(f["offset"] + f["width"] for f in st["fields"])
+        if end != st["width"]:
+            raise ValueError(f"{top}: {side} fields end at bit {end}, payload has {st['width']}")
+    if vmap != want:
+        raise ValueError(f"{top}: Verilog ports {vmap} != protocol ports {want}")
+    ports = [{"name": n, "dir": d, "width": w, "role": roles[n][0], "doc": roles[n][1]}
+             for n, d, w in vports]
+    valid = lattice_map(cfg.w)[3]
+    sc = {
+        "format": "chebyshade-sidecar/1", "top": top, "block": block, "file": f"{top}.v",
+        "config_hash": config_hash(cfg), "config": cfg.to_dict(),
+        "derived": cfg.derived.to_json(),
+        "latency": proto["latency"],
+        "clock": {"port": "clk", "edge": "posedge"},
+        "reset": {"port": "rst", "active": "high", "synchronous": True,
+                  "doc": "clears the pipeline's valid bits, slot phase and output FIFO; hold "
+                         ">= 1 clock"},
+        "throughput": {"items_per_clock": 1 / proto["initiation_interval"], "item": comp.ITEM,
+                       "initiation_interval": proto["initiation_interval"],
+                       "doc": f"one {comp.ITEM} every {proto['initiation_interval']} clocks, "
+                              f"{proto['output']['beats_per_triangle']} output beats each"},
+        "ports": ports,
+        "protocol": proto,
+        "packing": proto["packing"],
+        "lattice": {"S": cfg.S, "w": cfg.w, "index": "[j][i]",
+                    "valid": [[int(v) for v in row] for row in valid]},
+        "generator": {"tool": "chebyshade", "amaranth": amaranth.__version__,
+                      "source_hash": source_hash()},
+    }
+    if expected_error is not None:
+        sc["expected_error"] = expected_error
+    return sc
+
+
 def sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None) -> dict:
     """The JSON sidecar of ``block`` (DESIGN §6) from the component and its Verilog."""
     import amaranth
+    if block in STREAMS:
+        return stream_sidecar(cfg, block, comp, text, expected_error)
     from amaranth.hdl import Shape
     from ..model.lattice import lattice_map
     top = top_name(block)
@@ -237,7 +313,7 @@ def waiver_text(top: str) -> str:
              "// Yosys write_verilog).  Each is a property of the generated code, not of the",
              "// design; see gen/verilog.py WAIVERS.  Usage: pass this file before "
              f"{top}.v on the command line."]
-    for rule, why in WAIVERS.items():
+    for rule, why in _waivers(top).items():
         lines.append(f"// {rule}: {why}")
         lines.append(f'lint_off -rule {rule} -file "*{top}.v"')
     return "\n".join(lines) + "\n"
@@ -271,7 +347,8 @@ def emit(cfg, block: str, outdir, error_triangles: int = 2000, log=None) -> dict
     log("converting to Verilog ...")
     text = to_verilog(comp, top)
     t1 = time.perf_counter()
-    err = _expected_error(cfg, error_triangles) if (block == "processor" and error_triangles) else None
+    err = _expected_error(cfg, error_triangles) if (block in ("processor", "stream_processor")
+                                                   and error_triangles) else None
     sc = sidecar(cfg, block, comp, text, err)
     sc["generator"]["convert_seconds"] = round(t1 - t0, 2)
     paths = {"verilog": out / f"{top}.v", "sidecar": out / f"{top}.json",
@@ -327,7 +404,7 @@ def lint(vdir, top: str, waivers: bool = True) -> tuple:
     ports = {n for n, _, _ in verilog_ports((vdir / f"{top}.v").read_text(), top)}
     bad = [ln for ln in text.splitlines() if re.match(r"%Warning-(UNUSED|UNDRIVEN)", ln) and
            any(f"'{n}'" in ln for n in ports)]
-    bad += [f"rule {r} is not a documented waiver" for r in counts if r not in WAIVERS]
+    bad += [f"rule {r} is not a documented waiver" for r in counts if r not in _waivers(top)]
     report = "\n".join([out] if out else []) + ("\n" if out else "") + \
         "unwaived -Wall warnings by rule: " + json.dumps(counts)
     if bad:
@@ -342,7 +419,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("verilog", help="write the Verilog, JSON sidecar and FuseSoC core",
                        description=__doc__.split("\n\n")[0])
     add_config_args(p)
-    p.add_argument("--block", default="processor", choices=sorted(BLOCKS),
+    p.add_argument("--block", default="processor", choices=sorted({**BLOCKS, **STREAMS}),
                    help="block to emit (default: processor)")
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--lint", action="store_true", help="also run verilator --lint-only -Wall")
@@ -361,7 +438,10 @@ def _summary(sc: dict) -> list:
         f"form={cfg['form']}, var={cfg['var']}, pipeline={cfg['pipeline']}",
         f"  widths: normal {fs('normal')} = {fm['normal']['width']} b, light {fs('light')}, "
         f"out {fs('out')}",
-        f"  latency {sc['latency']} clock(s), 1 {sc['throughput']['item']}/clock, " +
+        (f"  latency {sc['latency']} clock(s), 1 {sc['throughput']['item']} every "
+         f"{sc['protocol']['initiation_interval']} clocks (II, R = "
+         f"{sc['protocol']['units']['row_units']}), " if "protocol" in sc else
+         f"  latency {sc['latency']} clock(s), 1 {sc['throughput']['item']}/clock, ") +
         (f"clock {sc['clock']['port']} (posedge), reset {sc['reset']['port']} (sync, high)"
          if sc["clock"] else "combinational (no clock, no reset)"),
         f"  ports: {len(sc['ports'])} ({len(ins)} in, {sum(p['width'] for p in ins)} bits; "
@@ -387,7 +467,7 @@ def run(args) -> int:
         print(f"  wrote {sc['paths'][k]}")
     if args.lint:
         ok, out = lint(args.out, sc["top"])
-        print(f"  lint (verilator --lint-only -Wall, {len(WAIVERS)} documented waivers): "
+        print(f"  lint (verilator --lint-only -Wall, {len(_waivers(sc['top']))} documented waivers): "
               f"{'clean' if ok else 'FAILED'}")
         if not ok:
             print(out, file=sys.stderr)
