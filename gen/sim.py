@@ -19,6 +19,8 @@ from __future__ import annotations
 import sys
 import time
 
+import numpy as np
+
 from .args import (STDOUT, UsageError, add_config_args, check_outputs, config_from_args,
                    json_stdout, nonneg_int, positive_int, write_json)
 
@@ -87,6 +89,8 @@ def simulate_block(cfg, block: str = "processor", n: int = 100, seed: int = 1, k
         from ..model import ConfigError
         raise ConfigError(str(e)) from None
     t_elab = time.perf_counter() - t0
+    if cls.STREAM:
+        return _simulate_stream(cfg, dut, block, n, seed, t_elab)
     ins = stimulus(dut, n, seed=seed)
     want = expected(dut, ins)
     t1 = time.perf_counter()
@@ -105,6 +109,60 @@ def simulate_block(cfg, block: str = "processor", n: int = 100, seed: int = 1, k
         line, mrec = describe_mismatch(dut, mm)
         rec["first_mismatch"] = mrec
         rec["first_mismatch_text"] = line
+    return rec
+
+
+#: the streaming processor's bench: the source offers a triangle with this probability per
+#: clock, the sink is ready with this one (seeded), after 3 triangles at full rate
+STREAM_P_VALID, STREAM_P_READY = 0.8, 0.7
+
+
+def _simulate_stream(cfg, dut, block, n, seed, t_elab) -> dict:
+    """The streaming processor in Amaranth's simulator on ``n`` seeded random triangles with
+    input bubbles and output backpressure (:func:`rtl.stream.simulate`): every beat against
+    the fast model (:func:`rtl.stream.expected_beats`), and II / latency measured on the
+    first triangles (offered at full rate) against the component's."""
+    from ..model.api import quantise_inputs
+    from ..model.triangles import random_lights, random_triangles
+    from ..rtl.stream import expected_beats, simulate, unpack_beat
+    tris = random_triangles(n, cfg.theta_max_deg, seed=seed)
+    q = quantise_inputs(tris, cfg, random_lights(tris, seed=seed))
+    calm = 3 * dut.ii + dut.latency + cfg.S + 2
+    run = simulate(dut, q, p_valid=STREAM_P_VALID, p_ready=STREAM_P_READY, seed=seed, calm=calm)
+    want = expected_beats(cfg, q)
+    first, count = None, 0
+    for k, e in enumerate(want):
+        if k >= len(run.beats):
+            count += 1
+            first = first or {"item": k // cfg.S, "row": k % cfg.S, "field": "beat",
+                              "text": f"beat {k} missing"}
+            continue
+        g = unpack_beat(cfg, run.beats[k])
+        for f, v in e.items():
+            if not np.array_equal(np.asarray(g[f]), np.asarray(v)):
+                count += 1
+                first = first or {"item": k // cfg.S, "row": k % cfg.S, "field": f,
+                                  "text": f"triangle {k // cfg.S}, row {k % cfg.S}: {f} rtl "
+                                          f"{np.asarray(g[f]).tolist()} != model "
+                                          f"{np.asarray(v).tolist()}"}
+    full = [t for t in range(n - 1) if run.accepted[t + 1] < calm]
+    ii = sorted({run.accepted[t + 1] - run.accepted[t] for t in full})
+    lat = sorted({run.first_valid[t * cfg.S] - run.accepted[t] for t in range(min(n, 3))
+                  if run.first_valid[t * cfg.S] < calm})
+    ok = first is None and len(run.beats) == len(want) and ii in ([], [dut.ii]) and \
+        lat in ([], [dut.latency])
+    rec = {"config": cfg.to_dict(), "block": block, "items": n, "seed": seed,
+           "latency": dut.latency, "ii": dut.ii, "measured_ii": ii, "measured_latency": lat,
+           "p_valid": STREAM_P_VALID, "p_ready": STREAM_P_READY, "pass": ok,
+           "mismatching_elements": count, "first_mismatch": first,
+           "build_seconds": t_elab, "sim_seconds": run.seconds,
+           "items_per_second": run.triangles_per_second(),
+           "cycles_per_second": run.cycles / run.seconds if run.seconds else 0.0}
+    if first is not None:
+        rec["first_mismatch_text"] = first["text"]
+    elif not ok:
+        rec["first_mismatch_text"] = (f"II {ii} / latency {lat} measured, the component "
+                                      f"states {dut.ii} / {dut.latency}")
     return rec
 
 
@@ -142,7 +200,9 @@ def run(args) -> int:
     verdict = "PASS" if rec["pass"] else "FAIL"
     print(f"{verdict}: {args.n} {item}s, every output bit-exact with the model"
           if rec["pass"] else f"{verdict}: {rec['first_mismatch_text']}")
-    print(f"latency {rec['latency']} cycles, one {item} per clock; build {rec['build_seconds']:.2f} s, "
+    rate = (f"II {rec['ii']} clocks per {item} (with input bubbles p={rec['p_valid']} and "
+            f"output backpressure p={rec['p_ready']})" if "ii" in rec else f"one {item} per clock")
+    print(f"latency {rec['latency']} cycles, {rate}; build {rec['build_seconds']:.2f} s, "
           f"simulation {rec['sim_seconds']:.2f} s = {rec['items_per_second']:.1f} {item}s/s "
           f"({rec['cycles_per_second']:.1f} cycles/s)")
     if args.vcd:

@@ -33,7 +33,6 @@ from pathlib import Path
 
 from ..model import ConfigError
 from ..rtl.blocks import BLOCKS, CONTROL
-from ..rtl.stream import STREAMS
 
 __all__ = ["WAIVERS", "top_name", "block_class", "elaborate", "to_verilog", "verilog_ports",
            "sidecar", "waiver_text", "emit", "generate", "source_hash", "config_hash", "lint",
@@ -57,7 +56,7 @@ WAIVERS = {
 }
 
 
-#: further waivers of the streaming cores' netlists only (STREAMS blocks)
+#: further waivers of the streaming cores' netlists only (blocks with STREAM set)
 STREAM_WAIVERS = {
     "DECLFILENAME": "a streaming core is emitted as a hierarchy in one file: one module per "
                     "unit, named <top>.<path> by Amaranth; only <top> matches the file name",
@@ -69,7 +68,7 @@ STREAM_WAIVERS = {
 
 
 def _waivers(top: str) -> dict:
-    if top in {top_name(b) for b in STREAMS}:
+    if top in {top_name(b) for b, c in BLOCKS.items() if c.STREAM}:
         return {**WAIVERS, **STREAM_WAIVERS}
     return WAIVERS
 
@@ -80,7 +79,7 @@ def top_name(block: str) -> str:
 
 def block_class(block: str):
     """The :data:`rtl.blocks.BLOCKS` class of CLI block ``block`` (clear error if unknown)."""
-    known = {**BLOCKS, **STREAMS}
+    known = BLOCKS
     if block not in known:
         raise ConfigError(f"unknown block {block!r}; known blocks: {sorted(known)}")
     return known[block]
@@ -162,7 +161,7 @@ def _port_entry(name, direction, width, port):
 
 
 def stream_sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None) -> dict:
-    """The sidecar of a streaming core (:data:`rtl.stream.STREAMS`): the ports as the Verilog
+    """The sidecar of a streaming core (:class:`rtl.stream.StreamProcessor`): the ports as the Verilog
     declares them, checked against the component's own protocol description
     (``comp.protocol()``: payload fields with offsets and formats, beats, order, first/last,
     II, latency, beat offsets, the stall rule), which is recorded under ``protocol``."""
@@ -219,7 +218,7 @@ def stream_sidecar(cfg, block: str, comp, text: str, expected_error: dict | None
 def sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None) -> dict:
     """The JSON sidecar of ``block`` (DESIGN §6) from the component and its Verilog."""
     import amaranth
-    if block in STREAMS:
+    if BLOCKS[block].STREAM:
         return stream_sidecar(cfg, block, comp, text, expected_error)
     from amaranth.hdl import Shape
     from ..model.lattice import lattice_map
@@ -419,7 +418,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("verilog", help="write the Verilog, JSON sidecar and FuseSoC core",
                        description=__doc__.split("\n\n")[0])
     add_config_args(p)
-    p.add_argument("--block", default="processor", choices=sorted({**BLOCKS, **STREAMS}),
+    p.add_argument("--block", default="processor", choices=sorted(BLOCKS),
                    help="block to emit (default: processor)")
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--lint", action="store_true", help="also run verilator --lint-only -Wall")

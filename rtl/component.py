@@ -109,6 +109,9 @@ class _Block(wiring.Component):
     ITEM = "item"
     #: a unit block synthesised on its own by ``chebyshade synth --block units``
     UNIT = False
+    #: valid/ready stream ports (:class:`rtl.stream.StreamProcessor`); these blocks take one
+    #: item per clock on ``i_valid``/``o_valid``
+    STREAM = False
 
     def __init__(self, *, cfg: Config):
         if not isinstance(cfg, Config):

@@ -44,9 +44,9 @@ from ..model import schedule as ms
 from ..model.config import Config
 from ..model.lattice import lattice_map
 
-from .blocks import BasicBlock, Dichotomy, Shade
+from .units import BasicBlock, Dichotomy, Shade
 
-__all__ = ["StreamProcessor", "STREAMS", "in_layout", "out_layout", "OUT_FIFO_DEPTH", "StreamRun",
+__all__ = ["StreamProcessor", "in_layout", "out_layout", "OUT_FIFO_DEPTH", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
 #: output buffer entries: 2 keeps one beat per clock with ``o_row.ready`` always high while the
@@ -92,6 +92,8 @@ class StreamProcessor(wiring.Component):
     ARCHS = ("cheb",)
     ITEM = "triangle"
     UNIT = False
+    #: valid/ready stream ports (not one item per clock): simulated by :func:`simulate`
+    STREAM = True
 
     @classmethod
     def default(cls, cfg: Config):
@@ -480,7 +482,6 @@ class StreamProcessor(wiring.Component):
 
 #: the streaming blocks (CLI name -> class); ``gen.verilog`` emits them next to
 #: :data:`rtl.blocks.BLOCKS` (which holds the one-item-per-clock ``_Block`` components)
-STREAMS = {"stream_processor": StreamProcessor}
 
 
 # --- simulation harness (Amaranth simulator) -------------------------------------------------

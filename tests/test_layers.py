@@ -93,6 +93,6 @@ def test_graph_sees_the_imports():
     g = _graph()
     assert "chebyshade.model.config" in g["chebyshade.model.blocks"] or \
         "chebyshade.model.fixed" in g["chebyshade.model.blocks"]
-    assert "chebyshade.model.blocks" in g["chebyshade.rtl.blocks"]
+    assert "chebyshade.model.blocks" in g["chebyshade.rtl.units"]
     assert "chebyshade.gen.cli" in g["chebyshade.__main__"]
     assert _layer("chebyshade.gen.cli") == 2 and _layer("chebyshade.model") == 0

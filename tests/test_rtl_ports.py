@@ -17,7 +17,7 @@ BIG = ("processor", "normal_block", "lerp_block", "matrix_block")
 def _cases():
     for cname, cfg in CONFIGS.items():
         for name, cls in BLOCKS.items():
-            if cfg.arch not in cls.ARCHS or (name in BIG and cname != "default"):
+            if cls.STREAM or cfg.arch not in cls.ARCHS or (name in BIG and cname != "default"):
                 continue
             if name == "cheb" and cfg.form == "recurrence":
                 continue                     # the recurrence uses no Chebyshev coefficients
