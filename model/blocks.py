@@ -319,34 +319,114 @@ def lerp_block(be, cfg, na, nb, nc):
     return lat, be.reg(be.any(flag, axis=-1), 1)
 
 
+def _sat_quant(be, a, fmt, name, level=3):
+    """``be.quant`` that saturates whatever ``cfg.overflow`` says: the shading outputs, the
+    specular powers and the table index are clipped, never wrapped (a wrapped intensity is
+    meaningless: 1.0 would become 0)."""
+    mode = be.overflow
+    be.overflow = "saturate"
+    try:
+        return be.quant(a, fmt, name, level)
+    finally:
+        be.overflow = mode
+
+
 def _power(be, cfg, h, n):
-    """``h**n`` by square-and-multiply, MSB first; every product quantised to ``h``'s format."""
+    """``h**n`` by square-and-multiply, MSB first; every product quantised to ``h``'s format
+    (``cfg.rounding``), saturating: ``h`` may exceed 1 by the normal's length error and
+    ``h^n`` may then exceed the format's range (< 2), e.g. ``n = 256`` with ``|N| - 1 = 3e-3``."""
     fh = h.fmt
     bits = bin(n)[3:]
     acc = h
     for i, bit in enumerate(bits):
-        acc = be.quant(be.mul(acc, acc), fh, f"pw{i}s")
+        acc = _sat_quant(be, be.mul(acc, acc), fh, f"pw{i}s")
         if bit == "1":
-            acc = be.quant(be.mul(acc, h), fh, f"pw{i}m")
+            acc = _sat_quant(be, be.mul(acc, h), fh, f"pw{i}m")
     return acc
 
 
-def shade(be, cfg, n, l, h, il, ka, kd, ks):
-    """Phong/Blinn terms per lattice point: ``d = max(0, N.L)``, ``p = max(0, N.H)^n``,
-    ``diffuse = I_l (k_a + k_d d)``, ``specular = I_l k_s p``, each saturated into the
-    unsigned output format ``out`` (so 1.0 saturates to 1 - 2^-O).  ``I_l k_a``, ``I_l k_d``
-    and ``I_l k_s`` are exact products formed once per triangle.
+def spec_power(be, cfg, dh):
+    """``max(0, N.H)^n`` from ``dh = max(0, N.H)``: square-and-multiply (:func:`_power`), or
+    with ``cfg.spec_table = k`` one read of the table ``Derived.spec_table`` (a ROM of
+    ``2^k`` entries in format ``ptab``; :class:`model.config.SpecTable` gives the index rule)
+    at the index ``quant(dh - h0)`` in format ``pidx`` (saturating: below ``h0`` -> entry 0,
+    above the last bin -> the top entry)."""
+    tab = cfg.derived.spec_table
+    if tab is None:
+        return _power(be, cfg, dh, cfg.spec_exp)
+    fh0 = Fmt(False, 1, tab.r)
+    h0 = be.const(((1 << tab.r) - 1), fh0)              # 1 - 2^-r
+    idx = _sat_quant(be, be.sub(dh, h0), tab.index_fmt, "pidx")
+    return be.lookup(idx, tab, "ptab")
 
-    Shapes: ``n`` (..., 3); ``l``, ``h`` (..., 3) and the scalars (...) broadcast against it.
+
+def light_products(be, cfg, il, ka, kd, ks):
+    """``(I_l k_a, I_l k_d, I_l k_s)``: exact products (``shade_products = point``, formed in
+    the shade unit), or with ``shade_products = triangle`` each rounded (``cfg.rounding``)
+    into ``lightk`` = u(1, O + 4), an error below 2^-(O+4) (1/16 LSB) each."""
+    prods = (be.mul(il, ka), be.mul(il, kd), be.mul(il, ks))
+    if cfg.shade_products == "point":
+        return prods
+    fk = _f(cfg, "lightk")
+    return tuple(_sat_quant(be, p, fk, name) for p, name in zip(prods, ("ILka", "ILkd", "ILks")))
+
+
+def shade_inputs(be, cfg, l, h, il, ka, kd, ks):
+    """Per-triangle part of the shading: ``L``, ``H`` rounded into the shading format
+    ``shade`` (when ``shade_frac`` narrows it) and, for ``shade_products = triangle``, the
+    products of :func:`light_products`.  Returns ``(l, h, k)`` with ``k = (I_l, k_a, k_d,
+    k_s)`` (``point``: the unit forms the products) or ``(I_l k_a, I_l k_d, I_l k_s)``."""
+    if cfg.shade_frac != 0:
+        fs = _f(cfg, "shade")
+        l, h = be.quant(l, fs, "Ls"), be.quant(h, fs, "Hs")
+    if cfg.shade_products == "triangle":
+        return l, h, light_products(be, cfg, il, ka, kd, ks)
+    return l, h, (il, ka, kd, ks)
+
+
+def shade_unit(be, cfg, n, l, h, *k):
+    """One shade unit (per lattice point): ``d = max(0, N.L)``, ``p = max(0, N.H)^n``
+    (:func:`spec_power`), ``diffuse = I_l k_a + I_l k_d d``, ``specular = I_l k_s p``, each
+    rounded (``cfg.rounding``) and *saturated* into ``out`` whatever ``cfg.overflow`` (so
+    1.0 gives the top code ``1 - 2^-O``).
+
+    Formats: ``n`` in ``normal``; ``l``, ``h`` in ``shade`` (``shade_frac != 0``; ``n`` is
+    rounded into it here) or ``normal``; ``N.L``, ``N.H`` are rounded into ``shade`` or
+    ``dot`` = s(2, Fs).  Range: for unit ``L``, ``H`` and ``|N| <= 1 + e`` the dots lie in
+    (-2, 2), so with ``overflow = wrap`` they never wrap for inputs within the error bound;
+    the powers, the index and the outputs saturate.  ``k``: ``(I_l, k_a, k_d, k_s)`` in
+    ``light`` (``shade_products = point``, products formed here, exact) or ``(I_l k_a,
+    I_l k_d, I_l k_s)`` in ``lightk`` (``triangle``).
     """
-    fdot = _f(cfg, "dot")
+    if cfg.shade_products == "point":
+        ila, ild, ils = light_products(be, cfg, *k)
+    else:
+        ila, ild, ils = k
+    if cfg.shade_frac != 0:
+        fdot = _f(cfg, "shade")
+        n = be.quant(n, fdot, "Ns")
+    else:
+        fdot = _f(cfg, "dot")
     dl = be.max0(be.quant(be.dot(n, l), fdot, "NL"))
     dh = be.max0(be.quant(be.dot(n, h), fdot, "NH"))
-    p = _power(be, cfg, dh, cfg.spec_exp)
+    p = spec_power(be, cfg, dh)
     fo = _f(cfg, "out")
-    diffuse = be.quant(be.add(be.mul(il, ka), be.mul(be.mul(il, kd), dl)), fo, "diffuse")
-    specular = be.quant(be.mul(be.mul(il, ks), p), fo, "specular")
+    diffuse = _sat_quant(be, be.add(ila, be.mul(ild, dl)), fo, "diffuse")
+    specular = _sat_quant(be, be.mul(ils, p), fo, "specular")
     return be.reg(diffuse, 1), be.reg(specular, 1)
+
+
+def shade(be, cfg, n, l, h, il, ka, kd, ks):
+    """Phong/Blinn terms per lattice point (:func:`shade_inputs` then :func:`shade_unit`):
+    ``diffuse = I_l (k_a + k_d max(0, N.L))``, ``specular = I_l k_s max(0, N.H)^n``, each
+    saturated into the unsigned output format ``out`` (so 1.0 saturates to 1 - 2^-O).
+
+    Shapes: ``n`` (..., 3); ``l``, ``h`` (..., 3) and the scalars (...) broadcast against it
+    (the processor passes them with a unit point axis, so every per-triangle operation --
+    the ``I_l k`` products, the rounding of ``L`` and ``H`` -- happens once per triangle).
+    """
+    l, h, k = shade_inputs(be, cfg, l, h, il, ka, kd, ks)
+    return shade_unit(be, cfg, n, l, h, *k)
 
 
 def processor(be, cfg, na, nb, nc, l, h, il, ka, kd, ks):

@@ -35,7 +35,7 @@ from .config import Config
 from .fixed import Backend, Fmt
 from .triangles import random_unit, rotate_towards
 
-__all__ = ["FloatBackend", "error_bound", "site_terms", "SAFETY"]
+__all__ = ["FloatBackend", "error_bound", "site_terms", "SAFETY", "shade_bound"]
 
 SAFETY = 1.25
 _EPS = 1e-7
@@ -226,6 +226,9 @@ def error_bound(cfg: Config) -> dict:
     amp = n * h_top ** (n - 1)
     dp = amp * (vec + q_lh + rho(fm["dot"])) + steps * amp * rho(fm["dot"])
     specular = 2 * ul + dp + rho(fm["out"])
+    if (cfg.shade_frac, cfg.shade_products, cfg.spec_table) != (0, "point", 0):
+        sb = shade_bound(cfg, vec)            # the shading options (same terms otherwise)
+        diffuse, specular = sb["diffuse_lsb"] * uo, sb["specular_lsb"] * uo
     return {
         "method": "first-order propagation, sensitivities by exact-arithmetic finite differences"
                   f" (model.bounds), safety x{SAFETY}",
@@ -236,3 +239,58 @@ def error_bound(cfg: Config) -> dict:
         "diffuse": {"max_lsb": diffuse / uo},
         "specular": {"max_lsb": specular / uo},
     }
+
+    def lookup(self, idx, table, name):
+        """Table read in exact arithmetic: the function the table stands for
+        (``table.fn`` of the index's real value), plus ``perturb[site]``; the site's error
+        bound ``rho`` is the table's own ``max_err`` (bin width and entry rounding; the
+        index's rounding is also recorded at its quantisation site, so it is counted twice,
+        conservatively)."""
+        key = "/".join(self._scope + [name])
+        self.rho[key] = float(table.max_err)
+        v = _F(table.fn(idx.raw) + self.perturb.get(key, 0.0), table.fmt)
+        self._record(name, v)
+        return v
+
+
+def shade_bound(cfg: Config, vec: float) -> dict:
+    """Worst-case diffuse and specular error (in output LSB) of the shading datapath
+    (:func:`model.blocks.shade_unit` with its options) for lattice normals within ``vec`` of
+    the exact unit normal (vector norm), against the exact float terms.
+
+    With ``rho(f)`` the rounding bound of format ``f`` (ulp or ulp/2), ``ul = light.ulp/2``
+    (the light parameters are rounded half-up), ``q = sqrt(3) normal.ulp / 2`` (L, H rounded)
+    and, when ``shade_frac`` narrows the datapath, ``e_s = sqrt(3) rho(shade)`` (N, L, H
+    rounded again):
+
+    - dot error ``dd = (vec + e_s)(1 + q + e_s) + q + e_s + rho(dot)``;
+    - diffuse ``<= 2 ul + ul + ul + dd + 2 rho(lightk) + rho(out)`` (``I_l``, ``k_a``,
+      ``k_d``, the dot, the per-triangle products when ``shade_products = triangle``, the
+      output rounding; saturation is 1-Lipschitz);
+    - power, square-and-multiply: ``amp = n h_top^(n-1)``, ``h_top = 1 + vec + q + e_s``,
+      ``dp = amp dd + 2 floor(log2 n) amp rho(dot)``; table: ``dp = max_err + n dd`` (the
+      entry is within ``max_err`` of ``min(h, 1)^n`` for every h in its bin, and ``h^n`` is
+      n-Lipschitz on [0, 1]);
+    - specular ``<= 2 ul + dp + rho(lightk) + rho(out)``.
+    """
+    fm = cfg.derived.formats
+    rho = (lambda f: f.ulp if cfg.rounding == "floor" else f.ulp / 2)
+    un, uo = fm["normal"].ulp, fm["out"].ulp
+    ul = fm["light"].ulp / 2
+    q = math.sqrt(3) * un / 2
+    e_s = math.sqrt(3) * rho(fm["shade"]) if cfg.shade_frac != 0 else 0.0
+    fdot = fm["shade"] if cfg.shade_frac != 0 else fm["dot"]
+    dd = (vec + e_s) * (1 + q + e_s) + q + e_s + rho(fdot)
+    rk = rho(fm["lightk"]) if cfg.shade_products == "triangle" else 0.0
+    diffuse = 2 * ul + ul + ul + dd + 2 * rk + rho(fm["out"])
+    n = cfg.spec_exp
+    tab = cfg.derived.spec_table
+    if tab is None:
+        h_top = 1 + vec + q + e_s
+        amp = n * h_top ** (n - 1)
+        dp = amp * dd + 2 * (n.bit_length() - 1) * amp * rho(fdot)
+    else:
+        dp = tab.max_err + n * dd
+    specular = 2 * ul + dp + rk + rho(fm["out"])
+    return {"diffuse_lsb": diffuse / uo, "specular_lsb": specular / uo, "dot_err": dd,
+            "power_err": dp}

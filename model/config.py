@@ -26,7 +26,20 @@ dot        s(2, F)                                      N.L, N.H before max(0, .
 light      u(1, O + 4)                                  I_l, k_a, k_d, k_s in [0, 1]; 4 guard
                                                         bits so that they cost < 1/8 LSB
 out        u(0, O)                                      diffuse, specular (saturate at 1-ulp)
+shade      s(2, Fs)  (only if ``shade_frac`` != 0)      N, L, H and N.L, N.H of the shading
+                                                        datapath, Fs = ``Derived.shade_frac``
+lightk     u(1, O + 4)  (``shade_products=triangle``)   I_l k_a, I_l k_d, I_l k_s, rounded once
+                                                        per triangle (< 1/32 LSB each)
+pidx       u(-r, k + r)  (``spec_table`` = k > 0)       table index: N.H - (1 - 2^-r), clipped
+ptab       u(1, O + 1)   (``spec_table`` = k > 0)       table entry ~ (N.H)^n, 1.0 exact
 =========  ===========================================  ======================================
+
+Shading options (all off by default, i.e. today's datapath): ``shade_frac`` narrows the dot
+products (rule for ``-1``: ``Fs = min(F, O + 2 + ceil(log2 n))``: the dot rounding, amplified
+by at most ``2n`` through the power, stays near a quarter LSB); ``shade_products=triangle``
+forms ``I_l k`` once per triangle, rounded into ``lightk``; ``spec_table = k`` replaces the
+square-and-multiply power by a ``2^k``-entry table (block RAM) indexed by the quantised N.H
+(see :class:`SpecTable`).
 
 Polynomial (Horner) formats: coefficient ``a_k`` and accumulator ``acc_k`` (the partial sum
 multiplied by ``v^k`` on its way to the output) get ``frac = out.frac + 2 - k * lz(v)`` where
@@ -49,6 +62,7 @@ from .fixed import Fmt, FormatError, HARD_MAX_WORD, fmt_for
 
 __all__ = ["Config", "ConfigError", "Derived", "Poly", "preset", "PRESETS", "FORMS",
            "VARS", "FITS", "ARCHS", "ROUNDINGS", "OVERFLOWS", "W_CHOICES", "MAX_PIPELINE"]
+__all__ += ["SpecTable", "SHADE_PRODUCTS", "SPEC_TABLE_BITS"]
 
 FORMS = ("paper", "orthogonal", "recurrence")
 ARCHS = ("cheb", "lerp")
@@ -60,6 +74,10 @@ W_CHOICES = (3, 5, 9, 17)
 #: pipeline = 0: combinational; 1: registers at block outputs; 2: also between the two
 #: basic-block stages (cos/c/N_2 | N_3..N_{w-1}); 3: after every multiply-and-quantise.
 MAX_PIPELINE = 3
+#: where I_l k_a, I_l k_d, I_l k_s are formed: in every shade unit (exact) or once per triangle
+SHADE_PRODUCTS = ("point", "triangle")
+#: index bits of the specular power table (0 = square-and-multiply)
+SPEC_TABLE_BITS = (4, 14)
 
 
 class ConfigError(ValueError):
@@ -122,6 +140,14 @@ class Config:
       otherwise build: barycentric linear interpolation of the vertex normals at every
       lattice point, then normalisation by ``y0 = rsqrt`` polynomial (degree ``deg_rsqrt``)
       and ``newton`` Newton steps ``y <- y (3 - q y^2) / 2``; ``form``/``var`` do not apply.
+    - ``shade_frac``: fraction bits Fs of the shading datapath (N, L, H, N.L, N.H):
+      0 = ``normal_frac`` (full width, the default), -1 = the rule
+      ``min(F, O + 2 + ceil(log2 spec_exp))``, or 4..``normal_frac``.
+    - ``shade_products``: ``point`` (I_l k formed exactly in every shade unit, the default) or
+      ``triangle`` (once per triangle, rounded into format ``lightk``; the shade unit takes
+      the three products).
+    - ``spec_table``: 0 (specular power by square-and-multiply, the default) or k in 4..14:
+      ``max(0, N.H)^n`` from a ``2^k``-entry table indexed by the quantised N.H.
     """
 
     name: str = "custom"
@@ -144,6 +170,9 @@ class Config:
     arch: str = "cheb"
     deg_rsqrt: int = 2
     newton: int = 1
+    shade_frac: int = 0
+    shade_products: str = "point"
+    spec_table: int = 0
 
     FIELDS = {
         "w": W_CHOICES, "theta_max_deg": (0.5, 90.0), "form": FORMS, "var": VARS, "fit": FITS,
@@ -151,6 +180,7 @@ class Config:
         "normal_frac": (6, 28), "coef_frac": (6, 32), "guard": (0, 8), "out_bits": (1, 16),
         "rounding": ROUNDINGS, "overflow": OVERFLOWS, "spec_exp": (1, 256),
         "pipeline": (0, MAX_PIPELINE), "arch": ARCHS, "deg_rsqrt": (1, 6), "newton": (0, 2),
+        "shade_frac": (-1, 28), "shade_products": SHADE_PRODUCTS, "spec_table": (0, SPEC_TABLE_BITS[1]),
     }
 
     def __post_init__(self):
@@ -188,8 +218,29 @@ class Config:
                 k, v, want = bad[0]
                 raise ConfigError(f"fit='printed' uses the paper's coefficients of (11) and (14), "
                                   f"which exist only for {k}={want!r}, not {v!r}")
+        self._check_shading()
         # width validation: build the derived formats and dry-run the exact widths
         self.derived.check_words()
+
+    def _check_shading(self):
+        """The shading options' ranges that depend on other fields (messages name them)."""
+        F, O = self.normal_frac, self.out_bits
+        if self.shade_frac != 0 and self.shade_frac != -1 and not (4 <= self.shade_frac <= F):
+            raise ConfigError(f"shade_frac must be 0 (= normal_frac), -1 (the rule min(F, O + 2 + "
+                              f"ceil(log2 spec_exp))) or an integer in [4, normal_frac={F}], not "
+                              f"{self.shade_frac!r}")
+        if self.spec_table != 0:
+            lo, hi = SPEC_TABLE_BITS
+            if not (lo <= self.spec_table <= hi):
+                raise ConfigError(f"spec_table must be 0 (square-and-multiply) or an integer in "
+                                  f"[{lo}, {hi}] (index bits), not {self.spec_table!r}")
+            fs = _shade_frac(self)
+            r = _spec_range(self.spec_exp, O)
+            if self.spec_table + r > fs:
+                raise ConfigError(f"spec_table={self.spec_table}: the index needs {self.spec_table + r}"
+                                  f" fraction bits of N.H (k + r, r = {r} for spec_exp={self.spec_exp},"
+                                  f" out_bits={O}) but the shading datapath has {fs} (shade_frac); "
+                                  f"use spec_table <= {fs - r}")
 
     # --- JSON ------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -274,6 +325,7 @@ class Derived:
         f["qyy"] = Fmt(True, 3, C)
         f["light"] = Fmt(False, 1, O + 4)
         f["out"] = Fmt(False, 0, O)
+        self._shading_formats(f)
         self.formats = f
         #: cos(theta) threshold: the out-of-range flag is ``x_raw < x_min_raw``.  It sits
         #: below cos(theta_max) by the worst error of x from rounding the unit inputs
@@ -349,10 +401,109 @@ class Derived:
                               f"{self.cfg.coef_frac}, guard={self.cfg.guard}); exact intermediates "
                               f"are limited to {HARD_MAX_WORD} bits") from None
 
+    # --- shading options (Config.shade_frac, shade_products, spec_table) -----------------
+    def _shading_formats(self, f: dict):
+        """Formats of the shading options (none when every option is off)."""
+        cfg, O = self.cfg, self.cfg.out_bits
+        #: fraction bits of the shading datapath (N, L, H and the dot products)
+        self.shade_frac = _shade_frac(cfg)
+        if cfg.shade_frac != 0:
+            f["shade"] = Fmt(True, 2, self.shade_frac)
+        if cfg.shade_products == "triangle":
+            f["lightk"] = Fmt(False, 1, O + 4)
+        self.spec_table = None
+        if cfg.spec_table:
+            self.spec_table = SpecTable.build(cfg.spec_exp, cfg.spec_table, O, cfg.rounding)
+            f["pidx"] = self.spec_table.index_fmt
+            f["ptab"] = self.spec_table.fmt
+
     def to_json(self) -> dict:
         return {"formats": {k: v.to_json() for k, v in self.formats.items()},
                 "x_min_raw": self.x_min_raw,
                 "polys": {k: p.to_json() for k, p in self.polys.items()}}
+
+
+def _shade_frac(cfg) -> int:
+    """Fraction bits Fs of the shading datapath: ``normal_frac`` (shade_frac = 0), the rule
+    ``min(F, O + 2 + ceil(log2 n))`` (shade_frac = -1), else ``shade_frac``."""
+    if cfg.shade_frac == 0:
+        return cfg.normal_frac
+    if cfg.shade_frac == -1:
+        return min(cfg.normal_frac, cfg.out_bits + 2 + math.ceil(math.log2(cfg.spec_exp)))
+    return cfg.shade_frac
+
+
+def _spec_range(n: int, out_bits: int) -> int:
+    """r of the specular table's range ``[1 - 2^-r, 1]``: the largest r >= 0 with
+    ``(1 - 2^-r)^n <= 2^-(O+2)`` (below the range the power is under a quarter LSB; r = 0,
+    the whole of [0, 1], when no such r exists, e.g. n = 1)."""
+    r = 0
+    while (1 - 2.0 ** -(r + 1)) ** n <= 2.0 ** -(out_bits + 2):
+        r += 1
+    return r
+
+
+@dataclass(frozen=True)
+class SpecTable:
+    """The specular power table (``Config.spec_table = k``): ``2^k`` entries, each
+    ``p ~ h^n`` for ``h = N.H`` in ``[h0, 1]``, ``h0 = 1 - 2^-r`` (:func:`_spec_range`).
+
+    Index: ``i = quant(max(0, N.H) - h0)`` into ``index_fmt = u(-r, k + r)`` with the
+    configuration's rounding and *saturation* (h < h0 -> 0, h > 1 - step -> 2^k - 1), so
+    entry ``i`` stands for ``h`` in ``[h0 + (i - 1/2) step, h0 + (i + 1/2) step)``
+    (``half_up``) or ``[h0 + i step, h0 + (i + 1) step)`` (``floor``), ``step = 2^-(k+r)``;
+    entry 0 also covers every h below h0 and the top entry everything above.  Each entry
+    is the minimax constant of ``h^n`` over its bin, ``(lo^n + hi^n) / 2`` (bins clipped to
+    [0, 1]), rounded half-up into ``fmt = u(1, O + 1)``.  ``max_err`` bounds
+    ``|entry - h^n|`` over the whole bin (for h in [0, 1]).  One read per lookup: a ROM of
+    ``2^k x (O + 2)`` bits (block RAM; k = 10, O = 8: 10,240 bits, one 18-kbit ECP5 EBR)."""
+
+    n: int
+    k: int
+    r: int
+    rounding: str
+    values: tuple          # real entry values (before rounding into fmt)
+    fmt: Fmt
+    index_fmt: Fmt
+    max_err: float
+
+    @property
+    def h0(self) -> float:
+        return 1.0 - 2.0 ** -self.r
+
+    @property
+    def entries(self) -> int:
+        return 1 << self.k
+
+    @property
+    def bits(self) -> int:
+        return self.entries * self.fmt.width
+
+    @property
+    def raw(self) -> tuple:
+        return tuple(self.fmt.represent(v) for v in self.values)
+
+    def fn(self, idx_value):
+        """The exact function the table stands for, of the index's real value ``h - h0``."""
+        return np.maximum(0.0, np.minimum(1.0, self.h0 + np.asarray(idx_value))) ** self.n
+
+    @classmethod
+    def build(cls, n: int, k: int, out_bits: int, rounding: str = "half_up") -> "SpecTable":
+        r = _spec_range(n, out_bits)
+        step = 2.0 ** -(k + r)
+        h0 = 1.0 - 2.0 ** -r
+        i = np.arange(1 << k, dtype=np.float64)
+        off = 0.5 if rounding == "half_up" else 0.0
+        lo = np.clip(h0 + (i - off) * step, 0.0, 1.0)
+        hi = np.clip(h0 + (i + 1 - off) * step, 0.0, 1.0)
+        lo[0] = 0.0
+        hi[-1] = 1.0
+        vals = (lo ** n + hi ** n) / 2
+        fmt = Fmt(False, 1, out_bits + 1)
+        raw = np.array([fmt.represent(v) for v in vals], dtype=np.float64) * fmt.ulp
+        err = float(np.max(np.maximum(np.abs(raw - lo ** n), np.abs(raw - hi ** n))))
+        return cls(n, k, r, rounding, tuple(float(v) for v in vals), fmt,
+                   Fmt(False, -r, k + r), err)
 
 
 PRESETS = {

@@ -60,6 +60,18 @@ class CostBackend(IntBackend):
         f = self.check_width(p.fmt.sum_of(3), "dot product")
         return type(p)(p.raw.sum(axis=-1), f)
 
+    #: bits of the tables (ROMs) read by :meth:`lookup`: one ROM per element read, so a
+    #: processor with P shade units holds P copies (``table_reads`` counts them)
+    table_bits = 0
+    table_reads = 0
+
+    def lookup(self, idx, table, name):
+        """A table read: no multiplier; counts the ROM bits (``table.bits`` per element)."""
+        n = int(np.size(idx.raw))
+        self.table_bits += n * table.bits
+        self.table_reads += n
+        return IntBackend.lookup(self, idx, table, name)
+
 
 def multipliers(cfg: Config, block: str = "processor") -> Counter:
     """Counter ``{(narrow_width, wide_width, is_constant): count}`` of one block."""
@@ -97,4 +109,51 @@ def cost_summary(cfg: Config, block: str = "processor") -> dict:
         "mult18_estimate": sum(n * math.ceil(a / 18) * math.ceil(b / 18) for (a, b, c), n in m.items()),
         "by_width": sorted([{"widths": [a, b], "constant": c, "count": n} for (a, b, c), n in m.items()],
                            key=lambda d: (-d["count"], d["widths"])),
+    }
+
+
+#: ECP5 DP16KD (18-kbit EBR) aspect ratios (depth, width) of a true dual-port block
+ECP5_EBR_SHAPES = ((16384, 1), (8192, 2), (4096, 4), (2048, 9), (1024, 18))
+
+
+def ebr_estimate(depth: int, width: int) -> int:
+    """ECP5 EBRs of one ``depth x width`` ROM: the best DP16KD aspect ratio (each EBR has
+    two read ports, so two shade units can share one ROM)."""
+    return min(math.ceil(depth / d) * math.ceil(width / w) for d, w in ECP5_EBR_SHAPES)
+
+
+def shade_cost(cfg: Config) -> dict:
+    """Cost of one shade unit (:func:`model.blocks.shade_unit` on one lattice point with its
+    port formats: ``L``, ``H`` in the shading format, and the ``I_l k`` products formed inside
+    (``shade_products = point``) or taken as inputs (``triangle``)), and the shading part of
+    the processor: multipliers, MULT18X18D estimate, table (ROM) bits and EBRs."""
+    from .blocks import shade_unit
+    be = CostBackend(cfg)
+    fm = cfg.derived.formats
+    fs = fm["shade"] if cfg.shade_frac != 0 else fm["normal"]
+    n = be.value(np.zeros((1, 3), dtype=np.int64), fm["normal"])
+    lh = be.value(np.zeros((1, 3), dtype=np.int64), fs)
+    kf = fm["light"] if cfg.shade_products == "point" else fm["lightk"]
+    k = [be.value(np.zeros((1,), dtype=np.int64), kf)
+         for _ in range(4 if cfg.shade_products == "point" else 3)]
+    shade_unit(be, cfg, n, lh, lh, *k)
+    m = be.mults
+    tab = cfg.derived.spec_table
+    pb = CostBackend(cfg)
+    vec = pb.value(np.zeros((1, 3), dtype=np.int64), fm["normal"])
+    sc = pb.value(np.zeros((1,), dtype=np.int64), fm["light"])
+    processor(pb, cfg, vec, vec, vec, vec, vec, sc, sc, sc, sc)
+    return {
+        "multipliers": sum(m.values()),
+        "mult_bits": sum(c * a * b for (a, b, _), c in m.items()),
+        "mult18_estimate": sum(c * math.ceil(a / 18) * math.ceil(b / 18) for (a, b, _), c in m.items()),
+        "by_width": sorted([{"widths": [a, b], "count": c} for (a, b, _), c in m.items()],
+                           key=lambda d: (-d["count"], d["widths"])),
+        "table_bits": be.table_bits,
+        "table_entries": tab.entries if tab else 0,
+        "table_width": tab.fmt.width if tab else 0,
+        "table_index_bits": tab.k if tab else 0,
+        "table_ebr": ebr_estimate(tab.entries, tab.fmt.width) if tab else 0,
+        "processor_table_bits": pb.table_bits,
+        "processor_table_reads": pb.table_reads,
     }

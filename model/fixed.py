@@ -368,3 +368,13 @@ class IntBackend(Backend):
         v = _Val(quantise_raw(a.raw, a.fmt, fmt, self.rounding, self.overflow), fmt)
         self._record(name, v)
         return v
+
+    def lookup(self, idx: _Val, table, name: str) -> _Val:
+        """Table read (a ROM): ``table.raw[i]`` in format ``table.fmt`` at every raw index
+        ``i`` of ``idx`` (unsigned, ``table.k`` bits, so always in range); exact."""
+        if idx.fmt.signed or idx.fmt.width != table.k:
+            raise FormatError(f"table index {name} must be unsigned {table.k} bits, not {idx.fmt}")
+        rom = np.asarray(table.raw, dtype=np.int64)
+        v = _Val(rom[np.asarray(idx.raw, dtype=np.int64)], table.fmt)
+        self._record(name, v)
+        return v

@@ -123,3 +123,20 @@ class FxpBackend(Backend):
         v = _FV(q, fmt)
         self._record(name, v)
         return v
+
+    def lookup(self, idx: _FV, table, name: str) -> _FV:
+        """Table read: the real entries ``table.values`` quantised by fxpmath itself
+        (``nearest_posinf`` = half-up, ``saturate``; the fast engine rounds them with
+        :meth:`model.fixed.Fmt.represent`, so the table contents are checked too), indexed by
+        the raw index."""
+        fmt = table.fmt
+        rom = Fxp(None, signed=fmt.signed, n_word=fmt.width, n_frac=fmt.frac_bits,
+                  rounding="nearest_posinf", overflow="saturate", shifting="expand",
+                  op_sizing="optimal", op_method="raw")
+        rom.set_val(np.asarray(table.values, dtype=np.float64))
+        i = self.raw_of(idx)
+        if idx.fmt.signed or idx.fmt.width != table.k or (i.size and (i.min() < 0 or i.max() >= table.entries)):
+            raise FormatError(f"table index {name} must be unsigned {table.k} bits, not {idx.fmt}")
+        v = self.value(np.asarray(rom.val, dtype=np.int64)[i], fmt)
+        self._record(name, v)
+        return v

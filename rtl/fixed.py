@@ -420,9 +420,39 @@ class AmaranthBackend(Backend):
     def check_width(self, fmt: Fmt, what: str) -> Fmt:
         return fmt          # Amaranth values have no word limit
 
+    def lookup(self, idx: AVal, table, name: str, level: int = 1) -> AVal:
+        """Table read (a ROM, ``amaranth.lib.memory.Memory`` initialised with ``table.raw`` in
+        format ``table.fmt``), one read port per element of ``idx`` (unsigned ``table.k`` bits).
+
+        With ``cfg.pipeline >= level`` (default 1) the read port is synchronous: the block RAM's
+        own output register, latency ``idx.lat + 1``, which yosys maps to ECP5 EBR (DP16KD); two
+        elements share one memory (its two read ports).  Otherwise it is asynchronous (a LUT
+        ROM, no latency).  A constant index reads the constant entry."""
+        from amaranth.lib.memory import Memory
+        sync = self.pipeline >= level
+        shape = idx.raw.shape
+        flat = idx.raw.reshape(-1)
+        out = np.empty(flat.shape, dtype=object)
+        live = [j for j in range(flat.size) if not _is_const(flat[j])]
+        for j in range(flat.size):
+            if _is_const(flat[j]):
+                out[j] = _const(table.raw[flat[j].value], table.fmt)
+        per = 2 if sync else 1
+        for g in range(0, len(live), per):
+            group = live[g:g + per]
+            mem = Memory(shape=shape_of(table.fmt), depth=table.entries, init=list(table.raw))
+            self.m.submodules[self._name(f"{name}_rom", np.unravel_index(group[0], shape))] = mem
+            for j in group:
+                rp = mem.read_port(domain="sync" if sync else "comb")
+                s = Signal(shape_of(table.fmt), name=self._name(name, np.unravel_index(j, shape)))
+                self.m.d.comb += [rp.addr.eq(flat[j]), s.eq(rp.data)]
+                out[j] = s
+        return AVal(out.reshape(shape), table.fmt, idx.lat + (1 if (sync and live) else 0))
+
 
 def _obj0(x) -> np.ndarray:
     """A 0-d object array holding ``x`` (never unpacked as a sequence)."""
     a = np.empty((), dtype=object)
     a[()] = x
     return a
+
