@@ -351,14 +351,15 @@ def spec_power(be, cfg, dh):
     """``max(0, N.H)^n`` from ``dh = max(0, N.H)``: square-and-multiply (:func:`_power`), or
     with ``cfg.spec_table = k`` one read of the table ``Derived.spec_table`` (a ROM of
     ``2^k`` entries in format ``ptab``; :class:`model.config.SpecTable` gives the index rule)
-    at the index ``quant(dh - h0)`` in format ``pidx`` (saturating: below ``h0`` -> entry 0,
+    at the index ``quant((dh - lo) 2^r)`` in format ``pidx`` (saturating: below ``lo`` -> entry 0,
     above the last bin -> the top entry)."""
     tab = cfg.derived.spec_table
     if tab is None:
         return _power(be, cfg, dh, cfg.spec_exp)
-    fh0 = Fmt(False, 1, tab.r)
-    h0 = be.const(((1 << tab.r) - 1), fh0)              # 1 - 2^-r
-    idx = _sat_quant(be, be.sub(dh, h0), tab.index_fmt, "pidx")
+    # - lo as a signed constant: added, not subtracted (fxpmath 0.4's unsigned - unsigned
+    # wraps below 0)
+    minus_lo = be.const(-tab.lo_raw, Fmt(True, 1, tab.k + tab.r))
+    idx = _sat_quant(be, be.shl(be.add(dh, minus_lo), tab.r), tab.index_fmt, "pidx")
     return be.lookup(idx, tab, "ptab")
 
 

@@ -30,7 +30,7 @@ shade      s(2, Fs)  (only if ``shade_frac`` != 0)      N, L, H and N.L, N.H of 
                                                         datapath, Fs = ``Derived.shade_frac``
 lightk     u(1, O + 4)  (``shade_products=triangle``)   I_l k_a, I_l k_d, I_l k_s, rounded once
                                                         per triangle (< 1/32 LSB each)
-pidx       u(-r, k + r)  (``spec_table`` = k > 0)       table index: N.H - (1 - 2^-r), clipped
+pidx       u(0, k)   (``spec_table`` = k > 0)           table index (N.H - lo) 2^r, clipped
 ptab       u(1, O + 1)   (``spec_table`` = k > 0)       table entry ~ (N.H)^n, 1.0 exact
 =========  ===========================================  ======================================
 
@@ -445,18 +445,22 @@ def _spec_range(n: int, out_bits: int) -> int:
 
 @dataclass(frozen=True)
 class SpecTable:
-    """The specular power table (``Config.spec_table = k``): ``2^k`` entries, each
-    ``p ~ h^n`` for ``h = N.H`` in ``[h0, 1]``, ``h0 = 1 - 2^-r`` (:func:`_spec_range`).
+    """The specular power table (``Config.spec_table = k``): ``2^k`` entries for ``h = N.H``
+    on the grid ``g_i = lo + i step``, ``step = 2^-(k+r)``, ``lo = 1 - (2^k - 1) step``, so
+    the top entry sits at exactly h = 1 and entry 0 just above ``1 - 2^-r``
+    (:func:`_spec_range`: below that the power is under a quarter LSB).
 
-    Index: ``i = quant(max(0, N.H) - h0)`` into ``index_fmt = u(-r, k + r)`` with the
-    configuration's rounding and *saturation* (h < h0 -> 0, h > 1 - step -> 2^k - 1), so
-    entry ``i`` stands for ``h`` in ``[h0 + (i - 1/2) step, h0 + (i + 1/2) step)``
-    (``half_up``) or ``[h0 + i step, h0 + (i + 1) step)`` (``floor``), ``step = 2^-(k+r)``;
-    entry 0 also covers every h below h0 and the top entry everything above.  Each entry
-    is the minimax constant of ``h^n`` over its bin, ``(lo^n + hi^n) / 2`` (bins clipped to
-    [0, 1]), rounded half-up into ``fmt = u(1, O + 1)``.  ``max_err`` bounds
-    ``|entry - h^n|`` over the whole bin (for h in [0, 1]).  One read per lookup: a ROM of
-    ``2^k x (O + 2)`` bits (block RAM; k = 10, O = 8: 10,240 bits, one 18-kbit ECP5 EBR)."""
+    Index: ``i = quant((max(0, N.H) - lo) 2^r)`` into ``index_fmt = u(0, k)`` with the
+    configuration's rounding and *saturation* (below ``lo`` -> 0, above 1 -> 2^k - 1), so
+    entry ``i`` stands for ``h`` in ``[g_i - step/2, g_i + step/2)`` (``half_up``) or
+    ``[g_i, g_i + step)`` (``floor``); entry 0 also covers every h below and the top entry
+    everything above.  Each entry is the minimax constant of ``h^n`` over its bin (clipped
+    to [0, 1]), ``(lo^n + hi^n) / 2``, rounded half-up into ``fmt = u(1, O + 1)``, except the
+    top entry: exactly 1.0, so that a head-on highlight reaches the top output code (its
+    error, ``1 - (1 - step/2)^n``, is no larger than a full bin's ``n step / 2``).
+    ``max_err`` bounds ``|entry - h^n|`` over every bin (for h in [0, 1]).  One read per
+    lookup: a ROM of ``2^k x (O + 2)`` bits (block RAM; k = 10, O = 8: 10,240 bits, one
+    18-kbit ECP5 EBR as 1024 x 18)."""
 
     n: int
     k: int
@@ -468,8 +472,18 @@ class SpecTable:
     max_err: float
 
     @property
-    def h0(self) -> float:
-        return 1.0 - 2.0 ** -self.r
+    def step(self) -> float:
+        return 2.0 ** -(self.k + self.r)
+
+    @property
+    def lo(self) -> float:
+        """``h`` of entry 0 (the index's offset)."""
+        return 1.0 - ((1 << self.k) - 1) * self.step
+
+    @property
+    def lo_raw(self) -> int:
+        """``lo`` as a raw integer with ``k + r`` fraction bits."""
+        return (1 << (self.k + self.r)) - (1 << self.k) + 1
 
     @property
     def entries(self) -> int:
@@ -484,26 +498,28 @@ class SpecTable:
         return tuple(self.fmt.represent(v) for v in self.values)
 
     def fn(self, idx_value):
-        """The exact function the table stands for, of the index's real value ``h - h0``."""
-        return np.maximum(0.0, np.minimum(1.0, self.h0 + np.asarray(idx_value))) ** self.n
+        """The exact function the table stands for, of the index's real value
+        ``(h - lo) 2^r``."""
+        h = self.lo + np.asarray(idx_value) * 2.0 ** -self.r
+        return np.maximum(0.0, np.minimum(1.0, h)) ** self.n
 
     @classmethod
     def build(cls, n: int, k: int, out_bits: int, rounding: str = "half_up") -> "SpecTable":
         r = _spec_range(n, out_bits)
         step = 2.0 ** -(k + r)
-        h0 = 1.0 - 2.0 ** -r
-        i = np.arange(1 << k, dtype=np.float64)
+        lo0 = 1.0 - ((1 << k) - 1) * step
+        g = lo0 + np.arange(1 << k, dtype=np.float64) * step
         off = 0.5 if rounding == "half_up" else 0.0
-        lo = np.clip(h0 + (i - off) * step, 0.0, 1.0)
-        hi = np.clip(h0 + (i + 1 - off) * step, 0.0, 1.0)
+        lo = np.clip(g - off * step, 0.0, 1.0)
+        hi = np.clip(g + (1 - off) * step, 0.0, 1.0)
         lo[0] = 0.0
         hi[-1] = 1.0
         vals = (lo ** n + hi ** n) / 2
+        vals[-1] = 1.0
         fmt = Fmt(False, 1, out_bits + 1)
         raw = np.array([fmt.represent(v) for v in vals], dtype=np.float64) * fmt.ulp
         err = float(np.max(np.maximum(np.abs(raw - lo ** n), np.abs(raw - hi ** n))))
-        return cls(n, k, r, rounding, tuple(float(v) for v in vals), fmt,
-                   Fmt(False, -r, k + r), err)
+        return cls(n, k, r, rounding, tuple(float(v) for v in vals), fmt, Fmt(False, 0, k), err)
 
 
 PRESETS = {

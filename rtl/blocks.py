@@ -371,23 +371,44 @@ class LerpBlock(_Block):
 
 
 class Shade(_Block):
-    """Phong/Blinn terms of one normal: ``i_n``, ``i_l``, ``i_h`` (3 x ``normal``), ``i_il``,
-    ``i_ka``, ``i_kd``, ``i_ks`` (``light``) -> ``o_diffuse``, ``o_specular`` (``out``)."""
+    """Phong/Blinn terms of one normal (:func:`model.blocks.shade_unit`): ``i_n``
+    (3 x ``normal``), ``i_l``, ``i_h`` (3 x ``normal``, or ``shade`` when ``shade_frac``
+    narrows the shading datapath: rounded once per triangle) and the light: ``i_il``,
+    ``i_ka``, ``i_kd``, ``i_ks`` (``light``; ``shade_products = point``) or the products
+    ``i_ila``, ``i_ild``, ``i_ils`` (``lightk``, formed once per triangle; ``triangle``)
+    -> ``o_diffuse``, ``o_specular`` (``out``, saturated)."""
 
     ARCHS = ("cheb", "lerp")
     ITEM = "point"
     UNIT = True
 
     def _inputs(self):
-        return [_vec("i_n", "normal", "the normal N (need not be unit)", "na")] + _light(self.cfg)
+        cfg = self.cfg
+        ins = [_vec("i_n", "normal", "the normal N (need not be unit)", "na")]
+        light = _light(cfg)
+        if cfg.shade_frac != 0:
+            ins += [P("i_l", "shade", ("xyz",), "light_l", "L rounded into the shading format",
+                      "shade:l"),
+                    P("i_h", "shade", ("xyz",), "light_h", "H rounded into the shading format",
+                      "shade:h")]
+        else:
+            ins += light[:2]
+        if cfg.shade_products == "point":
+            return ins + light[2:]
+        return ins + [P(f"i_il{k}", "lightk", (), f"il_k{k}", f"I_l k_{k} (once per triangle)",
+                        f"shade:il{k}") for k in "ads"]
 
     def _outputs(self, produced):
         n = self.cfg.spec_exp
+        how = f"table of {1 << self.cfg.spec_table} entries" if self.cfg.spec_table else \
+            "square-and-multiply"
         return [P("o_diffuse", "out", (), "diffuse", "I_l (k_a + k_d max(0, N.L)), saturated"),
-                P("o_specular", "out", (), "specular", f"I_l k_s max(0, N.H)^{n}, saturated")]
+                P("o_specular", "out", (), "specular", f"I_l k_s max(0, N.H)^{n} ({how}), saturated")]
 
-    def _datapath(self, be, i_n, i_l, i_h, i_il, i_ka, i_kd, i_ks):
-        d, s = mb.shade(be, self.cfg, i_n, i_l, i_h, i_il, i_ka, i_kd, i_ks)
+    def _datapath(self, be, i_n, i_l, i_h, **k):
+        names = ("i_il", "i_ka", "i_kd", "i_ks") if self.cfg.shade_products == "point" else \
+            ("i_ila", "i_ild", "i_ils")
+        d, s = mb.shade_unit(be, self.cfg, i_n, i_l, i_h, *(k[n] for n in names))
         return {"o_diffuse": d, "o_specular": s}
 
 

@@ -263,6 +263,15 @@ def stimulus(dut, n: int, seed: int = 0, raw_fraction: float = 0.0) -> dict:
             return q[src]
         if src.startswith("trace:"):
             return bb_trace()[src[6:]]
+        if src.startswith("shade:"):            # per-triangle shading inputs (shade_inputs)
+            if "shade" not in cache:
+                be = IntBackend(cfg.rounding, cfg.overflow)
+                v = lambda k, f: be.value(q[k], cfg.derived.formats[f])  # noqa: E731
+                l, h, k = mb.shade_inputs(be, cfg, v("l", "normal"), v("h", "normal"),
+                                          *(v(x, "light") for x in ("il", "ka", "kd", "ks")))
+                cache["shade"] = {"l": l.raw, "h": h.raw,
+                                  **{f"il{c}": x.raw for c, x in zip("ads", k) if len(k) == 3}}
+            return cache["shade"][src[6:]]
         if src == "mid_bc":
             mid = tris[:, 1] + tris[:, 2]
             mid /= np.linalg.norm(mid, axis=-1, keepdims=True)
