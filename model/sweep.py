@@ -55,6 +55,14 @@ BASELINE_GRID = {
     "newton": [0, 1, 2],
     "guard": [3],
 }
+#: The shading options on top of a base preset (12 points): ``chebyshade sweep --preset
+#: default --no-baseline --set shade_frac=0,-1,12 --set shade_products=point,triangle
+#: --set spec_table=0,12`` runs the same grid from the command line.
+SHADING_GRID = {
+    "shade_frac": [0, -1, 12],
+    "shade_products": ["point", "triangle"],
+    "spec_table": [0, 12],
+}
 #: coef_frac follows normal_frac unless the grid sets it: C = F + COEF_MARGIN
 COEF_MARGIN = 4
 _LERP_IRRELEVANT = ("form", "var", "deg_cos", "deg_recip", "deg_dich", "fit")
@@ -148,6 +156,11 @@ def evaluate(cfg: Config, n_triangles: int = 300, seed: int = 1) -> dict:
         "unit_normals_per_cycle": cfg.w,
         "triangles": r["triangles"], "seed": seed,
     })
+    from .cost import shade_cost                  # one shade unit and its table (ROM)
+    sc = shade_cost(cfg)
+    row.update({"shade_multipliers": sc["multipliers"], "shade_mult18_estimate": sc["mult18_estimate"],
+                "shade_mult_bits": sc["mult_bits"], "shade_table_bits": sc["table_bits"],
+                "shade_table_ebr": sc["table_ebr"], "proc_table_bits": sc["processor_table_bits"]})
     for func, p in r["poly"].items():
         row[f"poly_{func}_max_rel_err"] = p["max_rel_err"]
     row["eval_seconds"] = time.perf_counter() - t0
