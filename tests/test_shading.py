@@ -480,3 +480,16 @@ def test_table_maps_to_ebr(tmp_path):
     area = json.loads(out.read_text())["results"][0]["area"]
     assert area["cells"].get("DP16KD") == 1
     assert area["MULT18X18D"] == shade_cost(cfg)["mult18_estimate"]
+
+
+def test_processor_fast_equals_fxpmath_with_every_option():
+    """The whole processor (w = 9, 225 shade units) with every shading option: the fast
+    engine and the fxpmath engine give the same raw textures."""
+    from chebyshade.model.api import quantise_inputs, run_raw
+    from chebyshade.model.triangles import random_lights, random_triangles
+    cfg = cfg_of("all")
+    tris = random_triangles(3, cfg.theta_max_deg, seed=2)
+    q = quantise_inputs(tris, cfg, random_lights(tris, seed=2))
+    a, b = run_raw(q, cfg, "fast"), run_raw(q, cfg, "fxpmath")
+    for k in ("normals", "diffuse", "specular", "flag"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
