@@ -192,17 +192,15 @@ def test_processor(name):
     b = idx[("theta0_all_equal", "behind")]
     f = cfg.derived.formats
     ilka = int(quantise_raw(np.int64(ins["i_il"][b] * ins["i_ka"][b]),
-                            f["light"].mul(f["light"]), fo, cfg.rounding, cfg.overflow))
+                            f["light"].mul(f["light"]), fo, cfg.rounding, "saturate"))
     assert (want["o_diffuse"][b][valid] == ilka).all()
     assert (want["o_specular"][b][valid] == 0).all()
     s = idx[("theta0_all_equal", "head_on_saturating")]
-    if cfg.overflow == "saturate":
-        assert (want["o_diffuse"][s][valid] == fo.max_raw).all()
-    else:                                     # I_l (k_a + k_d) = 2.0 wraps to 0
-        assert (want["o_diffuse"][s][[0, 0, cfg.S - 1], [0, cfg.S - 1, 0]] == 0).all()
+    # outputs saturate whatever cfg.overflow (issue 12.4): I_l (k_a + k_d) = 2.0 -> top code
+    assert (want["o_diffuse"][s][valid] == fo.max_raw).all()
     # specular reaches 1.0 where N = H exactly: the vertices (passed through unchanged)
     S = cfg.S
-    top = fo.max_raw if cfg.overflow == "saturate" else 0
+    top = fo.max_raw
     assert (want["o_specular"][s][[0, 0, S - 1], [0, S - 1, 0]] == top).all()
     assert (want["o_diffuse"][:, ~valid] == 0).all() and (want["o_normals"][:, ~valid] == 0).all()
 
