@@ -398,6 +398,10 @@ def cell_sources(text: str) -> list:
 OPT = "-O1"
 
 
+#: Verilator options of every build (part of the build cache key)
+_BUILD_FLAGS = "--x-assign fast --x-initial fast -Wno-fatal"
+
+
 def build(vdir, sc: dict, build_dir="build", log=None, jobs: int = 2, opt: str = OPT) -> tuple:
     """Build (or reuse) the harness for the netlist in ``vdir``; returns
     ``(executable path, build seconds or 0.0 if cached)``.  ``opt``: C++ optimisation flag."""
@@ -410,7 +414,7 @@ def build(vdir, sc: dict, build_dir="build", log=None, jobs: int = 2, opt: str =
     h = hashlib.sha256(vtext + cpp.encode() + opt.encode() + (vdir / f"{top}.vlt").read_bytes())
     for c in cells:
         h.update(c.read_bytes())
-    h.update(verilator_version().encode())
+    h.update(verilator_version().encode() + _BUILD_FLAGS.encode())
     d = Path(build_dir) / "verilator" / f"{top}-{h.hexdigest()[:16]}"
     exe = d / "obj_dir" / "Vsim"
     if exe.exists():
@@ -426,9 +430,10 @@ def build(vdir, sc: dict, build_dir="build", log=None, jobs: int = 2, opt: str =
         extra += [f"-I{c.parent}", str(c)]
     make_vars = [f"OPT_FAST={opt}", f"OPT_SLOW={opt}", f"OPT_GLOBAL={opt}",
                  *make_fixes()[1::2]]
-    args = ["--cc", "--exe", "--top-module", top, "-Mdir", "obj_dir", "-o", "Vsim",
-            "--x-assign", "fast", "--x-initial", "fast", "-Wno-fatal",
-            f"{top}.vlt", *extra, f"{top}.v", "harness.cpp"]
+    # --output-groups: as many C++ files as make jobs (what --build -j would choose)
+    args = ["--cc", "--exe", "--output-groups", str(jobs), "--top-module", top,
+            "-Mdir", "obj_dir", "-o", "Vsim",
+            *_BUILD_FLAGS.split(), f"{top}.vlt", *extra, f"{top}.v", "harness.cpp"]
     log(f"verilator --cc --exe {top}.v harness.cpp; make (in {d}) ...")
     t0 = time.perf_counter()
     p = run_tool(args, cwd=tmp)

@@ -8,14 +8,12 @@ build/, so a second run only simulates.
 import json
 import re
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from chebyshade import model
 from chebyshade.gen import verilator as gvl
-from chebyshade.gen import verilog as gv
 
 from conftest import BUILD, HAVE_VERILATOR
 
