@@ -94,6 +94,7 @@ def test_lint_basic_block_clean(tmp_path):
         assert ok, report
 
 
+@pytest.mark.slow          # ~4 min of verilator -Wall on the 3.7 MB netlist (twice)
 @needs_verilator
 def test_lint_processor_clean(processor_dir):
     ok, report = gv.lint(processor_dir, "chebyshade_processor")
