@@ -58,8 +58,10 @@ ROUNDINGS = ("floor", "half_up")
 OVERFLOWS = ("saturate", "wrap")
 W_CHOICES = (3, 5, 9, 17)
 #: pipeline = 0: combinational; 1: registers at block outputs; 2: also between the two
-#: basic-block stages (cos/c/N_2 | N_3..N_{w-1}); 3: after every multiply-and-quantise.
-MAX_PIPELINE = 3
+#: basic-block stages (cos/c/N_2 | N_3..N_{w-1}); 3: after every multiply-and-quantise;
+#: 4: DSP speed (every multiplier a DSP with input, pipeline and output registers, every add
+#: and every saturation a stage of its own; rtl.fixed).  No level changes the arithmetic.
+MAX_PIPELINE = 4
 
 
 class ConfigError(ValueError):
@@ -117,7 +119,7 @@ class Config:
     - ``normal_frac`` (F), ``coef_frac`` (C), ``guard`` (G), ``out_bits`` (O): master widths.
     - ``rounding``: ``floor`` or ``half_up``; ``overflow``: ``saturate`` or ``wrap``.
     - ``spec_exp``: specular exponent n (1..256), evaluated by square-and-multiply.
-    - ``pipeline``: 0..3, see ``MAX_PIPELINE``.
+    - ``pipeline``: 0..4, see ``MAX_PIPELINE``.
     - ``arch``: ``cheb`` (the paper's processor) or ``lerp``, the baseline a user would
       otherwise build: barycentric linear interpolation of the vertex normals at every
       lattice point, then normalisation by ``y0 = rsqrt`` polynomial (degree ``deg_rsqrt``)

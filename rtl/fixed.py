@@ -28,8 +28,12 @@ import numpy as np
 from amaranth.hdl import Cat, Const, Module, Mux, Signal, Value, signed, unsigned
 
 from ..model.fixed import Backend, Fmt, FormatError, quantise_raw
+from . import dsp as _dsp
 
-__all__ = ["AmaranthBackend", "AVal", "shape_of"]
+__all__ = ["AmaranthBackend", "AVal", "shape_of", "DSP_LEVEL"]
+
+#: ``cfg.pipeline`` of the DSP-speed pipeline (see the module docstring)
+DSP_LEVEL = 4
 
 _FLAG = Fmt(False, 1, 0)
 
@@ -80,18 +84,46 @@ def _map(fn, *arrays) -> np.ndarray:
 
 class AVal:
     """A value of the Amaranth engine: ``raw`` (object array of Amaranth values), its format
-    and its latency in cycles."""
+    and its latency in cycles.
 
-    __slots__ = ("raw", "fmt", "lat")
+    At the DSP-speed level a value may be *pending*: an exact sum of terms (products,
+    shifted operands, a constant) not yet added.  Reading ``raw`` or ``lat`` builds its
+    adder tree (:meth:`AmaranthBackend._force`), so outside the backend every value is
+    concrete."""
+
+    __slots__ = ("_raw", "fmt", "_lat", "_be")
 
     def __init__(self, raw: np.ndarray, fmt: Fmt, lat: int):
-        self.raw = raw
+        self._raw = raw
         self.fmt = fmt
-        self.lat = lat
+        self._lat = lat
+        self._be = None
+
+    @classmethod
+    def pending(cls, be, sums: np.ndarray, fmt: Fmt) -> "AVal":
+        v = cls(sums, fmt, max([0] + [t[1] for s in sums.reshape(-1) for t in s.terms]))
+        v._be = be
+        return v
+
+    @property
+    def is_pending(self) -> bool:
+        return self._be is not None
+
+    @property
+    def raw(self) -> np.ndarray:
+        if self._be is not None:
+            self._be._force(self)
+        return self._raw
+
+    @property
+    def lat(self) -> int:
+        if self._be is not None:
+            self._be._force(self)
+        return self._lat
 
     @property
     def shape(self):
-        return self.raw.shape
+        return self._raw.shape
 
     def __repr__(self):
         return f"AVal({self.fmt}, shape={self.shape}, lat={self.lat})"
@@ -105,11 +137,16 @@ class AmaranthBackend(Backend):
     to a later latency and :meth:`delay_valid` builds the matching ``valid`` pipeline.
     """
 
-    def __init__(self, cfg, m: Module):
+    def __init__(self, cfg, m: Module, dsp: str | None = None):
         super().__init__(cfg.rounding, cfg.overflow)
         self.cfg = cfg
         self.m = m
         self.pipeline = cfg.pipeline
+        #: multiplier style at the DSP-speed level (``rtl.dsp.STYLES``); default: the
+        #: ``rtl.dsp.dsp_style`` in force (``behavioural`` unless set)
+        self.dsp = _dsp.check_style(dsp or _dsp.current_style())
+        self.dsp_level = cfg.pipeline >= DSP_LEVEL
+        self.dsp_count = 0
         self._delays: dict[tuple[int, int], Value] = {}     # (id(origin), cycles) -> register
         self._origin: dict[int, tuple] = {}                 # id(register) -> (origin, cycles)
         self._keep: list = []          # keeps delayed expressions alive (memo keyed by id)
@@ -212,6 +249,8 @@ class AmaranthBackend(Backend):
         return AVal(_map(elem, a.raw, b.raw), fmt, lat)
 
     def mul(self, a: AVal, b: AVal) -> AVal:
+        if self.dsp_level:
+            return self._dsp_mul(a, b)
         f = a.fmt.mul(b.fmt)
 
         def fn(x, y):
@@ -229,6 +268,8 @@ class AmaranthBackend(Backend):
         return (lambda x: x.shift_left(sa) if sa else x), (lambda y: y.shift_left(sb) if sb else y), sa, sb
 
     def add(self, a: AVal, b: AVal) -> AVal:
+        if self.dsp_level:
+            return self._dsp_addsub(a, b, False)
         f = a.fmt.add(b.fmt)
         la, lb, sa, sb = self._aligner(a.fmt, b.fmt, f)
 
@@ -241,6 +282,8 @@ class AmaranthBackend(Backend):
         return self._binary(a, b, f, fn, lambda x, y: (x << sa) + (y << sb))
 
     def sub(self, a: AVal, b: AVal) -> AVal:
+        if self.dsp_level:
+            return self._dsp_addsub(a, b, True)
         f = a.fmt.sub(b.fmt)
         la, lb, sa, sb = self._aligner(a.fmt, b.fmt, f)
 
@@ -251,6 +294,8 @@ class AmaranthBackend(Backend):
         return self._binary(a, b, f, fn, lambda x, y: (x << sa) - (y << sb))
 
     def shl(self, a: AVal, k: int) -> AVal:
+        if self.dsp_level:
+            return self._dsp_shl(a, k)
         f = a.fmt.shl(k)
 
         def fn(x):
@@ -260,6 +305,8 @@ class AmaranthBackend(Backend):
         return AVal(_map(fn, a.raw), f, a.lat)
 
     def dot(self, a: AVal, b: AVal) -> AVal:
+        if self.dsp_level:
+            return self._dsp_dot(a, b)
         p = self.mul(a, b)
         f = p.fmt.sum_of(3)
 
@@ -307,6 +354,8 @@ class AmaranthBackend(Backend):
         return int(quantise_raw(r, src, dst, self.rounding, self.overflow))
 
     def quant(self, a: AVal, fmt: Fmt, name: str, level: int = 3) -> AVal:
+        if self.dsp_level:
+            return self._dsp_quant(a, fmt, name)
         register = self.pipeline >= level
         out = np.empty(a.raw.shape, dtype=object)
         src = a.raw
@@ -323,6 +372,207 @@ class AmaranthBackend(Backend):
                 self.m.d.comb += s.eq(q)
             out[idx] = s
         return AVal(out, fmt, a.lat + (1 if register else 0))
+
+    # --- the DSP-speed level (cfg.pipeline == DSP_LEVEL) --------------------------------
+    def _pending_elems(self, v: AVal) -> np.ndarray:
+        """The elements of ``v`` as :class:`_Sum` objects (a concrete value: one term)."""
+        if v.is_pending:
+            return v._raw
+        lat = v._lat
+        return _map(lambda e: _Sum((), e.value) if _is_const(e) else _Sum(((e, lat, 0, False),)),
+                    v._raw)
+
+    def _dsp_addsub(self, a: AVal, b: AVal, neg: bool) -> AVal:
+        f = a.fmt.sub(b.fmt) if neg else a.fmt.add(b.fmt)
+        sa, sb = f.frac_bits - a.fmt.frac_bits, f.frac_bits - b.fmt.frac_bits
+
+        def fn(x, y):
+            y = y.shifted(sb)
+            return x.shifted(sa).plus(y.negated() if neg else y)
+        return AVal.pending(self, _map(fn, self._pending_elems(a), self._pending_elems(b)), f)
+
+    def _dsp_shl(self, a: AVal, k: int) -> AVal:
+        return AVal.pending(self, _map(lambda x: x.shifted(k), self._pending_elems(a)),
+                            a.fmt.shl(k))
+
+    def _dsp_dot(self, a: AVal, b: AVal) -> AVal:
+        p = self._dsp_mul(a, b)
+        r = p._raw
+        return AVal.pending(self, _map(lambda x, y, z: x.plus(y).plus(z),
+                                       r[..., 0], r[..., 1], r[..., 2]), p.fmt.sum_of(3))
+
+    def _dsp_mul(self, a: AVal, b: AVal) -> AVal:
+        f = a.fmt.mul(b.fmt)
+        (a, b), lat = self._aligned(a, b)
+
+        def fn(x, y):
+            if _is_const(x) and _is_const(y):
+                return _Sum((), x.value * y.value)
+            if (_is_const(x) and x.value == 0) or (_is_const(y) and y.value == 0):
+                return _Sum((), 0)
+            return _Sum(self._products(_tight(x), _tight(y), lat))
+        return AVal.pending(self, _map(fn, a.raw, b.raw), f)
+
+    def _products(self, x: Value, y: Value, lat: int) -> list:
+        """Terms ``(value, latency, shift, negate)`` summing to ``x * y`` (operands at
+        ``lat``): one DSP product when the operands fit one multiplier; otherwise the
+        operand with the larger excess over the multiplier's width is split, its low 1-2
+        excess bits as LUT-side corrections (``y`` where the bit is set, at ``lat``), or,
+        for a larger excess, into a 17/18-bit unsigned low chunk and a high part, each
+        multiplied further (partial products)."""
+        if _is_const(y) and not _is_const(x):
+            x, y = y, x
+        if _is_const(x):                      # +-2^k: a shift, no multiplier
+            v = x.value
+            if v != 0 and abs(v) & (abs(v) - 1) == 0:
+                return [(y, lat, abs(v).bit_length() - 1, v < 0)]
+        sx, sy = x.shape(), y.shape()
+        if _dsp.fits(sx, sy):
+            p = _dsp.dsp_mul(self.m, x, y, style=self.dsp, name=self._name("mul", ()))
+            self.dsp_count += 1
+            return [(p, lat + _dsp.LATENCY, 0, False)]
+
+        def excess(u, other):
+            su, so = u.shape(), other.shape()
+            cap = 18 if (su.signed or not so.signed) else 17
+            return su.width - cap
+        ex, ey = excess(x, y), excess(y, x)
+        if ey > ex:
+            x, y, ex = y, x, ey
+        sx = x.shape()
+        if ex <= 2:
+            split = ex
+        else:
+            split = 18 if not (sx.signed or y.shape().signed) else 17
+        hi = _slice_hi(x, split)
+        terms = [(e, l, s + split, n) for e, l, s, n in self._products(hi, y, lat)]
+        if ex <= 2:
+            for i in range(split):
+                if _is_const(x):
+                    if (x.value >> i) & 1:
+                        terms.append((y, lat, i, False))
+                else:
+                    terms.append((_fit_shape(Mux(x[i], y, 0), y.shape()), lat, i, False))
+        else:
+            lo = Const(x.value & ((1 << split) - 1), split) if _is_const(x) else x[:split].as_unsigned()
+            terms += self._products(_tight(lo), y, lat)
+        return terms
+
+    def _add_node(self, x: list, y: list, name: str, idx) -> list:
+        """One registered adder: nodes ``[lat, value, shift, negate, lo, hi]`` (``lo``/``hi``
+        the range of ``value``); the result node is one cycle after the later operand."""
+        lat = max(x[0], y[0]) + 1
+        x, y = list(x), list(y)
+        for n in (x, y):                          # both operands at the later latency
+            if n[0] >= 0:
+                n[1] = self._delay_elem(n[1], lat - 1 - n[0])
+        if x[3] and not y[3]:
+            x, y = y, x                           # x is added, y added or subtracted
+        sub = x[3] != y[3]
+        neg = x[3] and y[3]
+        m = min(x[2], y[2])
+        fine, coarse = (x, y) if x[2] <= y[2] else (y, x)
+        d = coarse[2] - fine[2]
+        xl, xh = x[4] << (x[2] - m), x[5] << (x[2] - m)
+        yl, yh = y[4] << (y[2] - m), y[5] << (y[2] - m)
+        lo, hi = (xl - yh, xh - yl) if sub else (xl + yl, xh + yh)
+        fe, ce = fine[1], coarse[1]
+        if d and len(fe) > d and (not sub or fine is x):
+            # the finer operand's low d bits pass through; the adder spans the overlap only
+            hi_f = fe.shift_right(d)
+            top = (hi_f - ce) if sub else (hi_f + ce)
+            expr = Cat(fe[:d], top)
+            expr = expr.as_signed() if top.shape().signed else expr.as_unsigned()
+        else:
+            xe = x[1].shift_left(x[2] - m) if x[2] > m else x[1]
+            ye = y[1].shift_left(y[2] - m) if y[2] > m else y[1]
+            expr = (xe - ye) if sub else (xe + ye)
+        r = Signal(_shape_for(lo, hi), name=self._name(f"{name}_add", idx), reset_less=True)
+        self.m.d.sync += r.eq(expr)
+        return [lat, r, m, neg, lo, hi]
+
+    def _materialise(self, s: "_Sum", name: str, idx):
+        """Build the adder tree of a pending sum: the two earliest operands are added first
+        (one adder per stage; constants join the earliest term).  Returns ``(value, lat)``,
+        or ``(int, None)`` for a constant."""
+        nodes = [[l, e, sh, n, *_range(e)] for e, l, sh, n in s.terms]
+        if not nodes:
+            return s.const, None
+        if s.const:
+            c = s.const
+            tz = (c & -c).bit_length() - 1
+            cv = c >> tz
+            nodes.append([-1, Const(cv, _shape_for(cv, cv)), tz, False, cv, cv])
+        while len(nodes) > 1:
+            nodes.sort(key=lambda n: (n[0], n[5] - n[4]))
+            x, y = nodes.pop(0), nodes.pop(0)
+            nodes.append(self._add_node(x, y, name, idx))
+        lat, e, sh, neg, lo, hi = nodes[0]
+        if neg:
+            r = Signal(_shape_for(-hi, -lo), name=self._name(f"{name}_neg", idx), reset_less=True)
+            self.m.d.sync += r.eq(-e)
+            e, lat = r, lat + 1
+        return (e.shift_left(sh) if sh else e), lat
+
+    def _force(self, v: AVal) -> None:
+        """Make a pending value concrete (its adder trees built, elements aligned)."""
+        sums = v._raw
+        out = np.empty(sums.shape, dtype=object)
+        lats = np.zeros(sums.shape, dtype=np.int64)
+        for idx in np.ndindex(sums.shape):
+            e, lat = self._materialise(sums[idx], "sum", idx)
+            if lat is None:
+                out[idx] = _const(e, v.fmt)
+            else:
+                out[idx] = _fit(e, v.fmt)
+                lats[idx] = lat
+        top = int(lats.max()) if lats.size else 0
+        for idx in np.ndindex(sums.shape):
+            out[idx] = self._delay_elem(out[idx], top - int(lats[idx]))
+        v._raw, v._lat, v._be = out, top, None
+
+    def _dsp_quant(self, a: AVal, fmt: Fmt, name: str) -> AVal:
+        """Quantisation at the DSP-speed level: the rounding half-ulp joins the pending sum
+        as a constant (its adder tree registered stage by stage), the shift is wiring, and
+        saturation, when the source range can leave ``fmt``, is a stage of its own driven by
+        overflow bits (the bits above ``fmt``'s width against the sign), not a compare."""
+        src = a.fmt
+        shift = src.frac_bits - fmt.frac_bits
+        sums = self._pending_elems(a)
+        half = (1 << (shift - 1)) if (shift > 0 and self.rounding == "half_up") else 0
+        lo, hi = src.min_raw + half, src.max_raw + half
+        wide = _shape_for(lo, hi)
+        if shift > 0:
+            lo, hi = lo >> shift, hi >> shift
+        elif shift < 0:
+            lo, hi = lo << -shift, hi << -shift
+        sat = self.overflow == "saturate"
+        over, under = sat and hi > fmt.max_raw, sat and lo < fmt.min_raw
+        out = np.empty(sums.shape, dtype=object)
+        lats = np.zeros(sums.shape, dtype=np.int64)
+        for idx in np.ndindex(sums.shape):
+            s = sums[idx]
+            if not s.terms:
+                out[idx] = _const(self._quant_const(s.const, src, fmt), fmt)
+                continue
+            e, lat = self._materialise(_Sum(s.terms, s.const + half), name, idx)
+            e = _fit_shape(e, wide)
+            if shift > 0:
+                e = e.shift_right(shift)
+            elif shift < 0:
+                e = e.shift_left(-shift)
+            r = Signal(shape_of(fmt), name=self._name(name, idx), reset_less=True)
+            if over or under:
+                self.m.d.sync += r.eq(_saturate_bits(e, fmt, over, under))
+                lat += 1
+            else:
+                self.m.d.comb += r.eq(_fit(e, fmt))
+            out[idx] = r
+            lats[idx] = lat
+        top = int(lats.max()) if lats.size else 0
+        for idx in np.ndindex(sums.shape):
+            out[idx] = self._delay_elem(out[idx], top - int(lats[idx]))
+        return AVal(out, fmt, top)
 
     # --- comparisons, flags and data movement -----------------------------------------
     def max0(self, a: AVal) -> AVal:
@@ -419,6 +669,96 @@ class AmaranthBackend(Backend):
 
     def check_width(self, fmt: Fmt, what: str) -> Fmt:
         return fmt          # Amaranth values have no word limit
+
+
+class _Sum:
+    """A pending exact sum at the DSP-speed level: ``const + sum(+-value * 2**shift)`` over
+    ``terms`` = ``(value, latency, shift, negate)``, in raw units of its value's format."""
+
+    __slots__ = ("terms", "const")
+
+    def __init__(self, terms=(), const=0):
+        self.terms = tuple(terms)
+        self.const = int(const)
+
+    def shifted(self, k: int) -> "_Sum":
+        if not k:
+            return self
+        return _Sum([(e, l, s + k, n) for e, l, s, n in self.terms], self.const << k)
+
+    def negated(self) -> "_Sum":
+        return _Sum([(e, l, s, not n) for e, l, s, n in self.terms], -self.const)
+
+    def plus(self, other: "_Sum") -> "_Sum":
+        return _Sum(self.terms + other.terms, self.const + other.const)
+
+
+def _bits(v: int) -> int:
+    return (-v - 1).bit_length() if v < 0 else v.bit_length()
+
+
+def _shape_for(lo: int, hi: int):
+    """The narrowest Amaranth shape holding every integer of ``[lo, hi]``."""
+    if lo < 0:
+        return signed(max(_bits(lo), _bits(hi)) + 1)
+    return unsigned(max(1, hi.bit_length()))
+
+
+def _range(e: Value):
+    if _is_const(e):
+        return e.value, e.value
+    sh = e.shape()
+    if sh.signed:
+        return -(1 << (sh.width - 1)), (1 << (sh.width - 1)) - 1
+    return 0, (1 << sh.width) - 1
+
+
+def _fit_shape(e: Value, shape) -> Value:
+    """``e`` as exactly ``shape`` (as :func:`_fit`)."""
+    return _fit(e, Fmt(shape.signed, shape.width, 0))
+
+
+def _tight(e: Value) -> Value:
+    """A constant in its narrowest shape (so it fits a multiplier port when it can)."""
+    if _is_const(e):
+        return Const(e.value, _shape_for(e.value, e.value))
+    return e
+
+
+def _slice_hi(x: Value, k: int) -> Value:
+    """``x >> k`` (arithmetic for signed ``x``) as a value of width ``len(x) - k``."""
+    if _is_const(x):
+        return _tight(Const(x.value >> k, _shape_for(x.value >> k, x.value >> k)))
+    h = x[k:]
+    return h.as_signed() if x.shape().signed else h.as_unsigned()
+
+
+def _saturate_bits(e: Value, dst: Fmt, over: bool, under: bool) -> Value:
+    """``e`` clipped to ``dst``'s range from its overflow bits: for a signed ``dst`` of width
+    W, the bits from W-1 up must all equal the sign; for an unsigned one, the bits from W up
+    must be 0 (and the sign clear).  Exact for any width of ``e`` holding its value."""
+    sh = e.shape()
+    n, w = sh.width, dst.width
+    ov = un = None
+    if dst.signed:
+        if sh.signed and n > w:
+            top = e[w - 1:]
+            ov, un = ~e[-1] & top.any(), e[-1] & ~top.all()
+        elif not sh.signed and n >= w:
+            ov = e[w - 1:].any()
+    else:
+        if sh.signed:
+            un = e[-1]
+            if n - 1 > w:
+                ov = ~e[-1] & e[w:n - 1].any()
+        elif n > w:
+            ov = e[w:].any()
+    r = _fit(e, dst)
+    if under and un is not None:
+        r = _fit(Mux(un, dst.min_raw, r), dst)
+    if over and ov is not None:
+        r = _fit(Mux(ov, dst.max_raw, r), dst)
+    return r
 
 
 def _obj0(x) -> np.ndarray:
