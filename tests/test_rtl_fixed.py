@@ -9,6 +9,9 @@ import pytest
 from chebyshade.model import preset
 from chebyshade.model.fixed import Fmt
 from chebyshade.rtl.blocks import _Block
+from amaranth.hdl import Module, Signal
+
+from chebyshade.rtl.fixed import AmaranthBackend
 from chebyshade.rtl.sim import compare, simulate
 
 
@@ -47,17 +50,22 @@ DST = [Fmt(True, 2, 1), Fmt(True, 1, 2), Fmt(False, 1, 1), Fmt(False, 2, 4), Fmt
 
 @pytest.mark.parametrize("rounding", ["floor", "half_up"])
 @pytest.mark.parametrize("overflow", ["saturate", "wrap"])
-@pytest.mark.parametrize("pipeline", [0, 3])
+@pytest.mark.parametrize("pipeline", [0, 3, 4])
 @pytest.mark.parametrize("src", SRC, ids=str)
 def test_quant_exhaustive(rounding, overflow, pipeline, src):
     """quant == model.fixed.quantise_raw for every raw value, into wider, narrower, finer,
-    coarser, signed and unsigned formats (shift right with rounding, shift left, clip/wrap)."""
+    coarser, signed and unsigned formats (shift right with rounding, shift left, clip/wrap).
+    At the DSP-speed level (4) the half-ulp addition and the saturation are one stage
+    each (so 2 cycles when DST needs both), the saturation from overflow bits."""
     cfg = preset("default").replace(rounding=rounding, overflow=overflow, pipeline=pipeline)
 
     def fn(be, i_a):
         return {f"o_q{k}": be.quant(i_a, f, f"q{k}") for k, f in enumerate(DST)}
     dut = Op(cfg=cfg, ins=[("i_a", src, ())], fn=fn)
-    assert dut.latency == (1 if pipeline >= 3 else 0)
+    if pipeline == 4:
+        assert dut.latency == (rounding == "half_up") + (overflow == "saturate")
+    else:
+        assert dut.latency == (1 if pipeline >= 3 else 0)
     (a,) = _all_raw(src)
     _check(dut, {"i_a": a})
 
@@ -66,11 +74,13 @@ FMT_PAIRS = [(Fmt(True, 2, 2), Fmt(True, 1, 3)), (Fmt(True, 2, 1), Fmt(False, 2,
              (Fmt(False, 1, 3), Fmt(True, 3, 0)), (Fmt(False, 2, 1), Fmt(False, 1, 2))]
 
 
+@pytest.mark.parametrize("pipeline", [3, 4])
 @pytest.mark.parametrize("fa,fb", FMT_PAIRS, ids=lambda f: str(f))
-def test_exact_ops_exhaustive(fa, fb):
+def test_exact_ops_exhaustive(fa, fb, pipeline):
     """mul, add, sub, shl, max0, less, or_ and a quantised chain are exact for every pair of
-    raw values, with mixed signedness and fraction alignment."""
-    cfg = preset("paper").replace(pipeline=3)
+    raw values, with mixed signedness and fraction alignment (level 4: DSP multipliers,
+    pending sums built into registered adder trees)."""
+    cfg = preset("paper").replace(pipeline=pipeline)
 
     def fn(be, i_a, i_b):
         p = be.mul(i_a, i_b)
@@ -86,9 +96,10 @@ def test_exact_ops_exhaustive(fa, fb):
     _check(dut, {"i_a": a, "i_b": b})
 
 
-def test_dot_scale_any_where_stack():
+@pytest.mark.parametrize("pipeline", [3, 4])
+def test_dot_scale_any_where_stack(pipeline):
     """Vector operations on random vectors (dot, scale, stack, take, where, any, max0)."""
-    cfg = preset("default").replace(pipeline=3)
+    cfg = preset("default").replace(pipeline=pipeline)
     fv, fs = Fmt(True, 2, 5), Fmt(False, 1, 4)
     mask = np.array([[True, False, True], [False, True, True]])
 
@@ -111,10 +122,12 @@ def test_dot_scale_any_where_stack():
     _check(dut, ins)
 
 
-@pytest.mark.parametrize("pipeline", [0, 1, 2, 3])
+@pytest.mark.parametrize("pipeline", [0, 1, 2, 3, 4])
 def test_latency_alignment(pipeline):
     """Operands of different latency are delayed to the later one: back-to-back items never
-    mix.  Registers appear exactly at the levels <= cfg.pipeline."""
+    mix.  Registers appear exactly at the levels <= cfg.pipeline; at level 4 the multiply
+    takes the DSP's 3 cycles, the half-up rounding add 1, the saturation 1 and the final
+    add 1 (2 + 3 + 1 + 1 + 1 = 8)."""
     cfg = preset("default").replace(pipeline=pipeline)
     f = Fmt(True, 3, 2)
 
@@ -124,7 +137,7 @@ def test_latency_alignment(pipeline):
         s = be.add(q, i_b)                                 # i_b must be delayed to match
         return {"o_s": s, "o_b": i_b, "o_flag": be.less(i_a, 0)}
     dut = Op(cfg=cfg, ins=[("i_a", f, ()), ("i_b", f, ())], fn=fn)
-    assert dut.latency == {0: 0, 1: 1, 2: 2, 3: 3}[pipeline]
+    assert dut.latency == {0: 0, 1: 1, 2: 2, 3: 3, 4: 8}[pipeline]
     rng = np.random.default_rng(pipeline)
     ins = {k: rng.integers(f.min_raw, f.max_raw, 300, endpoint=True) for k in ("i_a", "i_b")}
     _check(dut, ins)
@@ -132,8 +145,7 @@ def test_latency_alignment(pipeline):
 
 def test_delays_are_shared():
     """Delaying one value to several latencies reuses one register chain."""
-    from amaranth.hdl import Fragment, Module, Signal
-    from chebyshade.rtl.fixed import AmaranthBackend
+    from amaranth.hdl import Fragment
     cfg = preset("default").replace(pipeline=3)
     m = Module()
     be = AmaranthBackend(cfg, m)
@@ -149,3 +161,82 @@ def test_delays_are_shared():
     c = be.delay(be.const(3, f), 4)                   # constants are never registered
     assert len(be._delays) == 18 and c.lat == 4
     Fragment.get(m, None)                             # elaborated: no UnusedElaboratable
+
+
+# --- the DSP-speed level on the model's blocks --------------------------------------------
+from chebyshade.rtl.blocks import BasicBlock, CosPhi, Dichotomy, N2, Recip, Shade  # noqa: E402
+from chebyshade.rtl.sim import expected, stimulus                                   # noqa: E402
+
+from test_rtl_blocks import _rows_inputs                                            # noqa: E402
+
+DSP_CFGS = {"default-p4": preset("default").replace(pipeline=4),
+            "paper-p4": preset("paper").replace(pipeline=4)}
+
+
+@pytest.mark.parametrize("name", ["default-p4", pytest.param("paper-p4", marks=pytest.mark.slow)])
+def test_dsp_level_basic_block(name):
+    """The basic block at the DSP-speed level: bit-exact against the fast model on random
+    scanlines, random raw words and the named extremes (saturation reached), with
+    ``o_valid`` and every output at the latency the component states; the same raw
+    integers as at level 3."""
+    cfg = DSP_CFGS[name]
+    dut = BasicBlock(cfg=cfg)
+    ins, ex = _rows_inputs(dut, 300, seed=23)
+    run = simulate(dut, ins)
+    assert not run.valid_errors and run.latency == dut.latency
+    want = expected(dut, ins)
+    mm = compare(run, want)
+    assert mm is None, mm.describe()
+    p3 = BasicBlock(cfg=cfg.replace(pipeline=3))
+    p3._MustUse__silence = True                        # built for its model and latency only
+    ref = p3.model(ins)
+    assert all((ref[k] == want[k]).all() for k in want)
+    tail = want["o_normals"][-len(ex):]
+    fn = cfg.derived.formats["normal"]
+    assert (tail == fn.max_raw).any() and (tail == fn.min_raw).any()
+    assert dut.latency > p3.latency
+
+
+@pytest.mark.parametrize("name", list(DSP_CFGS))
+@pytest.mark.parametrize("cls", [CosPhi, Recip, N2, Dichotomy, Shade], ids=lambda c: c.__name__)
+def test_dsp_level_units(name, cls):
+    """cos_phi, recip, n2, dichotomy and shade at the DSP-speed level, bit-exact at their
+    stated latency on triangle-derived and uniformly random raw inputs."""
+    cfg = DSP_CFGS[name]
+    dut = cls(cfg=cfg)
+    ins = stimulus(dut, 300, seed=5, raw_fraction=0.3)
+    _check(dut, ins)
+
+
+def test_dsp_style_argument():
+    """The backend takes the multiplier style as an argument or from rtl.dsp.dsp_style; the
+    ECP5 style instantiates one MULT18X18D per 18-bit product of the default basic block
+    (the 19-bit s(2,17) operands with a LUT correction, not a second multiplier)."""
+    from amaranth.hdl import Fragment, Instance
+    from chebyshade.model import blocks as mb
+    from chebyshade.model.cost import multipliers
+    from chebyshade.rtl.dsp import dsp_style
+    cfg = DSP_CFGS["default-p4"]
+    bad = Module()
+    bad._MustUse__silence = True
+    with pytest.raises(ValueError, match="dsp style"):
+        AmaranthBackend(cfg, bad, dsp="asic")
+    mults = multipliers(cfg, "basic_block")
+    assert max(wide for (_, wide, _) in mults) == 19      # the s(2,17) operands
+    n = sum(mults.values())
+
+    def instances(frag):
+        own = sum(isinstance(f, Instance) and f.type == "MULT18X18D" for f, _, _ in frag.subfragments)
+        return own + sum(instances(f) for f, _, _ in frag.subfragments)
+    with dsp_style("ecp5"):
+        dut = BasicBlock(cfg=cfg)
+        assert instances(Fragment.get(dut, None)) == n
+    dut = BasicBlock(cfg=cfg)                            # outside the context: behavioural
+    assert instances(Fragment.get(dut, None)) == 0
+    m = Module()
+    be = AmaranthBackend(cfg, m, dsp="ecp5")
+    f = cfg.derived.formats["normal"]
+    a = be.input(Signal(3 * f.width), f, (3,))
+    mb.basic_block(be, cfg, a, a)
+    assert be.dsp_count == n and be.dsp == "ecp5"
+    assert instances(Fragment.get(m, None)) == n

@@ -1,0 +1,292 @@
+"""The DSP multiplier primitive (rtl/dsp.py) and the wide products of the DSP-speed level.
+
+Expected values are exact Python integer products; the latency is the primitive's stated
+3 cycles (operands in cycle t, product visible in cycle t + 3)."""
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from amaranth.back import verilog
+from amaranth.hdl import ClockDomain, Elaboratable, Module, Signal, signed, unsigned
+from amaranth.sim import Simulator
+
+from chebyshade.rtl import dsp
+from chebyshade.rtl.dsp import LATENCY, dsp_mul, dsp_style, fits
+
+# operand shapes: every width 2..18 signed x signed, unsigned x unsigned, and the mixed mode
+# (unsigned operands at most 17 bits when the other is signed)
+SHAPES = ([(signed(w), signed(w)) for w in range(2, 19)] +
+          [(unsigned(w), unsigned(w)) for w in range(2, 19)] +
+          [(signed(18), unsigned(17)), (unsigned(17), signed(18)), (signed(18), signed(2)),
+           (unsigned(18), unsigned(1)), (signed(5), unsigned(12)), (signed(18), signed(11))])
+
+
+def _lohi(s):
+    return (-(1 << (s.width - 1)), (1 << (s.width - 1)) - 1) if s.signed else (0, (1 << s.width) - 1)
+
+
+class Probe(Elaboratable):
+    """Every (A, B) shape of ``shapes`` as one multiplier; operands packed into ``i``,
+    products into ``o`` (each at its exact product width)."""
+
+    def __init__(self, shapes, style):
+        self.shapes, self.style = shapes, style
+        self.wa = [a.width for a, _ in shapes]
+        self.wb = [b.width for _, b in shapes]
+        self.wp = [a.width + b.width for a, b in shapes]
+        self.i = Signal(sum(self.wa) + sum(self.wb))
+        self.o = Signal(sum(self.wp))
+
+    def elaborate(self, platform):
+        m = Module()
+        pos, out = 0, 0
+        for k, (sa, sb) in enumerate(self.shapes):
+            a = self.i[pos:pos + sa.width]
+            pos += sa.width
+            b = self.i[pos:pos + sb.width]
+            pos += sb.width
+            a = a.as_signed() if sa.signed else a.as_unsigned()
+            b = b.as_signed() if sb.signed else b.as_unsigned()
+            p = dsp_mul(m, a, b, style=self.style, name=f"m{k}")
+            m.d.comb += self.o[out:out + len(p)].eq(p)
+            out += len(p)
+        return m
+
+    def pack(self, a_vals, b_vals) -> int:
+        v, pos = 0, 0
+        for (sa, sb), x, y in zip(self.shapes, a_vals, b_vals):
+            v |= (int(x) & ((1 << sa.width) - 1)) << pos
+            pos += sa.width
+            v |= (int(y) & ((1 << sb.width) - 1)) << pos
+            pos += sb.width
+        return v
+
+    def unpack(self, word: int) -> list:
+        out, pos = [], 0
+        for (sa, sb), w in zip(self.shapes, self.wp):
+            e = (word >> pos) & ((1 << w) - 1)
+            if (sa.signed or sb.signed) and e >> (w - 1):
+                e -= 1 << w
+            out.append(e)
+            pos += w
+        return out
+
+
+def _stimulus(shapes, n, seed):
+    """Per cycle, one (a, b) per shape: the corner pairs first (min, max, 0, -1, 1 and
+    -2^17 / 2^17 - 1 where the width allows), then uniform random operands."""
+    rng = np.random.default_rng(seed)
+    a_cols, b_cols = [], []
+    for sa, sb in shapes:
+        la, ha = _lohi(sa)
+        lb, hb = _lohi(sb)
+        ca = [la, ha, la, ha, 0, min(1, ha), max(-1, la), la + 1]
+        cb = [lb, hb, hb, lb, hb, lb, hb, max(-1, lb)]
+        if sa.width == 18 and sa.signed:
+            ca += [-(1 << 17), (1 << 17) - 1]
+            cb += [lb, hb]
+        a = np.concatenate([ca, rng.integers(la, ha, n - len(ca), endpoint=True)])
+        b = np.concatenate([cb, rng.integers(lb, hb, n - len(cb), endpoint=True)])
+        a_cols.append(a)
+        b_cols.append(b)
+    return np.array(a_cols, dtype=object).T, np.array(b_cols, dtype=object).T
+
+
+def _expected(shapes, a, b):
+    return [[int(x) * int(y) for x, y in zip(ra, rb)] for ra, rb in zip(a, b)]
+
+
+def _simulate(probe, words, extra):
+    """Amaranth simulation: operands set in cycle c, outputs read after its clock edge."""
+    top = Module()
+    top.domains.sync = ClockDomain("sync")
+    top.submodules.dut = probe
+    got = []
+
+    async def tb(ctx):
+        for c in range(len(words) + extra):
+            ctx.set(probe.i, words[c] if c < len(words) else 0)
+            await ctx.tick()
+            got.append(ctx.get(probe.o))
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    sim.run()
+    return got
+
+
+def test_fits_rule():
+    assert fits(signed(18), signed(18)) and fits(unsigned(18), unsigned(18))
+    assert fits(unsigned(17), signed(18)) and not fits(unsigned(18), signed(18))
+    assert not fits(signed(19), signed(2)) and not fits(unsigned(19), unsigned(3))
+    with pytest.raises(ValueError, match="do not fit"):
+        dsp_mul(Module(), Signal(signed(19)), Signal(signed(4)))
+    with pytest.raises(ValueError, match="dsp style must be one of"):
+        with dsp_style("xilinx"):
+            pass
+
+
+def test_behavioural_exact_at_latency_3():
+    probe = Probe(SHAPES, "behavioural")
+    n = 160
+    a, b = _stimulus(SHAPES, n, seed=3)
+    words = [probe.pack(ra, rb) for ra, rb in zip(a, b)]
+    got = [probe.unpack(w) for w in _simulate(probe, words, LATENCY)]
+    want = _expected(SHAPES, a, b)
+    # read after the edge ending cycle c: the product of cycle c - (LATENCY - 1)
+    for c in range(n):
+        assert got[c + LATENCY - 1] == want[c], f"cycle {c}"
+    # and not earlier: until then the output register holds its initial 0
+    assert all(x == 0 for c in range(LATENCY - 1) for x in got[c])
+    assert all(x != 0 for x in want[1])                 # (max x max: visibly not 0)
+
+
+def test_style_context():
+    assert dsp.current_style() == "behavioural"
+    with dsp_style("ecp5"):
+        assert dsp.current_style() == "ecp5"
+    assert dsp.current_style() == "behavioural"
+
+
+def test_ecp5_instance_ports():
+    """The ECP5 Instance: every register stage on CLK0, signedness by the mode."""
+    m = Module()
+    dsp_mul(m, Signal(signed(18)), Signal(unsigned(17)), style="ecp5", name="x")
+    dsp_mul(m, Signal(unsigned(18)), Signal(unsigned(9)), style="ecp5", name="y")
+    text = verilog.convert(m, ports=[], emit_src=False)
+    assert text.count("MULT18X18D") == 2
+    for reg in ("INPUTA", "INPUTB", "PIPELINE", "OUTPUT"):
+        assert text.count(f'.REG_{reg}_CLK("CLK0")') == 2
+    assert ".SIGNEDA(1'h1)" in text and ".SIGNEDA(1'h0)" in text
+
+
+_TB = """
+module tb;
+  reg clk = 0;
+  reg [{iw}:0] stim [0:{n}];
+  reg [{iw}:0] i = 0;
+  wire [{ow}:0] o;
+  integer c;
+  probe dut(.clk(clk), .rst(1'b0), .i(i), .o(o));
+  initial begin
+    $readmemh("stim.hex", stim);
+    for (c = 0; c < {total}; c = c + 1) begin
+      i = (c < {count}) ? stim[c] : 0;
+      #1 clk = 1;
+      #1 clk = 0;
+      $display("%h", o);
+    end
+    $finish;
+  end
+endmodule
+"""
+
+
+def _have_verilator() -> bool:
+    from chebyshade.gen.tools import verilator_root
+    return verilator_root() is not None or shutil.which("verilator") is not None
+
+
+@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
+def test_ecp5_instance_in_verilator_equals_behavioural(tmp_path):
+    """The MULT18X18D Instance netlist, simulated by Verilator with the primitive's model
+    (rtl.dsp.ecp5_sim_model), gives the exact products at the same latency as the
+    behavioural model in Amaranth's simulator, cycle for cycle."""
+    from chebyshade.gen.tools import make_fixes, run_tool
+    n = 120
+    inst = Probe(SHAPES, "ecp5")
+    beh = Probe(SHAPES, "behavioural")
+    a, b = _stimulus(SHAPES, n, seed=8)
+    words = [inst.pack(ra, rb) for ra, rb in zip(a, b)]
+    text = verilog.convert(inst, name="probe", ports=[inst.i, inst.o], emit_src=False)
+    assert text.count("MULT18X18D") == len(SHAPES)
+    (tmp_path / "probe.v").write_text(text)
+    (tmp_path / "mult18x18d.v").write_text(dsp.ecp5_sim_model())
+    iw, ow = len(inst.i), len(inst.o)
+    (tmp_path / "stim.hex").write_text("".join(f"{w:x}\n" for w in words))
+    (tmp_path / "tb.v").write_text(_TB.format(iw=iw - 1, ow=ow - 1, n=n - 1, count=n,
+                                              total=n + LATENCY))
+    p = run_tool(["--binary", "-Wno-fatal", "-Wno-lint", "-Wno-style", "--top-module", "tb",
+                  "-o", "tb", *make_fixes(), "tb.v", "probe.v", "mult18x18d.v"], cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if ln and all(ch in "0123456789abcdefx" for ch in ln)]
+    assert len(lines) == n + LATENCY
+    got_v = [int(ln, 16) for ln in lines]
+    got_a = _simulate(beh, words, LATENCY)
+    assert got_v == got_a                               # bit for bit, cycle for cycle
+    want = _expected(SHAPES, a, b)
+    for c in range(n):
+        assert inst.unpack(got_v[c + LATENCY - 1]) == want[c], f"cycle {c}"
+
+
+# --- wide products at the DSP-speed level (split into partial products / LUT corrections) --
+from chebyshade.model import preset                       # noqa: E402
+from chebyshade.model.fixed import Fmt                     # noqa: E402
+from chebyshade.rtl.blocks import _Block                   # noqa: E402
+from chebyshade.rtl.fixed import AmaranthBackend           # noqa: E402
+from chebyshade.rtl.sim import simulate                    # noqa: E402
+
+
+class _Mul(_Block):
+    def __init__(self, *, cfg, fa, fb, const=None):
+        self._fa, self._fb, self._c = fa, fb, const
+        super().__init__(cfg=cfg)
+
+    def _inputs(self):
+        return [("i_a", self._fa, ()), ("i_b", self._fb, ())]
+
+    def _datapath(self, be, i_a, i_b):
+        out = {"o_p": be.mul(i_a, i_b)}
+        if self._c is not None:
+            out["o_pc"] = be.mul(be.const(self._c, self._fa), i_b)
+        return out
+
+
+#: (A, B) formats: 19 x 17 (the default's s(2,17) operand), 19 x 19, 20 x 18 (two LUT
+#: correction bits), 26 x 17 unsigned, 36 x 36 and 40 x 12 (partial products)
+WIDE = [(Fmt(True, 2, 17), Fmt(True, -4, 21)), (Fmt(True, 2, 17), Fmt(True, 2, 17)),
+        (Fmt(True, 4, 16), Fmt(True, 2, 16)), (Fmt(False, 2, 24), Fmt(False, 1, 16)),
+        (Fmt(True, 18, 18), Fmt(True, 18, 18)), (Fmt(False, 20, 20), Fmt(True, 2, 10))]
+
+
+@pytest.mark.parametrize("fa,fb", WIDE, ids=lambda f: str(f))
+def test_wide_products_exact(fa, fb):
+    """Products wider than one multiplier equal the exact integer product, also for the
+    extreme operands and for a wide constant operand; the latency is one multiplier's plus
+    one adder stage per level of the partial-product sum (at most 3 here)."""
+    cfg = preset("default").replace(pipeline=4)
+    c = fa.max_raw - 12345 if fa.width > 19 else fa.min_raw + 3
+    dut = _Mul(cfg=cfg, fa=fa, fb=fb, const=c)
+    assert LATENCY + 1 <= dut.latency <= LATENCY + 3
+    rng = np.random.default_rng(fa.width * 100 + fb.width)
+    n = 200
+    a = np.array([fa.min_raw, fa.max_raw, fa.min_raw, fa.max_raw, 0, -1 if fa.signed else 1] +
+                 [int(x) for x in rng.integers(fa.min_raw, fa.max_raw, n, endpoint=True)], dtype=object)
+    b = np.array([fb.min_raw, fb.max_raw, fb.max_raw, fb.min_raw, fb.max_raw, fb.min_raw] +
+                 [int(x) for x in rng.integers(fb.min_raw, fb.max_raw, n, endpoint=True)], dtype=object)
+    ins = {"i_a": a.astype(np.int64), "i_b": b.astype(np.int64)}
+    run = simulate(dut, ins)
+    assert not run.valid_errors
+    assert [int(x) for x in run.outputs["o_p"]] == [int(x) * int(y) for x, y in zip(a, b)]
+    assert [int(x) for x in run.outputs["o_pc"]] == [c * int(y) for y in b]
+
+
+def test_dsp_count_19_bit_operand():
+    """A 19 x 17 product takes one multiplier and a LUT-side correction, not two
+    multipliers; an 18 x 18 one exactly one; 36 x 36 four partial products."""
+    from amaranth.hdl import Fragment
+    cfg = preset("default").replace(pipeline=4)
+    for (fa, fb), n in (((Fmt(True, 2, 17), Fmt(True, -4, 21)), 1),
+                        ((Fmt(True, 2, 16), Fmt(True, 2, 16)), 1),
+                        ((Fmt(True, 18, 18), Fmt(True, 18, 18)), 4)):
+        m = Module()
+        be = AmaranthBackend(cfg, m)
+        a = be.input(Signal(fa.width), fa)
+        b = be.input(Signal(fb.width), fb)
+        be.mul(a, b).raw
+        assert be.dsp_count == n, (fa, fb)
+        Fragment.get(m, None)
