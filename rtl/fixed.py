@@ -14,10 +14,26 @@ the format's range, ``wrap`` = keep the low ``width`` bits).
 
 Pipelining: ``quant(..., level)`` and ``reg(..., level)`` insert a register when
 ``cfg.pipeline >= level`` (1 = block outputs, 2 = basic-block stage boundary, 3 = every
-multiply-and-quantise, 4 = never).  Every operation first brings its operands to the same
-latency by delaying the earlier ones through shared delay registers, so every pipeline is
-balanced.  Constants (and the constant zeros of :meth:`AmaranthBackend.where`) have no
-latency: they are never delayed.
+multiply-and-quantise, 4 = only at the DSP-speed level below).  Every operation first brings
+its operands to the same latency by delaying the earlier ones through shared delay
+registers, so every pipeline is balanced.  Constants (and the constant zeros of
+:meth:`AmaranthBackend.where`) have no latency: they are never delayed.
+
+DSP speed (``cfg.pipeline == 4``, :data:`DSP_LEVEL`; the same raw integers as every other
+level): every product goes through :func:`rtl.dsp.dsp_mul` (input, pipeline and output
+register: 3 cycles) in the backend's ``dsp`` style (``behavioural``, ``infer`` or ``ecp5``);
+an operand wider than the multiplier (e.g. the default's s(2,17) = 19 bits) is split: up to
+2 excess low bits become LUT-side corrections (``y`` masked by the bit, added as a term),
+more become partial products.  Sums are *pending* (:class:`_Sum`: shifted, signed terms
+with their own latencies and one constant) until a consumer needs the value; then an adder
+tree is built with one registered two-input adder per stage, always adding the two
+earliest-ready operands first (terms that are ready early are summed while the multipliers
+run; constants join the earliest term), and where one operand is finer the low bits pass by
+the adder.  ``quant`` adds its half-ulp as one more constant of the pending sum, shifts by
+wiring and, when the source range can leave the target format, saturates in a stage of its
+own from overflow bits (the bits above the target width against the sign bit) rather than a
+compare.  The stated latency (``AVal.lat``, the component's ``latency``) is exact because
+every element of a value is delayed to the latest one.
 
 Quantised values become named signals ``<scope>__<name>_<index>`` (index = the element's
 position in the array), so the emitted Verilog can be read against the model's trace.

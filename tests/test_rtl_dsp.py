@@ -290,3 +290,78 @@ def test_dsp_count_19_bit_operand():
         be.mul(a, b).raw
         assert be.dsp_count == n, (fa, fb)
         Fragment.get(m, None)
+
+
+_TB_BLOCK = """
+module tb;
+  reg clk = 0;
+  reg [{iw}:0] stim [0:{n}];
+  reg [{iw}:0] i = 0;
+  integer c;
+  {decl}
+  {top} dut(.clk(clk), .rst(1'b0), {conn});
+  initial begin
+    $readmemh("stim.hex", stim);
+    for (c = 0; c < {total}; c = c + 1) begin
+      i = (c < {count}) ? stim[c] : 0;
+      #1 clk = 1;
+      #1 clk = 0;
+      $display("%h", {{{outs}}});
+    end
+    $finish;
+  end
+endmodule
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
+def test_ecp5_basic_block_in_verilator(tmp_path):
+    """The default basic block at the DSP-speed level with MULT18X18D instances, in
+    Verilator (with rtl.dsp.ecp5_sim_model): the fast model's raw integers, at the latency
+    the component states, o_valid exactly then."""
+    from chebyshade.gen.tools import make_fixes, run_tool
+    from chebyshade.rtl.blocks import BasicBlock
+    from chebyshade.rtl.sim import pack, stimulus, unpack
+    from test_rtl_blocks import _rows_inputs
+    cfg = preset("default").replace(pipeline=4)
+    with dsp_style("ecp5"):
+        dut = BasicBlock(cfg=cfg)
+        text = verilog.convert(dut, name="bb", emit_src=False)
+    lat = dut.latency
+    ins, _ = _rows_inputs(dut, 1000, seed=31)
+    want = dut.model(ins)
+    n = len(ins["i_a"])
+    el = dut.elements
+    # stimulus word: i_valid, i_a, i_b (LSB first)
+    wa = el["i_a"].width
+    cols = [pack(ins[k], el[k].fmt.width) for k in ("i_a", "i_b")]
+    words = [1 | (a << 1) | (b << (1 + wa)) for a, b in zip(*cols)]
+    iw = 1 + 2 * wa
+    ow_n, ow_f = el["o_normals"].width, el["o_flag"].width
+    decl = f"wire o_valid; wire [{ow_n - 1}:0] o_normals; wire o_flag;"
+    conn = (f".i_valid(i[0]), .i_a(i[{wa}:1]), .i_b(i[{2 * wa}:{wa + 1}]), "
+            ".o_valid(o_valid), .o_normals(o_normals), .o_flag(o_flag)")
+    (tmp_path / "bb.v").write_text(text)
+    (tmp_path / "mult18x18d.v").write_text(dsp.ecp5_sim_model())
+    (tmp_path / "stim.hex").write_text("".join(f"{w:x}\n" for w in words))
+    (tmp_path / "tb.v").write_text(_TB_BLOCK.format(
+        iw=iw - 1, n=n - 1, count=n, total=n + lat, decl=decl, top="bb", conn=conn,
+        outs="o_flag, o_normals, o_valid"))
+    p = run_tool(["--binary", "-Wno-fatal", "-Wno-lint", "-Wno-style", "--top-module", "tb",
+                  "-O1", "-o", "tb", *make_fixes(), "tb.v", "bb.v", "mult18x18d.v"],
+                 cwd=tmp_path, timeout=1800)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    lines = [int(ln, 16) for ln in r.stdout.split() if all(ch in "0123456789abcdef" for ch in ln)]
+    assert len(lines) == n + lat
+    # line k: outputs after the clock edge ending cycle k, i.e. in cycle k + 1
+    valid = [v & 1 for v in lines]
+    assert valid == [int(lat <= k + 1 < n + lat) for k in range(n + lat)]
+    got_n = unpack([(v >> 1) & ((1 << ow_n) - 1) for v in lines[lat - 1:lat - 1 + n]],
+                   el["o_normals"].shape, el["o_normals"].fmt.width, True)
+    got_f = np.array([v >> (1 + ow_n) for v in lines[lat - 1:lat - 1 + n]])
+    assert (got_n == want["o_normals"]).all()
+    assert (got_f == want["o_flag"]).all()
