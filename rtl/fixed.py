@@ -40,16 +40,32 @@ position in the array), so the emitted Verilog can be read against the model's t
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
+
 import numpy as np
 from amaranth.hdl import Cat, Const, Module, Mux, Signal, Value, signed, unsigned
 
 from ..model.fixed import Backend, Fmt, FormatError, quantise_raw
 from . import dsp as _dsp
 
-__all__ = ["AmaranthBackend", "AVal", "shape_of", "DSP_LEVEL"]
+__all__ = ["AmaranthBackend", "AVal", "shape_of", "DSP_LEVEL", "carry_split"]
 
 #: ``cfg.pipeline`` of the DSP-speed pipeline (see the module docstring)
 DSP_LEVEL = 4
+
+_CARRY_BITS = contextvars.ContextVar("chebyshade_carry_bits", default=None)
+
+
+@contextlib.contextmanager
+def carry_split(bits: int | None):
+    """Within the block, backends built without an explicit ``carry_bits`` split every
+    DSP-level adder wider than ``bits + 1`` into two stages (None: never)."""
+    token = _CARRY_BITS.set(bits)
+    try:
+        yield
+    finally:
+        _CARRY_BITS.reset(token)
 
 _FLAG = Fmt(False, 1, 0)
 
@@ -153,7 +169,7 @@ class AmaranthBackend(Backend):
     to a later latency and :meth:`delay_valid` builds the matching ``valid`` pipeline.
     """
 
-    def __init__(self, cfg, m: Module, dsp: str | None = None):
+    def __init__(self, cfg, m: Module, dsp: str | None = None, carry_bits: int | None = None):
         super().__init__(cfg.rounding, cfg.overflow)
         self.cfg = cfg
         self.m = m
@@ -162,6 +178,11 @@ class AmaranthBackend(Backend):
         #: ``rtl.dsp.dsp_style`` in force (``behavioural`` unless set)
         self.dsp = _dsp.check_style(dsp or _dsp.current_style())
         self.dsp_level = cfg.pipeline >= DSP_LEVEL
+        #: at the DSP-speed level, an adder wider than ``carry_bits + 1`` bits takes two
+        #: stages (low ``carry_bits`` bits and their carry, then the rest); None: one stage
+        self.carry_bits = carry_bits if carry_bits is not None else _CARRY_BITS.get()
+        if self.carry_bits is not None and (not isinstance(self.carry_bits, int) or self.carry_bits < 1):
+            raise ValueError(f"carry_bits must be a positive integer or None, not {self.carry_bits!r}")
         self.dsp_count = 0
         self._delays: dict[tuple[int, int], Value] = {}     # (id(origin), cycles) -> register
         self._origin: dict[int, tuple] = {}                 # id(register) -> (origin, cycles)
@@ -495,15 +516,31 @@ class AmaranthBackend(Backend):
         fe, ce = fine[1], coarse[1]
         if d and len(fe) > d and (not sub or fine is x):
             # the finer operand's low d bits pass through; the adder spans the overlap only
-            hi_f = fe.shift_right(d)
-            top = (hi_f - ce) if sub else (hi_f + ce)
-            expr = Cat(fe[:d], top)
-            expr = expr.as_signed() if top.shape().signed else expr.as_unsigned()
+            low, p, q = fe[:d], fe.shift_right(d), ce
         else:
-            xe = x[1].shift_left(x[2] - m) if x[2] > m else x[1]
-            ye = y[1].shift_left(y[2] - m) if y[2] > m else y[1]
-            expr = (xe - ye) if sub else (xe + ye)
-        r = Signal(_shape_for(lo, hi), name=self._name(f"{name}_add", idx), reset_less=True)
+            low = None
+            p = x[1].shift_left(x[2] - m) if x[2] > m else x[1]
+            q = y[1].shift_left(y[2] - m) if y[2] > m else y[1]
+        rs = _shape_for(lo, hi)
+        base = self._name(f"{name}_add", idx)
+        k = self.carry_bits
+        if k and rs.width - (d if low is not None else 0) > k + 1 and min(len(p), len(q)) > k:
+            # a wide adder in two stages: the low k bits and their carry, then the high
+            # parts (registered alongside) with that carry
+            c1 = Signal(k + 1, name=f"{base}_lo", reset_less=True)
+            ph = Signal(p.shift_right(k).shape(), name=f"{base}_ph", reset_less=True)
+            qh = Signal(q.shift_right(k).shape(), name=f"{base}_qh", reset_less=True)
+            lo_sum = (p[:k] + (~q[:k]).as_unsigned() + 1) if sub else (p[:k] + q[:k])
+            self.m.d.sync += [c1.eq(lo_sum), ph.eq(p.shift_right(k)), qh.eq(q.shift_right(k))]
+            top = (ph - qh - 1 + c1[k]) if sub else (ph + qh + c1[k])
+            parts = ([self._delay_elem(low, 1)] if low is not None else []) + [c1[:k], top]
+            lat += 1
+        else:
+            top = (p - q) if sub else (p + q)
+            parts = ([low] if low is not None else []) + [top]
+        expr = Cat(*parts)
+        expr = expr.as_signed() if top.shape().signed else expr.as_unsigned()
+        r = Signal(rs, name=base, reset_less=True)
         self.m.d.sync += r.eq(expr)
         return [lat, r, m, neg, lo, hi]
 

@@ -365,3 +365,43 @@ def test_ecp5_basic_block_in_verilator(tmp_path):
     got_f = np.array([v >> (1 + ow_n) for v in lines[lat - 1:lat - 1 + n]])
     assert (got_n == want["o_normals"]).all()
     assert (got_f == want["o_flag"]).all()
+
+
+@pytest.mark.parametrize("bits", [4, 12])
+def test_carry_split_adders_exact(bits):
+    """With carry_split, wide DSP-level adders take two stages (low bits + carry, then the
+    rest): the same exact products/sums and quantised results, one cycle later per split."""
+    from chebyshade.rtl.fixed import carry_split
+    cfg = preset("default").replace(pipeline=4)
+    fa, fb = Fmt(True, 2, 17), Fmt(True, -4, 21)
+
+    def fn(be, i_a, i_b):
+        p = be.mul(i_a, i_b)
+        t = be.sub(be.shl(i_a, 1), be.shl(p, 1))
+        return {"o_p": be.add(p, i_a), "o_t": t, "o_q": be.quant(be.sub(t, i_a), fa, "q")}
+
+    class _Op(_Block):
+        def _inputs(self):
+            return [("i_a", fa, ()), ("i_b", fb, ())]
+
+        def _datapath(self, be, **v):
+            return fn(be, **v)
+    plain = _Op(cfg=cfg)
+    with carry_split(bits):
+        dut = _Op(cfg=cfg)
+    assert dut.latency > plain.latency
+    plain._MustUse__silence = True
+    rng = np.random.default_rng(bits)
+    n = 300
+    a = np.concatenate([[fa.min_raw, fa.max_raw, fa.min_raw, fa.max_raw, -1, 0],
+                        rng.integers(fa.min_raw, fa.max_raw, n, endpoint=True)])
+    b = np.concatenate([[fb.min_raw, fb.max_raw, fb.max_raw, fb.min_raw, fb.min_raw, 1],
+                        rng.integers(fb.min_raw, fb.max_raw, n, endpoint=True)])
+    ins = {"i_a": a, "i_b": b}
+    run = simulate(dut, ins)
+    assert not run.valid_errors
+    ai, bi = [int(x) for x in a], [int(x) for x in b]
+    # p has 17 + 21 fraction bits, a 17: a is aligned by 21
+    assert [int(x) for x in run.outputs["o_p"]] == [x * y + (x << 21) for x, y in zip(ai, bi)]
+    assert [int(x) for x in run.outputs["o_t"]] == [(x << (1 + 21)) - ((x * y) << 1) for x, y in zip(ai, bi)]
+    assert (run.outputs["o_q"] == dut.model(ins)["o_q"]).all()
