@@ -6,7 +6,7 @@ Writes to ``-o DIR`` (default ``build/sweep``):
 - ``sweep.csv``: one row per configuration; every knob (``cfg_*``) and metric as a column
   (errors against the equal-angle reference; ``own_*`` against the architecture's own exact
   maths, which differs only for the baseline; multipliers of the row unit and the processor;
-  with ``--synth`` LUT4/MULT18X18D/FF/Fmax/latency of the row unit of the synthesised rows
+  with ``--synth`` LUT4-equivalents/DSPs/FF/EBR/Fmax/latency of the row unit of the synthesised rows
   and empty cells elsewhere);
 - ``summary.json``: the Pareto fronts and, for each accuracy target, the cheapest
   configuration of each form and of the baseline;
@@ -22,13 +22,15 @@ Synthesis (``--synth``) runs after the error sweep, on the rows chosen by ``--sy
 (``targets``: the cheapest row of each form and of the baseline at each accuracy target, at
 most 15 per (w, theta_max), and the default-preset rule's rows; ``pareto``: those plus every Pareto-front row; ``all``), each row unit at pipeline
 level ``--synth-pipeline`` (default 3: every multiplier registered; the arithmetic is the
-same at every level).  A row unit needing more MULT18X18D than the LFE5U-85F's 156 has no
-Fmax; its sub-units are then placed alone and the slowest gives an upper bound
-(``synth_fmax_units_mhz``) unless ``--no-unit-fmax``.  About 2-4 minutes per row unit.
+same at every level), on ``--target`` (``ecp5`` or ``nexus``, its largest device unless
+``--device``).  A row unit needing more DSPs than the device has (an LFE5U-85F: 156
+MULT18X18D) has no Fmax; its sub-units are then placed alone and the slowest gives an upper
+bound (``synth_fmax_units_mhz``) unless ``--no-unit-fmax``.  About 2-4 minutes per row unit.
 """
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import os
 import sys
@@ -36,7 +38,12 @@ from pathlib import Path
 
 from .args import add_config_args, config_from_args
 
+from ..model.config import Config
 from ..model.sweep import TARGETS
+from ..model.target import TARGETS as FPGA_TARGETS, target as get_target
+
+#: the pipeline levels a configuration accepts (its own validation range)
+PIPELINE_LEVELS = tuple(range(Config.FIELDS["pipeline"][0], Config.FIELDS["pipeline"][1] + 1))
 
 
 def add_parser(sub):
@@ -51,11 +58,16 @@ def add_parser(sub):
                    help="random triangles per configuration besides the extremes (default 300)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--synth", action="store_true",
-                   help="also synthesise the selected row units (yosys + nextpnr-ecp5): slow")
+                   help="also synthesise the selected row units (yosys + nextpnr): slow")
+    p.add_argument("--target", default="ecp5", choices=sorted(FPGA_TARGETS),
+                   help="FPGA family of --synth (default ecp5)")
+    p.add_argument("--device", default=None,
+                   help="device of --target to place on (default the family's largest)")
     p.add_argument("--synth-select", default="targets", choices=["targets", "pareto", "all"],
                    help="which rows --synth synthesises (default: targets, the cheapest of each "
                         "form and of the baseline per accuracy target)")
-    p.add_argument("--synth-pipeline", type=int, default=3, choices=[0, 1, 2, 3, 4],
+    p.add_argument("--synth-pipeline", type=int, default=min(3, PIPELINE_LEVELS[-1]),
+                   choices=PIPELINE_LEVELS,
                    help="pipeline level of the synthesised row units (default 3)")
     p.add_argument("--dsp-fit", dest="dsp_fit", action="store_true",
                    help="place row units that need more DSPs than the device has with some "
@@ -127,8 +139,9 @@ def _label(r) -> str:
 
 
 #: synthesis columns carried into the summary
-SYNTH_KEYS = ("synth_lut4", "synth_mult18", "synth_ff", "synth_fmax_mhz", "synth_fmax_units_mhz",
-              "synth_slowest_unit", "synth_latency", "synth_pipeline", "synth_normals_per_second")
+SYNTH_KEYS = ("synth_target", "synth_device", "synth_lut4", "synth_dsp", "synth_ff", "synth_ebr",
+              "synth_fmax_mhz", "synth_fmax_units_mhz", "synth_slowest_unit", "synth_latency",
+              "synth_pipeline", "synth_normals_per_second")
 
 
 def fmax_text(r) -> str:
@@ -143,7 +156,7 @@ def fmax_text(r) -> str:
 def _synth_text(r) -> str:
     if r.get("synth_lut4") is None:
         return ""
-    return (f"  | row unit {r['synth_lut4']} LUT4 {r['synth_mult18']} DSP "
+    return (f"  | row unit {r['synth_lut4']} LUT4 {r['synth_dsp']} DSP "
             f"{fmax_text(r) or '-'} MHz")
 
 
@@ -252,7 +265,7 @@ def plots(rows, outdir, stability=None) -> list:
                 continue
             err = [r["own_max_angle_deg"] for r in pts]    # the baseline on its own maths
             lut = [r["synth_lut4"] for r in pts]
-            a1.scatter(lut, err, s=[8 + r["synth_mult18"] for r in pts], color=colours.get(g),
+            a1.scatter(lut, err, s=[8 + r["synth_dsp"] for r in pts], color=colours.get(g),
                        alpha=0.7, label=g + (" (own maths)" if g.startswith("baseline") else ""))
             fm = [(r.get("synth_fmax_mhz") or r.get("synth_fmax_units_mhz")) for r in pts]
             gnps = [f * r["cfg_w"] / 1e3 if f else float("nan") for r, f in zip(pts, fm)]
@@ -264,10 +277,12 @@ def plots(rows, outdir, stability=None) -> list:
             a.set_yscale("log")
             a.grid(True, which="both", alpha=0.3)
             a.set_ylabel("max normal angle error (deg)")
-        a1.set_xlabel("row unit LUT4 + 2 CCU2C (marker area ~ MULT18X18D)")
+        a1.set_xlabel("row unit LUT4 equivalents (marker area ~ 18x18 DSPs)")
         a2.set_xlabel("row unit throughput at Fmax (G normals/s; ringed: sub-unit bound)")
         a1.legend(fontsize=8)
-        fig.suptitle("synthesised row units (ECP5 LFE5U-85F, yosys + nextpnr)")
+        where = sorted({f"{get_target(r['synth_target']).family} {r['synth_device']}" for r in syn
+                        if r.get("synth_target")})
+        fig.suptitle(f"synthesised row units ({', '.join(where)}, yosys + nextpnr)")
         made.append(_save(fig, outdir, "synth.png"))
     if stability:
         widths = sorted({int(k.split("F=")[1].split()[0]) for k in stability})
@@ -335,7 +350,7 @@ def report_md(summary, made, stability=None) -> str:
         scope = f" (w = {t['w']}, theta_max = {t['theta_max_deg']:g} deg)" if multi else ""
         lines += [f"## Target: max angle <= {t['max_angle_deg']} deg, diffuse <= {t['max_diffuse_lsb']} LSB{scope}", "",
                   "| group | cheapest configuration | max angle (deg) | diffuse (LSB) | multipliers | "
-                  "mult. area | area / baseline | LUT4 + 2 CCU2C | MULT18X18D | FF | Fmax (MHz) | "
+                  "mult. area | area / baseline | LUT4 eq. | DSP | FF | Fmax (MHz) | "
                   "latency | normals/s |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         b = t.get("baseline_own_arith")
@@ -348,7 +363,7 @@ def report_md(summary, made, stability=None) -> str:
             nps = r.get("synth_normals_per_second")
             lines.append(f"| {g} | {r['label']} | {r['max_angle_deg']:.4f} | {fmt(r['diffuse_max_lsb'])} | "
                          f"{r['proc_multipliers']} | {r['proc_mult_bits']} | {ratio} | {fmt(r.get('synth_lut4'))} | "
-                         f"{fmt(r.get('synth_mult18'))} | {fmt(r.get('synth_ff'))} | {fmax_text(r)} | "
+                         f"{fmt(r.get('synth_dsp'))} | {fmt(r.get('synth_ff'))} | {fmax_text(r)} | "
                          f"{fmt(r.get('synth_latency'))} | {'' if not nps else f'{nps / 1e6:.0f} M'} |")
         if b:
             lines += ["", f"The lerp baseline meets the target on its *own* maths (against exact "
@@ -357,11 +372,16 @@ def report_md(summary, made, stability=None) -> str:
         lines.append("")
     if any(t["cheapest"] and any(r.get("synth_lut4") for r in t["cheapest"].values())
            for t in summary["targets"]):
+        placed = sorted({(e["synth_target"], e["synth_device"]) for t in summary["targets"]
+                         for e in t["cheapest"].values() if e.get("synth_target")})
+        where = "; ".join(f"{get_target(t).family}: yosys `{get_target(t).synth_command}` + "
+                          f"`{get_target(t).pnr_exe.replace('yowasp-', '')}` on the {d} "
+                          f"({get_target(t).device(d).dsp} {get_target(t).dsp_cell}-sized DSPs)"
+                          for t, d in placed)
         lines += ["Synthesis: the row unit (basic block, or the baseline's 9-point lerp-and-normalise "
-                  "row) with registered ports, yosys `synth_ecp5` + `nextpnr-ecp5 --85k "
-                  "--out-of-context`; `normals/s` = w x Fmax.  `<=` marks a row unit needing more "
-                  "than the device's 156 MULT18X18D: the Fmax of its slowest sub-unit placed alone, "
-                  "an upper bound.", ""]
+                  f"row) with registered ports, {where}; LUT4 eq. = LUT4 + 2 per carry cell; "
+                  "`normals/s` = w x Fmax.  `<=` marks a row unit needing more DSPs than the "
+                  "device has: the Fmax of its slowest sub-unit placed alone, an upper bound.", ""]
     eff = summary.get("knob_effects") or []
     if eff:
         lines += ["## What each knob does (other knobs equal)", "",
@@ -383,14 +403,14 @@ def report_md(summary, made, stability=None) -> str:
                   f"{rule['max_angle_deg']} deg, diffuse <= {rule['diffuse_max_lsb']} LSB, "
                   f"specular <= {rule['specular_max_lsb']} LSB", "",
                   "| rule | cheapest configuration | max angle (deg) | diffuse (LSB) | specular (LSB) | "
-                  "multipliers | mult. area | LUT4 + 2 CCU2C | MULT18X18D | Fmax (MHz) |",
+                  "multipliers | mult. area | LUT4 eq. | DSP | Fmax (MHz) |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for k, what in (("chosen", "every bound"), ("without_specular", "angle and diffuse only")):
             r = dc.get(k)
             if r:
                 lines.append(f"| {what} | {r['label']} | {r['max_angle_deg']:.4f} | {r['diffuse_max_lsb']:.2f} | "
                              f"{r['specular_max_lsb']:.2f} | {r['proc_multipliers']} | {r['proc_mult_bits']} | "
-                             f"{fmt(r.get('synth_lut4'))} | {fmt(r.get('synth_mult18'))} | {fmax_text(r)} |")
+                             f"{fmt(r.get('synth_lut4'))} | {fmt(r.get('synth_dsp'))} | {fmax_text(r)} |")
         lines.append("")
     for p in made:
         lines += [f"![{p.stem}]({p.name})", ""]
@@ -411,6 +431,12 @@ def report_md(summary, made, stability=None) -> str:
 def run(args) -> int:
     from ..model.sweep import expand, run as run_sweep, run_synth, select_for_synth
     base = config_from_args(args)
+    tgt = get_target(args.target)
+    try:
+        dev = tgt.device(args.device).name              # checked before any work
+    except ValueError as e:
+        print(f"chebyshade sweep: --device: {e}", file=sys.stderr)
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     configs, skipped = expand(grids_from_args(args, base), base)
@@ -423,9 +449,13 @@ def run(args) -> int:
     if args.synth:
         pick = select_for_synth(rows, args.synth_select)
         print(f"synthesising {len(pick)} row units ({args.synth_select}) at pipeline "
-              f"{args.synth_pipeline} ...", file=sys.stderr)
+              f"{args.synth_pipeline} on {args.target} ...", file=sys.stderr)
         from . import synth as gsynth
-        run_synth(rows, configs, pick, out / "cache", gsynth.synth_block, pipeline=args.synth_pipeline,
+        # the target and device are bound into the synthesis function; the synthesis cache
+        # is one folder per target and device (the cache key does not name them)
+        synth = functools.partial(gsynth.synth_block, target=tgt.name, device=dev)
+        run_synth(rows, configs, pick, out / "cache" / f"synth-{tgt.name}-{dev}", synth,
+                  pipeline=args.synth_pipeline,
                   dsp_fit=args.dsp_fit, unit_fmax=args.unit_fmax, build_dir=args.build_dir,
                   timeout=args.synth_timeout, workers=args.workers, scheduler=args.scheduler)
     write_csv(rows, out / "sweep.csv")

@@ -5,12 +5,13 @@ The block functions of ``model.blocks`` run once on a counting engine
 two operand widths and whether one operand is a constant (a polynomial coefficient: a
 constant multiplier, cheaper, often shift-and-add).  Shifts by constants are free wires.
 
-``mult18`` estimates ECP5 ``MULT18X18D`` blocks as ``ceil(wa/18) * ceil(wb/18)`` per
-multiplier (18x18 signed tiles); synthesis (``chebyshade synth``) gives the real figure.
+``dsp_estimate`` counts DSPs with the target's rule (:meth:`.target.Target.dsp_cost`, the
+``mul2dsp`` cascade Yosys runs: on ECP5 an 18x36 product is 2 MULT18X18D, a 19x19 one 1 plus
+LUTs), the same rule synthesis (``chebyshade synth``) uses; synthesis gives the real figure
+(Yosys narrows some operands first).
 """
 from __future__ import annotations
 
-import math
 from collections import Counter
 
 import numpy as np
@@ -18,6 +19,7 @@ import numpy as np
 from .blocks import basic_block, dichotomy, lerp_row, processor
 from .config import Config
 from .fixed import IntBackend, _Val
+from .target import target as get_target
 
 __all__ = ["CostBackend", "multipliers", "cost_summary"]
 
@@ -80,9 +82,13 @@ def multipliers(cfg: Config, block: str = "processor") -> Counter:
     return be.mults
 
 
-def cost_summary(cfg: Config, block: str = "processor") -> dict:
-    """Multiplier count, constant-multiplier count, total operand bits and the MULT18X18D
-    estimate of one block (JSON-able)."""
+def cost_summary(cfg: Config, block: str = "processor", target="ecp5") -> dict:
+    """Multiplier count, constant-multiplier count, total operand bits and the DSP estimate
+    on ``target`` (a name of :data:`.target.TARGETS` or a :class:`.target.Target`) of one
+    block (JSON-able).  ``mult18_estimate`` is the ECP5 MULT18X18D estimate whatever the
+    target (the name the sweep and scene columns read)."""
+    tgt = get_target(target)
+    ecp5 = get_target("ecp5")
     m = multipliers(cfg, block)
     var = sum(n for (a, b, c), n in m.items() if not c)
     const = sum(n for (a, b, c), n in m.items() if c)
@@ -94,7 +100,9 @@ def cost_summary(cfg: Config, block: str = "processor") -> dict:
         "max_width": max((b for (a, b, c) in m), default=0),
         # area proxy: a w_a x w_b array multiplier has ~w_a w_b partial-product cells
         "mult_bits": sum(n * a * b for (a, b, c), n in m.items()),
-        "mult18_estimate": sum(n * math.ceil(a / 18) * math.ceil(b / 18) for (a, b, c), n in m.items()),
+        "target": tgt.name,
+        "dsp_estimate": sum(n * tgt.dsp_cost(a, b) for (a, b, c), n in m.items()),
+        "mult18_estimate": sum(n * ecp5.dsp_cost(a, b) for (a, b, c), n in m.items()),
         "by_width": sorted([{"widths": [a, b], "constant": c, "count": n} for (a, b, c), n in m.items()],
                            key=lambda d: (-d["count"], d["widths"])),
     }

@@ -239,13 +239,16 @@ def run(configs, cache_dir, n_triangles: int = 300, seed: int = 1,
 #: accuracy targets of the summaries: (max normal angle in degrees, max diffuse LSB)
 TARGETS = ((0.2, 2.0), (0.05, 1.0), (0.01, 1.0))
 #: the blocks whose slowest one bounds a row unit's Fmax when the row unit itself cannot be
-#: placed (more MULT18X18D than the device has): every multiplier of the row unit is in one
+#: placed (more DSPs than the device has): every multiplier of the row unit is in one
 SUB_UNITS = {"basic_block": ("cos_phi", "recip", "cheb", "n2", "nk"), "lerp_row": ("normalise",)}
 SYNTH_SELECT = ("targets", "pareto", "all")
 #: the columns :func:`synth_columns` writes (empty in rows that were not synthesised)
-SYNTH_COLUMNS = ("synth_unit", "synth_pipeline", "synth_latency", "synth_lut4", "synth_mult18",
-                 "synth_ff", "synth_fmax_mhz", "synth_fmax_note", "synth_normals_per_second",
-                 "synth_fmax_units_mhz", "synth_slowest_unit", "synth_seconds")
+#: (``synth_lut4``: LUT4 equivalents, a carry cell two; ``synth_dsp``: the target's 18x18
+#: DSP units; ``synth_target`` / ``synth_device``: where it was synthesised and placed)
+SYNTH_COLUMNS = ("synth_unit", "synth_target", "synth_device", "synth_pipeline", "synth_latency",
+                 "synth_lut4", "synth_dsp", "synth_ff", "synth_ebr", "synth_fmax_mhz",
+                 "synth_fmax_note", "synth_normals_per_second", "synth_fmax_units_mhz",
+                 "synth_slowest_unit", "synth_seconds")
 #: how the ``default`` preset is chosen (DESIGN section 5: "the best configuration the
 #: sweeps find for 16-bit normals"): the cheapest (processor multiplier area) configuration
 #: at ``w``, ``theta_max_deg`` and ``normal_frac`` meeting every bound on its equal-angle
@@ -265,8 +268,9 @@ def synth_columns(cfg: Config, synth, pipeline: int = 3, dsp_fit: bool = False,
                   unit_fmax: bool = True, build_dir="build", timeout: float = 3600) -> dict:
     """Synthesis columns of one sweep row: the row unit of ``cfg`` at ``pipeline`` (which
     changes no arithmetic, only registers), synthesised by ``synth`` (the caller's synthesis
-function with the signature of :func:`chebyshade.gen.synth.synth_block`: the model does not
-import the generator).
+function with the signature of :func:`chebyshade.gen.synth.synth_block`, its target and
+device already bound, e.g. with :func:`functools.partial`: the model does not import the
+generator).
 
     ``synth_fmax_mhz``: the placed row unit's Fmax (``None`` if it cannot be placed);
     ``synth_fmax_units_mhz`` (when ``unit_fmax`` and the row unit has no Fmax): the lowest Fmax
@@ -281,9 +285,10 @@ import the generator).
                     pnr_timeout=timeout)
     area = s.get("area", {})
     row = dict.fromkeys(SYNTH_COLUMNS)
-    row.update({"synth_unit": unit, "synth_pipeline": pipeline, "synth_latency": s.get("latency"),
-                "synth_lut4": area.get("lut4_equiv"), "synth_mult18": area.get("MULT18X18D"),
-                "synth_ff": area.get("FF"), "synth_fmax_mhz": s.get("fmax_mhz"),
+    row.update({"synth_unit": unit, "synth_target": s.get("target"), "synth_device": s.get("device"),
+                "synth_pipeline": pipeline, "synth_latency": s.get("latency"),
+                "synth_lut4": area.get("lut4_equiv"), "synth_dsp": area.get("dsp"),
+                "synth_ff": area.get("ff"), "synth_ebr": area.get("ebr"), "synth_fmax_mhz": s.get("fmax_mhz"),
                 "synth_fmax_note": s.get("fmax_unavailable") or s.get("error") or s.get("fmax_variant"),
                 "synth_normals_per_second": s["fmax_mhz"] * 1e6 * cfg.w if s.get("fmax_mhz") else None})
     if unit_fmax and "area" in s and not s.get("fmax_mhz"):

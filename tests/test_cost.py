@@ -1,4 +1,5 @@
-"""Multiplier counts from the counting engine against the hand count of DESIGN §2/§3."""
+"""Multiplier counts from the counting engine against the hand count of DESIGN §2/§3, and
+the DSP estimate with the target's rule (:mod:`chebyshade.model.target`)."""
 import pytest
 
 from chebyshade.model import preset
@@ -39,3 +40,35 @@ def test_processor_multipliers():
     got = cost_summary(cfg, "processor")
     assert got["multipliers"] == n_bb * hand_count_bb(cfg) + dich + shade
     assert got["max_width"] <= 62
+
+
+@pytest.mark.parametrize("target", ["ecp5", "nexus"])
+def test_dsp_estimate_of_narrow_products_is_one_per_multiplier(target):
+    """With every product at most 18 x 19 bits and at least 10 x 10 (the default preset's
+    basic block), each multiplier takes exactly one 18x18 DSP on either family (the 19th
+    bit is a 1-bit slice, below both families' minimum, left to LUTs): the estimate is the
+    hand count of multipliers."""
+    cfg = preset("default")
+    got = cost_summary(cfg, "basic_block", target)
+    widths = [d["widths"] for d in got["by_width"]]
+    assert all(10 <= a <= 18 and b <= 19 for a, b in widths)
+    assert got["target"] == target
+    assert got["dsp_estimate"] == got["multipliers"] == hand_count_bb(cfg)
+
+
+def test_dsp_estimate_uses_the_targets_rule():
+    """The cost model counts with the target's own rule: a pretend family whose one DSP is
+    64 x 64 bits (minimum 1) takes one DSP per multiplier of any processor, and ECP5 takes
+    ceil(a/18) ceil(b/18) on widths that split into slices of at least 2 bits."""
+    import math
+    from chebyshade.model.target import TARGETS, DSPRule
+    cfg = preset("default").replace(normal_frac=24, coef_frac=28)
+    big = TARGETS["ecp5"].replace(name="big", dsp_rules=(DSPRule(64, 64, 1, 1, "M64"),),
+                                  dsp_cells={"M64": 1})
+    got = cost_summary(cfg, "basic_block", big)
+    assert got["dsp_estimate"] == got["multipliers"] and got["max_width"] > 18
+    e = cost_summary(cfg, "basic_block", "ecp5")
+    assert all(2 <= w % 18 for d in e["by_width"] for w in d["widths"])    # 19..35-bit operands
+    want = sum(d["count"] * math.ceil(d["widths"][0] / 18) * math.ceil(d["widths"][1] / 18)
+               for d in e["by_width"])
+    assert e["dsp_estimate"] == e["mult18_estimate"] == want

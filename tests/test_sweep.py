@@ -79,13 +79,14 @@ def _fake_synth(calls):
     unit_fmax = {"cos_phi": 80.0, "recip": 60.0, "cheb": 90.0, "n2": 70.0, "nk": 65.0,
                  "normalise": 55.0}
 
-    def fake(cfg, block, build_dir="build", **kw):
-        calls.append((block, cfg.normal_frac, cfg.arch, cfg.pipeline))
+    def fake(cfg, block, build_dir="build", target="ecp5", device=None, **kw):
+        calls.append((block, cfg.normal_frac, cfg.arch, cfg.pipeline, target, device))
         big = block in ("basic_block", "lerp_row") and cfg.normal_frac >= 12
-        r = {"block": block, "latency": 3 * cfg.pipeline,
-             "area": {"lut4_equiv": 100 * cfg.normal_frac, "MULT18X18D": 200 if big else 10, "FF": 7}}
+        r = {"block": block, "latency": 3 * cfg.pipeline, "target": target, "device": device,
+             "area": {"lut4_equiv": 100 * cfg.normal_frac, "dsp": 200 if big else 10, "ff": 7,
+                      "ebr": 0}}
         if big:
-            r.update(fmax_mhz=None, fmax_unavailable="the DSP mapping needs 200 MULT18X18D > 156")
+            r.update(fmax_mhz=None, fmax_unavailable="the DSP mapping needs 200 DSPs > 156")
         else:
             r["fmax_mhz"] = unit_fmax.get(block, 50.0)
         return r
@@ -103,18 +104,20 @@ def test_synth_phase_selects_caches_and_bounds_fmax(tmp_path, monkeypatch, capsy
     rows = list(csv.DictReader(open(out / "sweep.csv")))
     assert len(rows) == 22
     units = [c for c in calls if c[0] in ("basic_block", "lerp_row")]
-    assert len(units) == 22 and {c[3] for c in calls} == {3}
+    assert len(units) == 22 and {c[3:] for c in calls} == {(3, "ecp5", "LFE5U-85F")}
     for r in rows:
         F, lerp = int(r["cfg_normal_frac"]), r["cfg_arch"] == "lerp"
         assert r["synth_unit"] == ("lerp_row" if lerp else "basic_block")
         assert int(r["synth_pipeline"]) == 3 and int(r["synth_lut4"]) == 100 * F
+        assert int(r["synth_dsp"]) == (200 if F >= 12 else 10) and int(r["synth_ff"]) == 7
+        assert (r["synth_target"], r["synth_device"]) == ("ecp5", "LFE5U-85F")
         if F == 10:
             assert float(r["synth_fmax_mhz"]) == 50.0
             assert float(r["synth_normals_per_second"]) == 50e6 * 9
             assert r["synth_fmax_units_mhz"] == ""
         else:
             assert r["synth_fmax_mhz"] == "" and r["synth_normals_per_second"] == ""
-            assert "MULT18X18D > 156" in r["synth_fmax_note"]
+            assert "200 DSPs > 156" in r["synth_fmax_note"]
             assert (r["synth_slowest_unit"], float(r["synth_fmax_units_mhz"])) == \
                 (("normalise", 55.0) if lerp else ("recip", 60.0))
     report = (out / "report.md").read_text()
@@ -130,6 +133,38 @@ def test_synth_phase_selects_caches_and_bounds_fmax(tmp_path, monkeypatch, capsy
     # another pipeline level is another synthesis
     assert main(args + ["--synth-pipeline", "1"]) == 0
     assert len(calls) > n and {c[3] for c in calls[n:]} == {1}
+    # another target or device is another synthesis; a device of another family is refused
+    # before any work
+    n = len(calls)
+    assert main(args + ["--target", "nexus", "--device", "LIFCL-17"]) == 0
+    assert len(calls) > n and {c[4:] for c in calls[n:]} == {("nexus", "LIFCL-17")}
+    rows3 = list(csv.DictReader(open(out / "sweep.csv")))
+    assert {(r["synth_target"], r["synth_device"]) for r in rows3} == {("nexus", "LIFCL-17")}
+    assert "Lattice Nexus (CrossLink-NX): yosys `synth_nexus`" in (out / "report.md").read_text()
+    n = len(calls)
+    assert main(args + ["--target", "nexus", "--device", "LFE5U-85F"]) == 2 and len(calls) == n
+
+
+def test_synth_pipeline_offers_the_valid_levels(capsys):
+    """--synth-pipeline accepts exactly the levels a configuration accepts."""
+    from chebyshade.gen.sweep import add_parser
+    from chebyshade.model import ConfigError, preset
+    import argparse
+    p = argparse.ArgumentParser()
+    add_parser(p.add_subparsers())
+    levels = [a for a in p._subparsers._group_actions[0].choices["sweep"]._actions
+              if "--synth-pipeline" in a.option_strings][0].choices
+    ok = []
+    for lv in range(-1, 8):
+        try:
+            preset("default").replace(pipeline=lv)
+            ok.append(lv)
+        except ConfigError:
+            pass
+    assert list(levels) == ok and 3 in ok
+    with pytest.raises(SystemExit) as e:
+        main(["sweep", "--synth-pipeline", str(max(ok) + 1)])
+    assert e.value.code == 2 and "invalid choice" in capsys.readouterr().err
 
 
 def test_synth_selection(tmp_path):
