@@ -101,7 +101,7 @@ def _yosys(d: Path, vfile: Path, tgt, out_json: str, stat_json: str, timeout):
     synth = " ".join((tgt.synth_command, "-noflatten", *tgt.synth_options))
     script = (f"read_verilog {vfile}; read_verilog wrapper.v; "
               f"{synth} -top {WRAPPER}; tee -q -o {stat_json} stat -json; "
-              f"flatten; opt_clean; write_json {out_json}")
+              f"flatten; opt_clean; {_netlist_prep(tgt)}write_json {out_json}")
     p, dt = _run([yosys_exe(), "-q", "-p", script], d, timeout, "yosys.log")
     if p is None:
         return f"synthesis did not finish within {timeout:.0f} s", dt
@@ -112,6 +112,11 @@ def _yosys(d: Path, vfile: Path, tgt, out_json: str, stat_json: str, timeout):
         return (f"yosys failed after {dt:.0f} s" + (": " + " | ".join(key[:3]) if key else "") +
                 f" (log {d / 'yosys.log'})"), dt
     return None, dt
+
+
+def _netlist_prep(tgt) -> str:
+    """The target's commands on the flattened netlist before place and route (``; ``-ended)."""
+    return "".join(c.format(top=WRAPPER) + "; " for c in tgt.pnr_netlist_prep)
 
 
 _PREP = "read_verilog {v}; read_verilog wrapper.v; hierarchy -check -top {w}; proc; flatten; " \
@@ -154,7 +159,8 @@ def _fit_dsps(d: Path, vfile: Path, tgt, limit, timeout, log) -> dict:
             prep.replace("; ", "\n") + "\n" + f"{synth} -run :coarse\n" +
             "".join(f"chtype -set {_SOFT} {_sel(n)}\n" for n in soft) +
             f"{synth} -run coarse:map_ram\nchtype -set $mul t:{_SOFT}\nalumacc\nopt\n"
-            f"{synth} -run map_ram:\ntee -q -o stat_fit.json stat -json\nwrite_json synth_fit.json\n")
+            f"{synth} -run map_ram:\ntee -q -o stat_fit.json stat -json\n" +
+            _netlist_prep(tgt).replace("; ", "\n") + "write_json synth_fit.json\n")
         log(f"  {len(soft)} of {len(muls)} multipliers to LUTs (estimated {total} DSP units)")
         p, _ = _run([yosys_exe(), "-q", "-s", "soft.ys"], d, timeout, "yosys-fit.log")
         if p is None or p.returncode != 0:

@@ -66,7 +66,8 @@ class Target:
     ``pnr_ff_bel`` / ``pnr_ebr_bel``: the names (and, for DSPs, units per bel) in nextpnr's
     utilisation report; ``packs_dsp_registers``: whether the Yosys flow moves registers
     around a multiplier into the DSP cell (Nexus: ``lattice_dsp_nexus``; ECP5: no, they stay
-    flip-flops)."""
+    flip-flops); ``pnr_netlist_prep``: Yosys commands (``{top}`` the top module) run on the
+    flattened netlist before place and route."""
     name: str
     family: str
     synth_command: str
@@ -89,6 +90,7 @@ class Target:
     pnr_ff_bel: str
     pnr_dsp_bels: dict
     pnr_ebr_bel: str
+    pnr_netlist_prep: tuple = ()
     doc: str = field(default="", compare=False)
 
     def device(self, name: str | None = None) -> Device:
@@ -214,13 +216,21 @@ NEXUS = Target(
     dsp_rules=(DSPRule(36, 36, 22, 22, "MULT36X36"), DSPRule(36, 18, 22, 10, "MULT18X36"),
                DSPRule(18, 18, 10, 4, "MULT18X18"), DSPRule(18, 18, 4, 10, "MULT18X18"),
                DSPRule(9, 9, 4, 4, "MULT9X9")),
-    dsp_cells={"MULT9X9": 0.5, "MULT18X18": 1, "MULT18X36": 2, "MULT36X36": 4},
+    # lattice_dsp_nexus also infers multiply-add macros (a product feeding an adder); their
+    # units are nextpnr's MULT9_CORE count / 2 (pack.cc dsp_types).  The dsp_rules cascade
+    # does not model that inference: on Nexus the cost model's estimate is a lower bound
+    dsp_cells={"MULT9X9": 0.5, "MULT18X18": 1, "MULT18X36": 2, "MULT36X36": 4,
+               "MULTPREADD9X9": 0.5, "MULTPREADD18X18": 1, "MULTADDSUB18X18": 1,
+               "MULTADDSUB36X36": 4, "MULTADDSUB9X9WIDE": 2},
     packs_dsp_registers=True,
     ff_cells=("FD1P3BX", "FD1P3DX", "FD1P3IX", "FD1P3JX"),
     lut_cells={"LUT4": 1, "INV": 1, "WIDEFN9": 2, "CCU2": 2}, carry_cell="CCU2",
     ebr_cells=("DP16K", "PDP16K", "PDPSC16K"),
     pnr_lut_bel="OXIDE_COMB", pnr_ff_bel="OXIDE_FF", pnr_dsp_bels={"MULT9_CORE": 0.5},
     pnr_ebr_bel="OXIDE_EBR",
+    # the clock through an input buffer: nextpnr-nexus refuses a bufferless top-level input
+    # with more than one load ("has multiple input buffers"); every other port has one
+    pnr_netlist_prep=("iopadmap -bits -inpad IB O:I {top}/w:clk",),
     doc="Lattice Nexus (LIFCL), yosys synth_nexus -noiopad + nextpnr-nexus, speed grade 7")
 
 #: the targets by name

@@ -58,7 +58,7 @@ def test_target_tables():
         assert [d.dsp for d in t.devices] == sorted(d.dsp for d in t.devices)
         assert [d.luts for d in t.devices] == sorted(d.luts for d in t.devices)
         assert t.device().name == t.default_device == t.devices[-1].name
-        assert {r.cell for r in t.dsp_rules} == set(t.dsp_cells) and t.dsp_cell in t.dsp_cells
+        assert {r.cell for r in t.dsp_rules} <= set(t.dsp_cells) and t.dsp_cell in t.dsp_cells
         assert t.dsp_cells[t.dsp_cell] == 1 and t.dsp_shape == (18, 18)
         with pytest.raises(ValueError, match="no device 'XYZ'"):
             t.device("XYZ")
