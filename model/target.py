@@ -66,8 +66,11 @@ class Target:
     ``pnr_ff_bel`` / ``pnr_ebr_bel``: the names (and, for DSPs, units per bel) in nextpnr's
     utilisation report; ``packs_dsp_registers``: whether the Yosys flow moves registers
     around a multiplier into the DSP cell (Nexus: ``lattice_dsp_nexus``; ECP5: no, they stay
-    flip-flops); ``pnr_netlist_prep``: Yosys commands (``{top}`` the top module) run on the
-    flattened netlist before place and route."""
+    flip-flops); ``clock_buffer``: a Verilog instance (``{i}`` / ``{o}`` its clock in and
+    out) that the synthesis wrapper puts between its ``clk`` port and its registers, or
+    empty; ``const_carry_in``: ``"cell.port"`` of a carry input that place and route refuses
+    to see driven by a constant cell (synthesis leaves such a chain after proving its carry
+    in 0), or empty."""
     name: str
     family: str
     synth_command: str
@@ -90,7 +93,8 @@ class Target:
     pnr_ff_bel: str
     pnr_dsp_bels: dict
     pnr_ebr_bel: str
-    pnr_netlist_prep: tuple = ()
+    clock_buffer: str = ""
+    const_carry_in: str = ""
     doc: str = field(default="", compare=False)
 
     def device(self, name: str | None = None) -> Device:
@@ -228,10 +232,17 @@ NEXUS = Target(
     ebr_cells=("DP16K", "PDP16K", "PDPSC16K"),
     pnr_lut_bel="OXIDE_COMB", pnr_ff_bel="OXIDE_FF", pnr_dsp_bels={"MULT9_CORE": 0.5},
     pnr_ebr_bel="OXIDE_EBR",
-    # the clock through an input buffer: nextpnr-nexus refuses a bufferless top-level input
-    # with more than one load ("has multiple input buffers"); every other port has one
-    pnr_netlist_prep=("iopadmap -bits -inpad IB O:I {top}/w:clk",),
-    doc="Lattice Nexus (LIFCL), yosys synth_nexus -noiopad + nextpnr-nexus, speed grade 7")
+    # the clock through a global buffer: nextpnr-nexus refuses a bufferless top-level input
+    # with more than one load ("has multiple input buffers"; an IB would need a pin
+    # constraint); every other port of the wrapper has one load
+    # nextpnr-nexus 0.11 refuses a CCU2 whose CIN a VLO drives ("driven by non-CCU2 cell"),
+    # which synth_nexus (yosys 0.71) leaves where it proves a chain's carry in 0
+    const_carry_in="CCU2.CIN",
+    clock_buffer='DCC #(.DCCEN("0")) clock_buffer (.CLKI({i}), .CE(1\'b1), .CLKO({o}));',
+    # nextpnr-nexus 0.11 times few paths into or out of DSP-internal registers (a recip at
+    # pipeline 3 has 3 timed endpoints): its Fmax covers the fabric paths only
+    doc="Lattice Nexus (LIFCL), yosys synth_nexus -noiopad + nextpnr-nexus, speed grade 7; "
+        "Fmax: fabric paths (DSP-internal register paths are mostly untimed)")
 
 #: the targets by name
 TARGETS = {t.name: t for t in (ECP5, NEXUS)}

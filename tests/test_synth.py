@@ -82,6 +82,7 @@ def test_operand_slices_follow_mul2dsp():
 
 
 @needs_tools
+@pytest.mark.slow
 def test_dsp_rule_matches_yosys(tmp_path):
     """The DSP cells yosys maps a bare signed multiplier to equal :meth:`Target.dsp_map`,
     for widths on both sides of each rule's limits (18x36: 2 MULT18X18D on ECP5, one
@@ -89,20 +90,30 @@ def test_dsp_rule_matches_yosys(tmp_path):
     cases = [(18, 18), (18, 36), (19, 19), (17, 37), (9, 9), (24, 24), (12, 30)]
     v = "".join(f"module m{a}x{b}(input signed [{a - 1}:0] a, input signed [{b - 1}:0] b, "
                 f"output signed [{a + b - 1}:0] y); assign y = a * b; endmodule\n" for a, b in cases)
+    # and a registered 18x18 product: 18 + 18 + 36 register bits
+    v += ("module reg18(input clk, input signed [17:0] a, input signed [17:0] b, "
+          "output reg signed [35:0] y); reg signed [17:0] ra, rb; "
+          "always @(posedge clk) begin ra <= a; rb <= b; y <= ra * rb; end endmodule\n")
     (tmp_path / "m.v").write_text(v)
     for name in ("ecp5", "nexus"):
         t = TARGETS[name]
         script = "; ".join(f"design -reset; read_verilog m.v; {t.synth_command} {' '.join(t.synth_options)} "
-                           f"-top m{a}x{b}; tee -q -o {name}{a}x{b}.json stat -json" for a, b in cases)
+                           f"-top {m}; tee -q -o {name}{m}.json stat -json"
+                           for m in [f"m{a}x{b}" for a, b in cases] + ["reg18"])
         p = subprocess.run([synth.yosys_exe(), "-q", "-p", script], cwd=tmp_path,
                            capture_output=True, text=True, timeout=900)
         assert p.returncode == 0, p.stderr[-2000:]
         for a, b in cases:
-            cells = json.loads((tmp_path / f"{name}{a}x{b}.json").read_text())["modules"][f"\\\\m{a}x{b}"]["num_cells_by_type"]
+            cells = json.loads((tmp_path / f"{name}m{a}x{b}.json").read_text())["modules"]["\\" + f"m{a}x{b}"]["num_cells_by_type"]
             got = {c: n for c, n in cells.items() if c in t.dsp_cells}
             want = {c: n for c, n in t.dsp_map(a, b).items() if c != "lut"}
             assert got == want, (name, a, b, cells)
-            assert ("lut" in t.dsp_map(a, b)) == any(c in t.lut_cells for c in cells), (name, a, b, cells)
+            if "lut" in t.dsp_map(a, b):              # LUT partial products (slices add in carries)
+                assert cells.get("LUT4", 0) > 0, (name, a, b, cells)
+        # packs_dsp_registers: the registers go into the DSP cell (no flip-flop left) or stay
+        cells = json.loads((tmp_path / f"{name}reg18.json").read_text())["modules"]["\\reg18"]["num_cells_by_type"]
+        assert t.dsp_units(cells) == 1
+        assert t.area(cells)["ff"] == (0 if t.packs_dsp_registers else 18 + 18 + 36), (name, cells)
     assert TARGETS["ecp5"].dsp_cost(18, 36) == 2 == TARGETS["nexus"].dsp_cost(18, 36)
 
 
@@ -119,7 +130,9 @@ def _check_placed(r, tgt):
     """Fmax recomputed from the nextpnr report the result names; the block's counts against
     the written (flattened) netlist's cells, less the wrapper's registers."""
     rep = json.loads(Path(r["report"]).read_text())
-    assert r["fmax_mhz"] == round(rep["fmax"]["clk"]["achieved"], 2) and 1 < r["fmax_mhz"] < 1000
+    (clock, f), = rep["fmax"].items()                     # the one clock of the wrapper
+    assert clock == ("gclk" if tgt.clock_buffer else "clk")
+    assert r["fmax_mhz"] == round(f["achieved"], 2) > 1
     assert r["dir"] == str(Path(r["report"]).parent)
     cells = _netlist_cells(Path(r["dir"]) / "synth.json", synth.WRAPPER)
     a = r["area"]
@@ -156,22 +169,20 @@ def test_synth_unit_block_with_fmax(tmp_path):
     assert r["dir"].startswith(str(tmp_path))
     assert r["area"]["ff"] == 0 and r["wrapper_ff"] > 0                    # pipeline 0
     assert r["fmax_variant"].startswith("synth_ecp5 (DSP mapping")
-    assert r["target"] == "ecp5" and r["device"] == "LFE5U-85F"
+    assert r["target"] == "ecp5" and r["device"] == "LFE5U-85F" and r["fmax_mhz"] < 500
     _check_placed(r, TARGETS["ecp5"])
 
 
 @needs_nexus
+@pytest.mark.slow
 def test_synth_unit_block_on_nexus(tmp_path):
-    """The same on Nexus (synth_nexus, nextpnr-nexus on the smallest LIFCL), pipelined, so
-    the DSP-packed registers show: fewer flip-flops than the ECP5 synthesis of the same
-    block, which keeps every pipeline register as a TRELLIS_FF."""
+    """The same on Nexus (synth_nexus, nextpnr-nexus on the smallest LIFCL), pipelined."""
     cfg = model.preset("default").replace(pipeline=3)
     r = synth.synth_block(cfg, "recip", tmp_path / "build", target="nexus", device="LIFCL-17")
     assert "error" not in r, r.get("error")
     assert r["device"] == "LIFCL-17" and r["fits_device"] == "LIFCL-17"
     _check_placed(r, TARGETS["nexus"])
-    e = synth.synth_block(cfg, "recip", tmp_path / "build", target="ecp5", pnr=False)
-    assert 0 < r["area"]["ff"] < e["area"]["ff"]
+    assert r["area"]["ff"] > 0 and r["fmax_variant"].startswith("synth_nexus (DSP mapping")
 
 
 @needs_tools
