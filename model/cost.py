@@ -155,7 +155,7 @@ def shade_cost(cfg: Config) -> dict:
     return {
         "multipliers": sum(m.values()),
         "mult_bits": sum(c * a * b for (a, b, _), c in m.items()),
-        "mult18_estimate": sum(c * math.ceil(a / 18) * math.ceil(b / 18) for (a, b, _), c in m.items()),
+        "mult18_estimate": sum(c * get_target("ecp5").dsp_cost(a, b) for (a, b, _), c in m.items()),
         "by_width": sorted([{"widths": [a, b], "count": c} for (a, b, _), c in m.items()],
                            key=lambda d: (-d["count"], d["widths"])),
         "table_bits": be.table_bits,
