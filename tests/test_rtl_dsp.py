@@ -207,7 +207,8 @@ def test_ecp5_instance_in_verilator_equals_behavioural(tmp_path):
     (tmp_path / "stim.hex").write_text("".join(f"{w:x}\n" for w in words))
     (tmp_path / "tb.v").write_text(_TB.format(iw=iw - 1, ow=ow - 1, n=n - 1, count=n,
                                               total=n + LATENCY))
-    p = run_tool(["--binary", "-Wno-fatal", "-Wno-lint", "-Wno-style", "--top-module", "tb",
+    p = run_tool(["--binary", "-CFLAGS", "-std=c++20", "-Wno-fatal", "-Wno-lint", "-Wno-style",
+                  "--top-module", "tb",
                   "-o", "tb", *make_fixes(), "tb.v", "probe.v", "mult18x18d.v"], cwd=tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
@@ -348,14 +349,17 @@ def test_ecp5_basic_block_in_verilator(tmp_path):
     (tmp_path / "tb.v").write_text(_TB_BLOCK.format(
         iw=iw - 1, n=n - 1, count=n, total=n + lat, decl=decl, top="bb", conn=conn,
         outs="o_flag, o_normals, o_valid"))
-    p = run_tool(["--binary", "-Wno-fatal", "-Wno-lint", "-Wno-style", "--top-module", "tb",
+    p = run_tool(["--binary", "-CFLAGS", "-std=c++20", "-Wno-fatal", "-Wno-lint", "-Wno-style",
+                  "--top-module", "tb",
                   "-O1", "-o", "tb", *make_fixes(), "tb.v", "bb.v", "mult18x18d.v"],
                  cwd=tmp_path, timeout=1800)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    lines = [int(ln, 16) for ln in r.stdout.split() if all(ch in "0123456789abcdef" for ch in ln)]
+    # the $display lines (Verilator's closing report has spaced-out words such as "a")
+    lines = [int(ln, 16) for ln in r.stdout.splitlines()
+             if ln and all(ch in "0123456789abcdef" for ch in ln)]
     assert len(lines) == n + lat
     # line k: outputs after the clock edge ending cycle k, i.e. in cycle k + 1
     valid = [v & 1 for v in lines]
