@@ -6,7 +6,7 @@ OUT    ?= build
 
 MESHES ?= ../shared/meshes
 
-.PHONY: all verilog synth error test test-slow bench bench-render sweep sweep-synth scene clean
+.PHONY: all verilog synth synth-nexus synth-dsp error test test-slow bench bench-render bench-verilator sweep sweep-synth scene clean
 
 all: verilog
 
@@ -21,6 +21,16 @@ verilog: $(STAMP)
 
 synth: $(STAMP)
 	$(PY) -m chebyshade synth --preset default --block basic_block --json $(OUT)/synth_basic_block.json
+
+# the default basic block at pipeline 3 on the second FPGA family (Lattice Nexus LIFCL-40)
+synth-nexus: $(STAMP)
+	@mkdir -p $(OUT)
+	$(PY) -c "from chebyshade.model import preset; open('$(OUT)/default_p3.json', 'w').write(preset('default').replace(name='default_p3', pipeline=3).to_json())"
+	$(PY) -m chebyshade synth --target nexus --config $(OUT)/default_p3.json --block basic_block --json $(OUT)/synth_nexus_basic_block.json
+
+# the default basic block at DSP speed (pipeline 4, instantiated MULT18X18D), placed and routed
+synth-dsp: $(STAMP)
+	$(PY) bench/synth_dsp.py --preset default --block basic_block --pipeline 4 --dsp ecp5
 
 # error report of the default preset against the float reference
 error: $(STAMP)
@@ -38,6 +48,9 @@ bench: $(STAMP)
 
 bench-render: $(STAMP)
 	$(PY) bench/bench_render.py
+
+bench-verilator: $(STAMP)
+	$(PY) bench/bench_verilator.py -n 20000
 
 # the speed-accuracy sweep (504 configurations, about a minute on 2 cores)
 sweep: $(STAMP)
