@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import subprocess
 import sys
 import time
@@ -25,7 +24,9 @@ from pathlib import Path
 
 from amaranth.back import verilog
 
+from chebyshade.gen.synth import _cells
 from chebyshade.gen.tools import nextpnr_exe, yosys_exe
+from chebyshade.gen.verilog import verilog_ports
 from chebyshade.model.config import Config, preset
 from chebyshade.rtl.blocks import BLOCKS
 from chebyshade.rtl.dsp import dsp_style
@@ -58,29 +59,6 @@ def wrapper(block_top: str, ports: list) -> str:
             f"  {block_top} dut (\n" + ",\n".join(conn) + "\n  );\nendmodule\n")
 
 
-def _ports(text: str, top: str) -> list:
-    mod = re.search(rf"module {re.escape(top)}\((.*?)\);(.*?)endmodule", text, re.S)
-    out = []
-    for m in re.finditer(r"^\s*(input|output)\s+(?:wire\s+|reg\s+)?(?:signed\s+)?(?:\[(\d+):0\]\s+)?"
-                         r"(\w+)\s*;", mod.group(2), re.M):
-        out.append((m.group(3), m.group(1), int(m.group(2)) + 1 if m.group(2) else 1))
-    return out
-
-
-def _cells(stat: dict, module: str) -> dict:
-    mods = stat["modules"]
-    key = module if module in mods else "\\" + module
-    out = {}
-    for t, n in mods[key].get("num_cells_by_type", {}).items():
-        sub = t.lstrip("\\")
-        if sub in mods or "\\" + sub in mods:
-            for t2, n2 in _cells(stat, sub).items():
-                out[t2] = out.get(t2, 0) + n * n2
-        elif not t.startswith("$scopeinfo"):
-            out[t] = out.get(t, 0) + n
-    return out
-
-
 def _critical(rep: dict) -> dict:
     """The clk->clk critical path of nextpnr's report: endpoints and the delay split."""
     for cp in rep.get("critical_paths", []):
@@ -106,7 +84,7 @@ def run(cfg: Config, block: str, dsp: str, out: Path, freq: float, seed: int) ->
         lat = comp.latency
         text = verilog.convert(comp, name=block, emit_src=False)
     (d / "block.v").write_text(text)
-    (d / "wrapper.v").write_text(wrapper(block, _ports(text, block)))
+    (d / "wrapper.v").write_text(wrapper(block, [(n, {'in': 'input', 'out': 'output'}[d], w) for n, d, w in verilog_ports(text, block)]))
     res = {"block": block, "config": cfg.name, "pipeline": cfg.pipeline, "dsp": dsp,
            "latency": lat, "device": "LFE5U-85F", "dir": str(d),
            "generate_seconds": round(time.perf_counter() - t0, 1)}
