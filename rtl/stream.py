@@ -109,6 +109,14 @@ class StreamProcessor(wiring.Component):
             self._MustUse__silence = True
             raise ValueError(f"StreamProcessor needs arch 'cheb'; configuration {cfg.name!r} has "
                              f"arch {cfg.arch!r}")
+        if cfg.shade_frac != 0 or cfg.shade_products != "point":
+            # the shade units' light ports then take per-triangle values (L, H rounded into the
+            # shading format; the I_l k products) that this core does not form yet
+            self._MustUse__silence = True
+            raise ValueError(f"StreamProcessor supports shade_frac = 0 and shade_products = "
+                             f"'point' (spec_table is fine); configuration {cfg.name!r} has "
+                             f"shade_frac = {cfg.shade_frac}, shade_products = "
+                             f"{cfg.shade_products!r}")
         self._cfg = cfg
         bb, di, sh = BasicBlock(cfg=cfg), Dichotomy(cfg=cfg), Shade(cfg=cfg)
         for u in (bb, di, sh):

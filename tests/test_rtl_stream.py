@@ -156,3 +156,17 @@ def test_ports_and_errors():
     other = ms.build(9, 3, dut.unit_latency)
     with pytest.raises(ValueError, match="does not fit"):
         StreamProcessor(cfg=cfg, schedule=other)
+
+
+def test_stream_with_a_specular_table_and_the_refused_shading_options():
+    """The power table (a ROM in each shade unit, one clock more at pipeline >= 1) streams
+    bit-exactly; the options whose shade-unit ports take per-triangle values are refused by
+    name rather than built wrong."""
+    from chebyshade.gen.sim import simulate_block
+    cfg = _D.replace(name="t3", w=3, row_units=2, pipeline=1, spec_table=10)
+    rec = simulate_block(cfg, "stream_processor", n=6, seed=4)
+    assert rec["pass"], rec.get("first_mismatch_text")
+    assert rec["measured_ii"] == [rec["ii"]] and rec["measured_latency"] == [rec["latency"]]
+    for kw in ({"shade_frac": -1}, {"shade_products": "triangle"}):
+        with pytest.raises(ValueError, match="StreamProcessor supports shade_frac = 0"):
+            StreamProcessor(cfg=_D.replace(w=3, row_units=2, pipeline=1, **kw))
