@@ -6,7 +6,7 @@ OUT    ?= build
 
 MESHES ?= ../shared/meshes
 
-.PHONY: all verilog synth synth-nexus synth-dsp error test test-slow bench bench-render bench-verilator sweep sweep-synth scene clean
+.PHONY: all verilog synth synth-nexus synth-dsp error test test-slow test-soak bench bench-render bench-verilator sweep sweep-synth scene clean
 
 all: verilog
 
@@ -38,10 +38,14 @@ error: $(STAMP)
 
 # the README's test command: everything but the slow tier (`make test-slow`)
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow and not soak"
 
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q -m "slow and not soak"
+
+# the longest runs, not in CI (about an hour and a half on this machine)
+test-soak: $(STAMP)
+	$(PY) -m pytest -q -m soak
 
 bench: $(STAMP)
 	$(PY) bench/bench_model.py

@@ -105,8 +105,13 @@ SLOW["default5-R1-p1"] = _D.replace(name="d5", w=5, row_units=1, pipeline=1)
 SLOW["paper5-R4-p3"] = _D.replace(name="p5", w=5, form="paper", var="c", row_units=4, pipeline=3)
 
 
+#: in the slow tier (CI): both presets at every R of the issue; the rest in the soak tier
+SLOW_CI = {f"{p}-R{R}-p{pl}" for p, pl in (("default", 1), ("paper", 3)) for R in (1, 2, 4, 31)}
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list(SLOW))
+@pytest.mark.parametrize("name", [n if n in SLOW_CI else pytest.param(n, marks=pytest.mark.soak)
+                                  for n in SLOW])
 def test_stream_equals_parallel_model_w9(name):
     assert _check(SLOW[name], n_random=8, seed=5) >= 20
 

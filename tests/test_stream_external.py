@@ -128,12 +128,15 @@ def test_external_stream_testbench_catches_a_wrong_sidecar(small, tmp_path, what
 
 
 #: w = 9 cores: R in {1, 2, 4, 31} at the default preset and R = 2 at the paper preset (each
-#: ~11 min on the shared machine: Verilog, a Verilator build and 10,000 triangles)
+#: ~11 min on the shared machine: Verilog, a Verilator build and 10,000 triangles); default
+#: R = 2 in the slow tier (CI), the others in the soak tier (`make test-soak`)
 W9 = [("default", R) for R in (1, 2, 4, 31)] + [("paper", 2)]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,R", W9, ids=[f"{n}-R{r}" for n, r in W9])
+@pytest.mark.parametrize("name,R", [(n, r) if (n, r) == ("default", 2) else
+                                    pytest.param(n, r, marks=pytest.mark.soak) for n, r in W9],
+                         ids=[f"{n}-R{r}" for n, r in W9])
 def test_external_stream_testbench_w9(tmp_path, R, name):
     cfg = model.preset(name).replace(row_units=R, pipeline=1)
     d = gv.generate(cfg, "stream_processor", BUILD)

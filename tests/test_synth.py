@@ -83,6 +83,7 @@ def test_operand_slices_follow_mul2dsp():
 
 @needs_tools
 @pytest.mark.slow
+@pytest.mark.soak
 def test_dsp_rule_matches_yosys(tmp_path):
     """The DSP cells yosys maps a bare signed multiplier to equal :meth:`Target.dsp_map`,
     for widths on both sides of each rule's limits (18x36: 2 MULT18X18D on ECP5, one
@@ -197,6 +198,7 @@ def test_synth_basic_block_pipelined(tmp_path):
 
 @needs_tools
 @pytest.mark.slow
+@pytest.mark.soak
 def test_dsp_fit_variant_when_the_device_is_too_small(monkeypatch):
     """--dsp-fit: on a (pretend) device with one DSP fewer than the block's DSP mapping
     needs, the block is placed with a multiplier in LUTs, and the result says so."""
