@@ -133,7 +133,7 @@ def test_cli_verilog_unknown_preset(tmp_path, capsys):
 # --- drift: a port declaration that disagrees with the datapath is refused --------------------
 def test_port_shape_drift_is_refused(monkeypatch):
     """A declaration whose axes do not match what the datapath computes cannot be built."""
-    from chebyshade.rtl import blocks as rb
+    from chebyshade.rtl import units as rb
     cfg = model.preset("default")
     orig = rb.BasicBlock._outputs
 
@@ -146,7 +146,7 @@ def test_port_shape_drift_is_refused(monkeypatch):
 
 
 def test_port_format_drift_is_refused(monkeypatch):
-    from chebyshade.rtl import blocks as rb
+    from chebyshade.rtl import units as rb
     cfg = model.preset("default")
 
     def wrong(self, produced):
@@ -157,7 +157,7 @@ def test_port_format_drift_is_refused(monkeypatch):
 
 
 def test_undeclared_output_is_refused(monkeypatch):
-    from chebyshade.rtl import blocks as rb
+    from chebyshade.rtl import units as rb
     cfg = model.preset("default")
     monkeypatch.setattr(rb.Dichotomy, "_outputs", lambda self, produced: [rb._FLAG])
     with pytest.raises(ValueError, match="declared outputs \\['o_flag'\\], the datapath produces"):
