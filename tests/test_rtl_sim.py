@@ -139,7 +139,9 @@ def test_cli_sim_reports_first_mismatch(tmp_path, capsys, monkeypatch):
 def test_cli_sim_errors(capsys):
     assert main(["sim", "--preset", "nope", "-n", "1"]) == 2
     assert "unknown preset" in capsys.readouterr().err
-    assert main(["sim", "-n", "0"]) == 2
+    with pytest.raises(SystemExit) as e:            # refused by the argument parser
+        main(["sim", "-n", "0"])
+    assert e.value.code == 2 and "must be a positive integer, not 0" in capsys.readouterr().err
     assert main(["sim", "--block", "bogus", "-n", "1"]) == 2
     assert "unknown block 'bogus'" in capsys.readouterr().err
     assert main(["sim", "--block", "nk", "--k", "9", "-n", "1"]) == 2
