@@ -354,19 +354,12 @@ class LerpRow(_Block):
         return {"o_normals": normals, "o_flag": flag}
 
 
-class LerpBlock(_Block):
-    """Baseline ``S x S`` block (``arch = lerp``): ``i_na``, ``i_nb``, ``i_nc`` ->
-    ``o_normals`` (``[j][i][xyz]``, 0 outside the triangle), ``o_flag`` (an edge out of
-    range)."""
+class LerpBlock(NormalBlock):
+    """Baseline ``S x S`` block (``arch = lerp``): the ports of :class:`NormalBlock`, the
+    normals by barycentric interpolation and normalisation (:func:`model.blocks.lerp_block`),
+    ``o_flag`` an edge out of range."""
 
     ARCHS = ("lerp",)
-    ITEM = "triangle"
-
-    def _inputs(self):
-        return _triangle(self.cfg)
-
-    def _outputs(self, produced):
-        return [_block_normals(), _FLAG]
 
     def _datapath(self, be, i_na, i_nb, i_nc):
         normals, flag = mb.lerp_block(be, self.cfg, i_na, i_nb, i_nc)
