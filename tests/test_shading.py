@@ -478,8 +478,8 @@ def test_table_maps_to_ebr(tmp_path):
     assert main(["synth", "--config", str(p), "--block", "shade", "--no-pnr",
                  "--build-dir", str(tmp_path / "b"), "--json", str(out)]) == 0
     area = json.loads(out.read_text())["results"][0]["area"]
-    assert area["cells"].get("DP16KD") == 1
-    assert area["MULT18X18D"] == shade_cost(cfg)["mult18_estimate"]
+    assert area["cells"].get("DP16KD") == 1 and area["ebr"] == 1
+    assert area["cells"].get("MULT18X18D") == area["dsp"] == shade_cost(cfg)["mult18_estimate"]
 
 
 def test_processor_fast_equals_fxpmath_with_every_option():
