@@ -24,39 +24,21 @@ from pathlib import Path
 
 from amaranth.back import verilog
 
-from chebyshade.gen.synth import _cells
+from chebyshade.gen.synth import WRAPPER as TOP, _cells, wrapper_verilog
 from chebyshade.gen.tools import nextpnr_exe, yosys_exe
 from chebyshade.gen.verilog import verilog_ports
 from chebyshade.model.config import Config, preset
 from chebyshade.rtl.blocks import BLOCKS
 from chebyshade.rtl.dsp import dsp_style
 
-TOP = "dsp_synth_top"
-
-
-def wrapper(block_top: str, ports: list) -> str:
-    """``ports``: ``[(name, dir, width)]`` of the block (``clk``/``rst`` included)."""
-    decl = ["input wire clk", "input wire rst"]
-    body = ["  reg r_rst;"]
-    regs = ["    r_rst <= rst;"]
-    conn = ["    .clk(clk)", "    .rst(r_rst)"]
-    for n, d, w in ports:
-        if n in ("clk", "rst"):
-            continue
-        rng = f"[{w - 1}:0] " if w > 1 else ""
-        if d == "input":
-            decl.append(f"input wire {rng}{n}")
-            body.append(f"  reg {rng}r_{n};")
-            regs.append(f"    r_{n} <= {n};")
-            conn.append(f"    .{n}(r_{n})")
-        else:
-            decl.append(f"output reg {rng}{n}")
-            body.append(f"  wire {rng}w_{n};")
-            regs.append(f"    {n} <= w_{n};")
-            conn.append(f"    .{n}(w_{n})")
-    return (f"module {TOP}(\n  " + ",\n  ".join(decl) + "\n);\n" + "\n".join(body) +
-            "\n  always @(posedge clk) begin\n" + "\n".join(regs) + "\n  end\n"
-            f"  {block_top} dut (\n" + ",\n".join(conn) + "\n  );\nendmodule\n")
+def wrapper(block_top: str, text: str) -> str:
+    """gen.synth's registered wrapper around the block, from its Verilog ports."""
+    ports = verilog_ports(text, block_top)
+    names = {n for n, _, _ in ports}
+    sc = {"top": block_top, "ports": [{"name": n, "dir": d, "width": w} for n, d, w in ports],
+          "clock": {"port": "clk"} if "clk" in names else None,
+          "reset": {"port": "rst"} if "rst" in names else None}
+    return wrapper_verilog(sc)
 
 
 def _critical(rep: dict) -> dict:
@@ -84,7 +66,7 @@ def run(cfg: Config, block: str, dsp: str, out: Path, freq: float, seed: int) ->
         lat = comp.latency
         text = verilog.convert(comp, name=block, emit_src=False)
     (d / "block.v").write_text(text)
-    (d / "wrapper.v").write_text(wrapper(block, [(n, {'in': 'input', 'out': 'output'}[d], w) for n, d, w in verilog_ports(text, block)]))
+    (d / "wrapper.v").write_text(wrapper(block, text))
     res = {"block": block, "config": cfg.name, "pipeline": cfg.pipeline, "dsp": dsp,
            "latency": lat, "device": "LFE5U-85F", "dir": str(d),
            "generate_seconds": round(time.perf_counter() - t0, 1)}
