@@ -1,6 +1,6 @@
 """Options and checks shared by every subcommand.
 
-- ``--preset NAME`` or ``--config FILE.json`` (:func:`add_config_args`,
+- ``--preset NAME`` or ``--config FILE.json``, then ``--set FIELD=VALUE`` overrides (:func:`add_config_args`,
   :func:`config_from_args`: a directory, an unreadable or non-UTF-8 file is a
   :class:`~chebyshade.model.ConfigError` naming the file);
 - argparse types for counts and seeds (:func:`positive_int`, :func:`nonneg_int`,
@@ -23,6 +23,7 @@ import tempfile
 from pathlib import Path
 
 from ..model import Config, ConfigError, preset
+from ..model.config import PRESETS
 from ..model.bounds import vacuous_message
 
 __all__ = ["add_config_args", "config_from_args", "UsageError", "positive_int", "nonneg_int",
@@ -39,12 +40,35 @@ class UsageError(ValueError):
     the option and the path or value."""
 
 
-def add_config_args(p: argparse.ArgumentParser) -> None:
+def add_config_args(p: argparse.ArgumentParser, overrides: bool = True) -> None:
+    """``--preset`` / ``--config`` and (``overrides``) ``--set FIELD=VALUE``, repeatable,
+    applied on top of either (``chebyshade sweep`` has its own ``--set`` grid)."""
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--preset", default=None, help="preset configuration: paper or default "
-                   "(default: default)")
+    g.add_argument("--preset", default=None, help="preset configuration: "
+                   f"{', '.join(PRESETS)} (default: default)")
     g.add_argument("--config", default=None, metavar="FILE.json",
                    help="configuration JSON (as written by the tools; see model.Config)")
+    if overrides:
+        p.add_argument("--set", dest="overrides", action="append", default=[],
+                       metavar="FIELD=VALUE", help="override one configuration field of the "
+                       "preset or file, e.g. --set row_units=31 (repeatable)")
+
+
+def _override(item: str) -> tuple:
+    """``(field, value)`` of one ``--set FIELD=VALUE`` (the value parsed by the field's type)."""
+    import dataclasses
+    if "=" not in item:
+        raise UsageError(f"--set takes FIELD=VALUE, not {item!r}")
+    field, text = (x.strip() for x in item.split("=", 1))
+    kinds = {f.name: f.type for f in dataclasses.fields(Config)}
+    if field not in kinds:
+        raise UsageError(f"--set {field}: unknown configuration field; known: {sorted(kinds)}")
+    kind = kinds[field] if isinstance(kinds[field], str) else kinds[field].__name__
+    try:
+        value = int(text) if kind == "int" else float(text) if kind == "float" else text
+    except ValueError:
+        raise UsageError(f"--set {field}: {text!r} is not {'an integer' if kind == 'int' else 'a number'}") from None
+    return field, value
 
 
 def config_from_args(args):
@@ -54,6 +78,13 @@ def config_from_args(args):
     is vacuous (:func:`model.bounds.vacuous_message`) is accepted with a one-line warning on
     standard error."""
     cfg = _load_config(args)
+    items = getattr(args, "overrides", None) or ()
+    if items:
+        kw = dict(_override(item) for item in items)      # applied together (a later one wins)
+        try:
+            cfg = cfg.replace(**kw)
+        except ConfigError as e:
+            raise ConfigError(f"--set {' '.join(items)}: {e}") from None
     msg = vacuous_message(cfg)
     if msg:
         print(f"chebyshade: warning: {msg}", file=sys.stderr)

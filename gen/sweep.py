@@ -50,7 +50,7 @@ PIPELINE_LEVELS = tuple(range(Config.FIELDS["pipeline"][0], Config.FIELDS["pipel
 def add_parser(sub):
     p = sub.add_parser("sweep", help="sweep configurations: error vs cost, Pareto fronts, plots",
                        description=__doc__)
-    add_config_args(p)
+    add_config_args(p, overrides=False)
     p.add_argument("-o", "--out", default="build/sweep", help="output directory")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=V1,V2",
                    help="a grid axis (repeatable); replaces the default grid")

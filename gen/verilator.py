@@ -370,15 +370,25 @@ def _modules(path: Path) -> set:
     return found
 
 
-def cell_sources(text: str) -> list:
+def cell_sources(text: str, models=()) -> list:
     """Extra Verilator sources for a netlist: none if it defines every module it
-    instantiates (the Amaranth output), else yosys's ECP5 cell models
-    (:data:`ECP5_CELLS`) when they define every missing one.  A primitive without a model
-    (e.g. one that yosys ships only as a black box) is an error naming it."""
+    instantiates (the Amaranth output); else the given simulation ``models`` (files; e.g. the
+    ``<top>_cells.v`` that ``chebyshade verilog`` writes for ``dsp = ecp5``, named by the
+    sidecar's ``cells.sim_model``) that define some missing module, then yosys's ECP5 cell
+    models (:data:`ECP5_CELLS`) when they define every one still missing.  A primitive
+    without a model (e.g. one that yosys ships only as a black box) is an error naming it."""
     used = {m for m in _INST.findall(text) if m not in _KEYWORDS}
     missing = used - set(_MODULE.findall(text))
     if not missing:
         return []
+    out = []
+    for mf in map(Path, models):
+        have = _modules(mf) & missing
+        if have:
+            out.append(mf)
+            missing -= have
+    if not missing:
+        return out
     sim = yosys_share(*ECP5_CELLS)
     unknown = sorted(missing - _modules(sim))
     if unknown:
@@ -387,7 +397,7 @@ def cell_sources(text: str) -> list:
         why = [f"{m} (only a black box in {bb.name})" if m in boxes else m for m in unknown]
         raise RuntimeError(f"the netlist instantiates {', '.join(why)}: no simulation model "
                            f"in {sim}")
-    return [sim]
+    return out + [sim]
 
 
 # --- build and run --------------------------------------------------------------------------
@@ -410,7 +420,8 @@ def build(vdir, sc: dict, build_dir="build", log=None, jobs: int = 2, opt: str =
     vdir = Path(vdir)
     cpp = harness_cpp(sc)
     vtext = (vdir / f"{top}.v").read_bytes()
-    cells = cell_sources(vtext.decode(errors="replace"))
+    model = (sc.get("cells") or {}).get("sim_model")
+    cells = cell_sources(vtext.decode(errors="replace"), [(vdir / model).resolve()] if model else ())
     h = hashlib.sha256(vtext + cpp.encode() + opt.encode() + (vdir / f"{top}.vlt").read_bytes())
     for c in cells:
         h.update(c.read_bytes())

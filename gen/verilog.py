@@ -10,7 +10,11 @@ FuseSoC core.
   ``latency``, ``clock``/``reset``, ``throughput``, ``ports`` (name, dir, width and, for
   packed data, element format, count, dims and packing order) and the valid lattice points;
 - ``DIR/<top>.vlt``: the Verilator waivers of the generated netlist (see :data:`WAIVERS`);
-- ``DIR/<top>.core``: a FuseSoC CAPI2 core (``gen.fusesoc``).
+- ``DIR/<top>.core``: a FuseSoC CAPI2 core (``gen.fusesoc``);
+- ``DIR/<top>_cells.v`` (only with ``dsp = ecp5``): a simulation model of the vendor cell the
+  netlist instantiates (Lattice MULT18X18D, :func:`rtl.dsp.ecp5_sim_model`), for Verilator
+  and other simulators; synthesis uses the vendor's own cell and must not read it.  The
+  sidecar's ``cells`` entry names the cells, their count and this file.
 
 Packing rule (every packed port): the port is a flat vector of ``count`` elements of
 ``element.width`` bits; element ``k`` (row-major over ``dims``, i.e. the packing order
@@ -67,10 +71,22 @@ STREAM_WAIVERS = {
 }
 
 
-def _waivers(top: str) -> dict:
+#: further waiver of a netlist with instantiated vendor cells (``dsp = ecp5``)
+CELL_WAIVERS = {
+    "PINMISSING": "each MULT18X18D instance connects the ports of the configuration it uses "
+                  "(A, B, C, SIGNEDA/B, SOURCEA/B, CLK0, CE0, RST0, P) and leaves the shift "
+                  "chain (SRIA/SRIB, SROA/SROB), the unused clocks, enables and resets and the "
+                  "ROA/ROB/ROC/SIGNEDP outputs unconnected, as yosys's own DSP mapping does",
+}
+
+
+def _waivers(top: str, cells: bool = False) -> dict:
+    w = dict(WAIVERS)
     if top in {top_name(b) for b, c in BLOCKS.items() if c.STREAM}:
-        return {**WAIVERS, **STREAM_WAIVERS}
-    return WAIVERS
+        w.update(STREAM_WAIVERS)
+    if cells:
+        w.update(CELL_WAIVERS)
+    return w
 
 
 def top_name(block: str) -> str:
@@ -85,17 +101,55 @@ def block_class(block: str):
     return known[block]
 
 
+def _dsp_style(cfg) -> str:
+    """The :mod:`rtl.dsp` style that ``cfg.dsp`` asks of the netlist."""
+    return "ecp5" if getattr(cfg, "dsp", "generic") == "ecp5" else "behavioural"
+
+
 def elaborate(cfg, block: str):
     """The RTL component of ``block`` for ``cfg``, with the block's default arguments
-    (``nk``: the unit of the last interior point, k = w - 1, the widest coefficients)."""
-    return block_class(block).default(cfg)
+    (``nk``: the unit of the last interior point, k = w - 1, the widest coefficients).
+    Built under ``cfg.dsp``'s multiplier style (:func:`rtl.dsp.dsp_style`); convert it with
+    :func:`to_verilog` and ``cfg`` so that elaboration sees the same style."""
+    from ..rtl.dsp import dsp_style
+    with dsp_style(_dsp_style(cfg)):
+        return block_class(block).default(cfg)
 
 
-def to_verilog(comp, top: str) -> str:
+def to_verilog(comp, top: str, cfg=None) -> str:
     """Verilog text of ``comp`` with module name ``top`` (no source-location attributes,
-    so the output does not depend on where the package is installed)."""
+    so the output does not depend on where the package is installed); elaborated under the
+    multiplier style of ``cfg.dsp`` (``cfg`` None: the component's own ``cfg`` if any)."""
     from amaranth.back import verilog
-    return verilog.convert(comp, name=top, emit_src=False)
+    from ..rtl.dsp import dsp_style
+    cfg = cfg if cfg is not None else getattr(comp, "cfg", None)
+    with dsp_style(_dsp_style(cfg) if cfg is not None else "behavioural"):
+        return verilog.convert(comp, name=top, emit_src=False)
+
+
+#: the sidecar's ``cells`` entry per ``cfg.dsp`` (vendor cells the netlist instantiates)
+_CELL_INFO = {
+    "ecp5": {"family": "Lattice ECP5", "cell": "MULT18X18D",
+             "doc": "every multiplier an instantiated MULT18X18D (18x18, REG_INPUTA/INPUTB/"
+                    "PIPELINE/OUTPUT on CLK0, CE0 = the core's clock enable, RST0 low, GSR "
+                    "disabled): synthesise with the vendor library (yosys synth_ecp5, "
+                    "Lattice Diamond/Radiant); simulate with the model in `sim_model`"},
+}
+
+
+def cells_file(top: str) -> str:
+    """File name of the vendor-cell simulation model written beside ``<top>.v``."""
+    return f"{top}_cells.v"
+
+
+def cell_entry(cfg, top: str, text: str):
+    """The sidecar's ``cells`` entry (or None for a netlist of generic cells only): family,
+    cell, its instance count in ``text``, the simulation model's file name."""
+    info = _CELL_INFO.get(getattr(cfg, "dsp", "generic"))
+    if info is None:
+        return None
+    count = len(re.findall(rf"^\s*{info['cell']}\s", text, re.M))
+    return {**info, "count": count, "sim_model": cells_file(top)}
 
 
 _DECL = re.compile(r"^\s*(input|output|inout)\s+(?:wire\s+|reg\s+)?(signed\s+)?"
@@ -305,14 +359,14 @@ def sidecar(cfg, block: str, comp, text: str, expected_error: dict | None = None
     return sc
 
 
-def waiver_text(top: str) -> str:
+def waiver_text(top: str, cells: bool = False) -> str:
     """The Verilator configuration file with the documented waivers for ``<top>.v``."""
     lines = ["`verilator_config",
              f"// Lint waivers (-Wall) for the generated netlist {top}.v only (Amaranth ->",
              "// Yosys write_verilog).  Each is a property of the generated code, not of the",
              "// design; see gen/verilog.py WAIVERS.  Usage: pass this file before "
              f"{top}.v on the command line."]
-    for rule, why in _waivers(top).items():
+    for rule, why in _waivers(top, cells).items():
         lines.append(f"// {rule}: {why}")
         lines.append(f'lint_off -rule {rule} -file "*{top}.v"')
     return "\n".join(lines) + "\n"
@@ -344,19 +398,32 @@ def emit(cfg, block: str, outdir, error_triangles: int = 2000, log=None) -> dict
     log(f"elaborating {block_class(block).__name__} ...")
     comp = elaborate(cfg, block)
     log("converting to Verilog ...")
-    text = to_verilog(comp, top)
+    text = to_verilog(comp, top, cfg)
     t1 = time.perf_counter()
     err = _expected_error(cfg, error_triangles) if (block in ("processor", "stream_processor")
                                                    and error_triangles) else None
     sc = sidecar(cfg, block, comp, text, err)
     sc["generator"]["convert_seconds"] = round(t1 - t0, 2)
+    cells = cell_entry(cfg, top, text)
     paths = {"verilog": out / f"{top}.v", "sidecar": out / f"{top}.json",
              "waivers": out / f"{top}.vlt", "core": out / f"{top}.core"}
-    # all four under temporary names first, then renamed: a failure leaves the old set
+    files = {}
+    if cells is not None:
+        from ..rtl.dsp import ecp5_sim_model
+        sc["cells"] = cells
+        paths["cells"] = out / cells["sim_model"]
+        # the model's own lint properties (one module named after the cell, not the file;
+        # registers with a power-on value and a reset) are waived inside it
+        files[paths["cells"]] = ("/* verilator lint_off DECLFILENAME */\n"
+                                 "/* verilator lint_off PROCASSINIT */\n" + ecp5_sim_model())
+    else:
+        (out / cells_file(top)).unlink(missing_ok=True)     # a stale model of an earlier run
+    # all files under temporary names first, then renamed: a failure leaves the old set
     from .args import replace_files
-    replace_files({paths["verilog"]: text, paths["waivers"]: waiver_text(top),
-                   paths["core"]: fusesoc.core_text(sc),
-                   paths["sidecar"]: json.dumps(sc, indent=1) + "\n"})
+    files.update({paths["verilog"]: text, paths["waivers"]: waiver_text(top, cells is not None),
+                  paths["core"]: fusesoc.core_text(sc),
+                  paths["sidecar"]: json.dumps(sc, indent=1) + "\n"})
+    replace_files(files)
     sc = dict(sc)
     sc["paths"] = {k: str(v) for k, v in paths.items()}
     return sc
@@ -389,13 +456,14 @@ def lint(vdir, top: str, waivers: bool = True) -> tuple:
     from .tools import run_tool
     vdir = Path(vdir)
     base = ["--lint-only", "-Wall", "--quiet", "--top-module", top]
-    v = str(vdir / f"{top}.v")
-    p = run_tool(base + ([str(vdir / f"{top}.vlt")] if waivers else []) + [v])
+    cells = vdir / cells_file(top)
+    v = [str(vdir / f"{top}.v")] + ([str(cells)] if cells.exists() else [])
+    p = run_tool(base + ([str(vdir / f"{top}.vlt")] if waivers else []) + v)
     out = (p.stdout + p.stderr).strip()
     ok = p.returncode == 0 and "%Warning" not in out and "%Error" not in out
     if not waivers:
         return ok, out
-    raw = run_tool(base + [v])
+    raw = run_tool(base + v)
     text = raw.stdout + raw.stderr
     counts = {}
     for rule in re.findall(r"^%Warning-(\w+):", text, re.M):
@@ -403,7 +471,8 @@ def lint(vdir, top: str, waivers: bool = True) -> tuple:
     ports = {n for n, _, _ in verilog_ports((vdir / f"{top}.v").read_text(), top)}
     bad = [ln for ln in text.splitlines() if re.match(r"%Warning-(UNUSED|UNDRIVEN)", ln) and
            any(f"'{n}'" in ln for n in ports)]
-    bad += [f"rule {r} is not a documented waiver" for r in counts if r not in _waivers(top)]
+    bad += [f"rule {r} is not a documented waiver" for r in counts
+            if r not in _waivers(top, cells.exists())]
     report = "\n".join([out] if out else []) + ("\n" if out else "") + \
         "unwaived -Wall warnings by rule: " + json.dumps(counts)
     if bad:
@@ -446,6 +515,10 @@ def _summary(sc: dict) -> list:
         f"  ports: {len(sc['ports'])} ({len(ins)} in, {sum(p['width'] for p in ins)} bits; "
         f"{len(outs)} out, {sum(p['width'] for p in outs)} bits)",
     ]
+    if sc.get("cells"):
+        c = sc["cells"]
+        lines.append(f"  cells: {c['count']} x {c['cell']} ({c['family']}, instantiated with "
+                     f"its registers); simulation model {c['sim_model']}")
     e = sc.get("expected_error")
     if e:
         lines.append(f"  expected max error ({e['triangles']} triangles): normals "
@@ -462,11 +535,14 @@ def run(args) -> int:
     sc = emit(cfg, args.block, args.out, error_triangles=args.error_triangles, log=log)
     for line in _summary(sc):
         print(line)
-    for k in ("verilog", "sidecar", "waivers", "core"):
-        print(f"  wrote {sc['paths'][k]}")
+    for k in ("verilog", "sidecar", "waivers", "core", "cells"):
+        if k in sc["paths"]:
+            print(f"  wrote {sc['paths'][k]}" + ("  (simulation model of the vendor cells; "
+                                                 "not for synthesis)" if k == "cells" else ""))
     if args.lint:
         ok, out = lint(args.out, sc["top"])
-        print(f"  lint (verilator --lint-only -Wall, {len(_waivers(sc['top']))} documented waivers): "
+        print(f"  lint (verilator --lint-only -Wall, "
+              f"{len(_waivers(sc['top'], bool(sc.get('cells'))))} documented waivers): "
               f"{'clean' if ok else 'FAILED'}")
         if not ok:
             print(out, file=sys.stderr)

@@ -63,7 +63,7 @@ from .fixed import Fmt, FormatError, HARD_MAX_WORD, fmt_for
 __all__ = ["Config", "ConfigError", "Derived", "Poly", "preset", "PRESETS", "FORMS",
            "flag_threshold", "FLAG_UNIT_TOL",
            "VARS", "FITS", "ARCHS", "ROUNDINGS", "OVERFLOWS", "W_CHOICES", "MAX_PIPELINE"]
-__all__ += ["SpecTable", "SHADE_PRODUCTS", "SPEC_TABLE_BITS"]
+__all__ += ["SpecTable", "SHADE_PRODUCTS", "SPEC_TABLE_BITS", "DSP_CELLS"]
 
 FORMS = ("paper", "orthogonal", "recurrence")
 ARCHS = ("cheb", "lerp")
@@ -81,6 +81,11 @@ MAX_PIPELINE = 4
 SHADE_PRODUCTS = ("point", "triangle")
 #: index bits of the specular power table (0 = square-and-multiply)
 SPEC_TABLE_BITS = (4, 14)
+#: how the netlist builds a multiplier at pipeline = 4 (``rtl.dsp``): ``generic`` (registered
+#: ``*``: what Amaranth's simulator runs, and what a target whose synthesis packs DSP registers,
+#: Nexus, wants) or ``ecp5`` (an instantiated Lattice MULT18X18D with its input, pipeline and
+#: output registers: yosys's synth_ecp5 packs none).  The arithmetic is the same.
+DSP_CELLS = ("generic", "ecp5")
 
 
 class ConfigError(ValueError):
@@ -184,6 +189,10 @@ class Config:
       the three products).
     - ``spec_table``: 0 (specular power by square-and-multiply, the default) or k in 4..14:
       ``max(0, N.H)^n`` from a ``2^k``-entry table indexed by the quantised N.H.
+    - ``dsp``: the multipliers of the netlist at ``pipeline = 4`` (:data:`DSP_CELLS`):
+      ``generic`` or ``ecp5`` (instantiated MULT18X18D; the Verilog then needs the cell's
+      model to simulate, which ``chebyshade verilog`` writes beside it).  Amaranth's
+      simulator always runs the generic twin; the bits and the latency are the same.
     """
 
     name: str = "custom"
@@ -210,6 +219,7 @@ class Config:
     shade_frac: int = 0
     shade_products: str = "point"
     spec_table: int = 0
+    dsp: str = "generic"
 
     FIELDS = {
         "w": W_CHOICES, "theta_max_deg": (0.5, 90.0), "form": FORMS, "var": VARS, "fit": FITS,
@@ -218,6 +228,7 @@ class Config:
         "rounding": ROUNDINGS, "overflow": OVERFLOWS, "spec_exp": (1, 256),
         "pipeline": (0, MAX_PIPELINE), "arch": ARCHS, "deg_rsqrt": (1, 6), "newton": (0, 2),
         "shade_frac": (-1, 28), "shade_products": SHADE_PRODUCTS, "spec_table": (0, SPEC_TABLE_BITS[1]),
+        "dsp": DSP_CELLS,
     }
     FIELDS["row_units"] = (1, 31)
 
@@ -260,6 +271,9 @@ class Config:
                 raise ConfigError(f"fit='printed' uses the paper's coefficients of (11) and (14), "
                                   f"which exist only for {k}={want!r}, not {v!r}")
         self._check_shading()
+        if self.dsp != "generic" and self.pipeline != MAX_PIPELINE:
+            raise ConfigError(f"dsp={self.dsp!r} (instantiated DSP cells) needs pipeline="
+                              f"{MAX_PIPELINE} (the DSP-speed level), not pipeline={self.pipeline}")
         # width validation: build the derived formats and dry-run the exact widths
         self.derived.check_words()
 

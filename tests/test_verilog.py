@@ -194,3 +194,64 @@ def test_lerp_baseline_row_unit_emits_and_lints(tmp_path):
     assert {"i_a", "i_b", "o_normals", "o_flag"} <= names
     ok, report = gv.lint(tmp_path, "chebyshade_lerp_row")
     assert ok, report
+
+
+# --- --set overrides and instantiated DSP cells (dsp = ecp5) ---------------------------------
+def test_cli_set_overrides_fields_and_names_bad_ones(tmp_path, capsys):
+    """``--set FIELD=VALUE`` applies on top of the preset (typed by the field); an unknown
+    field, a value of the wrong type or an invalid combination is a usage error (exit 2)
+    naming the field, before anything is written."""
+    assert main(["verilog", "--preset", "paper", "--set", "w=3", "--set", "fit=minimax",
+                 "--set", "pipeline=1", "--set", "theta_max_deg=45", "--block", "dichotomy",
+                 "-o", str(tmp_path / "ok"), "--error-triangles", "0"]) == 0
+    sc = json.loads((tmp_path / "ok" / "chebyshade_dichotomy.json").read_text())
+    got = {k: sc["config"][k] for k in ("w", "fit", "pipeline", "theta_max_deg", "form")}
+    assert got == {"w": 3, "fit": "minimax", "pipeline": 1, "theta_max_deg": 45.0, "form": "paper"}
+    for item, words in (("wdith=3", ["unknown configuration field", "wdith"]),
+                        ("w=three", ["--set w", "'three' is not an integer"]),
+                        ("w", ["FIELD=VALUE"]),
+                        ("dsp=ecp5", ["dsp='ecp5'", "pipeline=4"]),
+                        ("row_units=0", ["row_units", "[1, 31]"])):
+        capsys.readouterr()
+        assert main(["verilog", "--set", item, "-o", str(tmp_path / "bad")]) == 2, item
+        err = capsys.readouterr().err
+        assert all(w in err for w in words), (item, err)
+    assert not (tmp_path / "bad").exists()
+
+
+def test_ecp5_cells_sidecar_model_and_core(tmp_path):
+    """``dsp = ecp5``: the netlist instantiates one MULT18X18D per multiplier of the model's
+    own count (model.cost at the mul2dsp rule), the sidecar says so and names the
+    simulation model written beside it, the FuseSoC core lints with it; ``generic`` has
+    neither the cells nor the model file."""
+    from chebyshade.model.cost import cost_summary
+    cfg = model.preset("default").replace(w=3, pipeline=4)
+    sc = _emit(cfg.replace(dsp="ecp5"), "basic_block", tmp_path / "e")
+    text = (tmp_path / "e" / "chebyshade_basic_block.v").read_text()
+    n = len(re.findall(r"^\s*MULT18X18D\s", text, re.M))
+    assert n == sc["cells"]["count"] == cost_summary(cfg, "basic_block")["dsp_estimate"] == 18
+    model_file = tmp_path / "e" / sc["cells"]["sim_model"]
+    assert "module MULT18X18D" in model_file.read_text()
+    core = (tmp_path / "e" / "chebyshade_basic_block.core").read_text()
+    assert "sim_models:" in core and sc["cells"]["sim_model"] in core
+    assert "[rtl, sim_models, waivers]" in core
+    assert "PINMISSING" in (tmp_path / "e" / "chebyshade_basic_block.vlt").read_text()
+    sg = _emit(cfg, "basic_block", tmp_path / "g")
+    assert "cells" not in sg
+    assert "MULT18X18D" not in (tmp_path / "g" / "chebyshade_basic_block.v").read_text()
+    assert not (tmp_path / "g" / "chebyshade_basic_block_cells.v").exists()
+    # the same bits from both: the ports and latency agree
+    assert sg["latency"] == sc["latency"] and sg["ports"] == sc["ports"]
+
+
+@needs_verilator
+def test_ecp5_cells_lint_clean_and_lint_needs_the_model(tmp_path):
+    """The instantiated netlist lints clean with its model; without the model Verilator
+    cannot resolve MULT18X18D and the lint fails (the model file is what makes it pass)."""
+    cfg = model.preset("default").replace(w=3, pipeline=4, dsp="ecp5")
+    sc = _emit(cfg, "dichotomy", tmp_path)
+    ok, report = gv.lint(tmp_path, sc["top"])
+    assert ok, report
+    (tmp_path / sc["cells"]["sim_model"]).unlink()
+    ok, report = gv.lint(tmp_path, sc["top"])
+    assert not ok and "MULT18X18D" in report
