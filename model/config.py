@@ -696,10 +696,18 @@ PRESETS = {
                     coef_frac=16, guard=1, out_bits=8, rounding="half_up",
                     overflow="saturate", spec_exp=16, pipeline=0),
 }
+# The default's normals built to place and route on one LFE5U-85F (156 MULT18X18D): the
+# streaming processor with one basic-block unit (R = 1, II = 31 clocks per triangle), DSP
+# speed with instantiated MULT18X18D, and the cheap shading of README "Shading options"
+# (shading datapath by the rule, I_l k once per triangle, specular power from a 2^12 table):
+# 8 DSPs per shade unit instead of 17.  `--set row_units=31` is the fully parallel
+# streaming processor; the `default` preset is the one-triangle-per-clock reading.
+PRESETS["fpga"] = dict(PRESETS["default"], name="fpga", pipeline=4, dsp="ecp5", row_units=1,
+                       shade_frac=-1, shade_products="triangle", spec_table=12)
 
 
 def preset(name: str) -> Config:
-    """The named preset configuration (``paper`` or ``default``)."""
+    """The named preset configuration (``paper``, ``default`` or ``fpga``)."""
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; known presets: {sorted(PRESETS)}")
     return Config(**PRESETS[name])

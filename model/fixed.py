@@ -139,9 +139,13 @@ def quantise_real(values, fmt: Fmt, rounding: str = "half_up") -> np.ndarray:
     """Raw integers of real values (float64) rounded into ``fmt`` (``half_up``: add half an
     ulp, then floor; ``floor``) and saturated to its range; the one float-to-fixed
     conversion (inputs of the processor, polynomial coefficients).  Scaling by a power of
-    two is exact in float64, so the rounding is exact too."""
+    two is exact in float64, and so are ``floor`` and the fraction ``scaled - floor(scaled)``,
+    so the rounding is exact too (``floor(scaled + 0.5)`` would not be: the sum rounds up for
+    the float just below a tie, 0.5 - 2^-54 + 0.5 = 1.0 in float64)."""
     scaled = np.asarray(values, dtype=np.float64) * (2.0 ** fmt.frac_bits)
-    raw = np.floor(scaled + 0.5) if rounding == "half_up" else np.floor(scaled)
+    raw = np.floor(scaled)
+    if rounding == "half_up":
+        raw = raw + (scaled - raw >= 0.5)
     raw = np.clip(raw, float(fmt.min_raw), float(fmt.max_raw))
     if fmt.width > MAX_WORD:
         return np.vectorize(lambda v: min(fmt.max_raw, max(fmt.min_raw, int(v))), otypes=[object])(raw)

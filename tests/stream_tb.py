@@ -25,6 +25,8 @@ Vectors (JSON, neutral: nested lists over *named* axes, in any order)::
                "j", "i"]}, "specular": ..., "valid": {"axes": ["j", "i"]}, "flag": {"axes": ["tri"]}}}
 
 (``row``, ``first`` and ``last`` are expected to be ``j``, ``j == 0`` and ``j == last row``.)
+A netlist with instantiated vendor cells (sidecar ``cells``) is simulated with the model the
+sidecar names (``cells.sim_model``, a file beside the netlist).
 Usage: ``stream_tb.py --sidecar TOP.json --verilog TOP.v [--waivers TOP.vlt] --vectors V.json
 --work DIR [--verilator EXE] [--seed S] [--p-valid P] [--p-ready P]``.  Exit 0 and ``PASS``
 when every beat matches; 1 and ``FAIL ...`` lines otherwise; 3 if the testbench does not build.
@@ -299,6 +301,10 @@ def main(argv=None):
     with open(os.path.join(a.work, "tb.sv"), "w") as f:
         f.write(tb)
     files = [os.path.abspath(x) for x in ([a.waivers] if a.waivers else []) + [a.verilog]]
+    if sc.get("cells"):
+        # instantiated vendor cells (e.g. MULT18X18D): their simulation model, beside the netlist
+        files.append(os.path.join(os.path.dirname(os.path.abspath(a.verilog)),
+                                  sc["cells"]["sim_model"]))
     cmd = [a.verilator, "--binary", "--timing", "-Wall", "--top-module", "tb", "-j", "2",
            "-Mdir", "obj", "-o", "tb", "-CFLAGS", a.cflags, *make_fixes(a.verilator), *files,
            "tb.sv"]

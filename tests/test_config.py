@@ -23,7 +23,8 @@ def test_presets_round_trip_json(name):
     ("theta_max_deg", float("nan"), "theta_max_deg"), ("deg_recip", 0, "deg_recip"),
     ("rounding", "trunc", "rounding must be one of"), ("overflow", "clamp", "overflow"),
     ("spec_exp", 0, "spec_exp"), ("pipeline", 9, "pipeline"), ("normal_frac", 16.5, "normal_frac"),
-    ("normal_frac", True, "normal_frac")])
+    ("normal_frac", True, "normal_frac"), ("dsp", "dsp48", "dsp must be one of"),
+    ("dsp", "ecp5", "needs pipeline=4")])
 def test_bad_field_is_named(field, value, needle):
     with pytest.raises(ConfigError, match=needle.replace("[", r"\[").replace("]", r"\]")):
         preset("default").replace(**{field: value})
@@ -156,12 +157,9 @@ def test_outputs_saturate_at_the_stated_top_code(cfg):
     assert r.diffuse_raw[r.valid[None]].max() <= top and r.specular_raw[r.valid[None]].max() <= top
 
 
-@pytest.mark.xfail(strict=True, reason="model.fixed.quantise_real computes floor(v 2^F + 0.5) "
-                   "in float64, and v 2^F + 0.5 rounds up for the float just below a tie "
-                   "(0.5 - 2^-54 + 0.5 -> 1.0): raw 1 where the stated rule gives 0.  Fix: "
-                   "fl = floor(scaled); raw = fl + (scaled - fl >= 0.5) (exact); then drop this "
-                   "xfail")
 def test_input_rule_just_below_a_tie():
+    """The float just below a tie (k + 0.5 - ulp) rounds down, as the stated rule says
+    (``floor(v 2^F + 0.5)`` in float64 rounded it up)."""
     import numpy as np
     from chebyshade.model.api import quantise_inputs
     cfg = preset("default")
@@ -196,3 +194,13 @@ def test_from_dict_accepts_json_numbers_of_the_right_kind():
     cfg = Config.from_dict({"theta_max_deg": 45, "w": np.int64(5), "normal_frac": 12, "coef_frac": 16})
     assert cfg.theta_max_deg == 45.0 and isinstance(cfg.theta_max_deg, float)
     assert cfg.w == 5 and type(cfg.w) is int
+
+
+def test_fpga_preset_is_the_default_arithmetic_built_for_an_ecp5():
+    """``fpga`` = ``default``'s normals (every field of the datapath the same) with the
+    streaming, DSP-speed, cheap-shading build fields; ``dsp = ecp5`` is accepted at pipeline 4."""
+    d, f = preset("default").to_dict(), preset("fpga").to_dict()
+    build = {"name": "fpga", "pipeline": 4, "dsp": "ecp5", "row_units": 1, "shade_frac": -1,
+             "shade_products": "triangle", "spec_table": 12}
+    assert {k: v for k, v in f.items() if d[k] != v} == build
+    assert preset("default").replace(pipeline=4, dsp="ecp5").dsp == "ecp5"

@@ -50,6 +50,26 @@ def test_basic_block_bit_exact(pipeline):
     assert (r["latency"] > 0) == (pipeline > 0)
 
 
+@pytest.mark.parametrize("block", ["dichotomy"])
+def test_ecp5_cells_bit_exact_through_the_cli_flow(block):
+    """``dsp = ecp5`` (instantiated MULT18X18D) through the project's own Verilator flow: the
+    sidecar names the simulation model, the build picks it up, and the netlist is bit-exact
+    with the fast model at the latency of the generic twin."""
+    cfg = model.preset("default").replace(w=3, pipeline=4, dsp="ecp5")
+    r = gvl.run_verilator(cfg, block, 1500, seed=4, build_dir=BUILD)
+    _check(r, 1500)
+    g = gvl.run_verilator(cfg.replace(dsp="generic"), block, 200, seed=4, build_dir=BUILD)
+    assert r["latency"] == g["latency"] > 0
+
+
+@pytest.mark.slow
+def test_ecp5_cells_basic_block_bit_exact_w9():
+    """The default basic block with MULT18X18D instances (36), w = 9, through the CLI flow."""
+    cfg = model.preset("default").replace(pipeline=4, dsp="ecp5")
+    r = gvl.run_verilator(cfg, "basic_block", 3000, seed=5, build_dir=BUILD)
+    _check(r, 3000)
+
+
 def test_dichotomy_paper_pipelined_bit_exact():
     r = gvl.run_verilator(model.preset("paper").replace(pipeline=3), "dichotomy", 1000,
                           seed=3, build_dir=BUILD)
