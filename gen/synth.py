@@ -234,6 +234,11 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     log = log or (lambda s: None)
     tgt = get_target(target)
     dev = tgt.device(device)
+    if getattr(cfg, "dsp", "generic") != "generic" and cfg.dsp != tgt.name:
+        from ..model import ConfigError
+        raise ConfigError(f"configuration {cfg.name!r} has dsp={cfg.dsp!r} (instantiated "
+                          f"{cfg.dsp} DSP cells), which target {tgt.name!r} ({tgt.family}) does "
+                          f"not have; use --set dsp=generic (its synthesis infers the DSPs)")
     t0 = time.perf_counter()
     vdir = generate(cfg, block, build_dir, log=log)
     top = top_name(block)
@@ -314,6 +319,11 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     res["used"] = tgt.used(res["utilisation"])
     fits = tgt.smallest_fit(res["used"])
     res["fits_device"] = fits.name if fits else None
+    thr = sc.get("throughput", {})
+    if res["fmax_mhz"] and thr.get("initiation_interval"):
+        # a streaming core: one triangle every II clocks at Fmax
+        res["initiation_interval"] = thr["initiation_interval"]
+        res["triangles_per_second"] = round(res["fmax_mhz"] * 1e6 / thr["initiation_interval"])
     return res
 
 
@@ -391,6 +401,9 @@ def _line(r: dict) -> str:
                f"{r['area_fit']['lut4_equiv']} LUT4, {r['area_fit']['dsp']} DSP)")
     if r.get("fmax_mhz"):
         fm += f" on {r['device']}, fits {r.get('fits_device') or 'no device of the family'}"
+    if r.get("triangles_per_second"):
+        fm += (f", II {r['initiation_interval']}: {r['triangles_per_second'] / 1e6:.2f} M "
+               f"triangles/s")
     return (f"{r['block']:12s} {tgt.name} F={r['normal_frac']} C={r['coef_frac']} p={r['pipeline']} "
             f"lat={r['latency']}: {_area_text(r['area'], tgt)}, Fmax {fm}  "
             f"[synth {r.get('synth_seconds')} s, pnr {r.get('pnr_seconds', '-')} s]")

@@ -189,6 +189,9 @@ class Config:
       the three products).
     - ``spec_table``: 0 (specular power by square-and-multiply, the default) or k in 4..14:
       ``max(0, N.H)^n`` from a ``2^k``-entry table indexed by the quantised N.H.
+    - ``carry_bits``: 0, or k: at ``pipeline = 4`` every adder wider than k + 1 bits takes two
+      stages (its low k bits and their carry, then the rest), for a carry chain of at most
+      about k bits per stage (:func:`rtl.fixed.carry_split`); latency grows, bits do not change.
     - ``dsp``: the multipliers of the netlist at ``pipeline = 4`` (:data:`DSP_CELLS`):
       ``generic`` or ``ecp5`` (instantiated MULT18X18D; the Verilog then needs the cell's
       model to simulate, which ``chebyshade verilog`` writes beside it).  Amaranth's
@@ -220,6 +223,7 @@ class Config:
     shade_products: str = "point"
     spec_table: int = 0
     dsp: str = "generic"
+    carry_bits: int = 0
 
     FIELDS = {
         "w": W_CHOICES, "theta_max_deg": (0.5, 90.0), "form": FORMS, "var": VARS, "fit": FITS,
@@ -228,7 +232,7 @@ class Config:
         "rounding": ROUNDINGS, "overflow": OVERFLOWS, "spec_exp": (1, 256),
         "pipeline": (0, MAX_PIPELINE), "arch": ARCHS, "deg_rsqrt": (1, 6), "newton": (0, 2),
         "shade_frac": (-1, 28), "shade_products": SHADE_PRODUCTS, "spec_table": (0, SPEC_TABLE_BITS[1]),
-        "dsp": DSP_CELLS,
+        "dsp": DSP_CELLS, "carry_bits": (0, 48),
     }
     FIELDS["row_units"] = (1, 31)
 
@@ -274,6 +278,9 @@ class Config:
         if self.dsp != "generic" and self.pipeline != MAX_PIPELINE:
             raise ConfigError(f"dsp={self.dsp!r} (instantiated DSP cells) needs pipeline="
                               f"{MAX_PIPELINE} (the DSP-speed level), not pipeline={self.pipeline}")
+        if self.carry_bits and self.pipeline != MAX_PIPELINE:
+            raise ConfigError(f"carry_bits={self.carry_bits} (adders split into two stages) "
+                              f"needs pipeline={MAX_PIPELINE}, not pipeline={self.pipeline}")
         # width validation: build the derived formats and dry-run the exact widths
         self.derived.check_words()
 

@@ -180,7 +180,8 @@ class AmaranthBackend(Backend):
         self.dsp_level = cfg.pipeline >= DSP_LEVEL
         #: at the DSP-speed level, an adder wider than ``carry_bits + 1`` bits takes two
         #: stages (low ``carry_bits`` bits and their carry, then the rest); None: one stage
-        self.carry_bits = carry_bits if carry_bits is not None else _CARRY_BITS.get()
+        self.carry_bits = carry_bits if carry_bits is not None else \
+            (_CARRY_BITS.get() or getattr(cfg, "carry_bits", 0) or None)
         if self.carry_bits is not None and (not isinstance(self.carry_bits, int) or self.carry_bits < 1):
             raise ValueError(f"carry_bits must be a positive integer or None, not {self.carry_bits!r}")
         self.dsp_count = 0

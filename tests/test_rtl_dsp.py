@@ -409,3 +409,30 @@ def test_carry_split_adders_exact(bits):
     assert [int(x) for x in run.outputs["o_p"]] == [x * y + (x << 21) for x, y in zip(ai, bi)]
     assert [int(x) for x in run.outputs["o_t"]] == [(x << (1 + 21)) - ((x * y) << 1) for x, y in zip(ai, bi)]
     assert (run.outputs["o_q"] == dut.model(ins)["o_q"]).all()
+
+
+def test_carry_bits_field_splits_the_basic_block_bit_exact():
+    """``Config.carry_bits`` (the field behind ``carry_split``): the basic block at the DSP
+    level with every adder wider than k + 1 bits in two stages is the model's raw integers,
+    with a longer latency than without; the field needs pipeline 4."""
+    from chebyshade.model import ConfigError
+    from chebyshade.model import blocks as mb
+    from chebyshade.model.fixed import IntBackend
+    from chebyshade.rtl.blocks import BasicBlock
+    from chebyshade.rtl.sim import simulate as sim_block
+    from test_rtl_blocks import _rows_inputs
+    base = preset("default").replace(name="c12", w=3, pipeline=4)
+    cfg = base.replace(carry_bits=12)
+    dut, ref = BasicBlock(cfg=cfg), BasicBlock(cfg=base)
+    ref._MustUse__silence = True
+    assert dut.latency > ref.latency
+    ins, _ = _rows_inputs(dut, 300, seed=41)
+    be = IntBackend(cfg.rounding, cfg.overflow)
+    fn = cfg.derived.formats["normal"]
+    nrm, flag = mb.basic_block(be, cfg, be.value(ins["i_a"], fn), be.value(ins["i_b"], fn))
+    run = sim_block(dut, ins)
+    assert not run.valid_errors
+    assert (run.outputs["o_normals"] == be.raw_of(nrm)).all()
+    assert (run.outputs["o_flag"] == be.raw_of(flag)).all()
+    with pytest.raises(ConfigError, match="carry_bits=12 .* needs pipeline=4"):
+        base.replace(pipeline=3, carry_bits=12)
