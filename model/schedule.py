@@ -20,10 +20,15 @@ in which its input is accepted; triangle ``k`` starts at ``k * II``):
   it; the result is readable from clock ``t + L + 1``.  Each result register is written once
   per II; a value read ``d`` clocks after its capture sits in copy ``(d - 1) // II`` of a chain
   of copies shifted once per II (:meth:`Schedule.copies`), so lifetimes may exceed II;
+- the per-triangle shading inputs (``lat["shade_in"]`` present: the configuration rounds L, H
+  into the shading format or forms the ``I_l k`` products once per triangle) are one
+  evaluation of their own unit, issued in clock :attr:`Schedule.shade_in` = 1 (the inputs
+  readable); its results are captured in ``1 + L_i`` and readable from ``2 + L_i``;
 - the triangle's out-of-range flag is the OR of every evaluation's flag, formed in clock
   ``flag_time`` (when the last is readable) and readable from ``flag_time + 1``;
 - shade chunk ``q`` (texture row ``j``, points ``[k P, (k+1) P)``) issues in clock
-  ``shade_start + q``, once every row evaluation it reads is readable; its results are
+  ``shade_start + q``, once every row evaluation it reads (and the per-triangle shading
+  inputs, if any) is readable; its results are
   captured in ``shade_start + q + L_s``; texture row ``j`` is written into the output buffer
   in clock ``push[j]`` = one clock after its last chunk's capture, and every beat carries the
   whole triangle's flag, so ``push[0] > flag_time``;
@@ -48,7 +53,7 @@ from .lattice import lattice_map
 
 __all__ = ["DICH_UNITS", "DICH_EDGES", "Op", "Chunk", "Schedule", "ScheduleError",
            "evaluations", "bb_evaluations", "row_points", "shade_units", "initiation_interval",
-           "build", "check", "from_config"]
+           "build", "check", "from_config", "has_shade_inputs"]
 
 #: one dichotomy unit: 3 evaluations per triangle always fit in II >= S >= 5 slots
 DICH_UNITS = 1
@@ -89,7 +94,9 @@ class Chunk:
 class Schedule:
     """A complete static schedule (see the module docstring for the time conventions).
 
-    ``lat`` = ``{"dich": L_d, "bb": L_b, "shade": L_s}`` (unit latencies in clocks)."""
+    ``lat`` = ``{"dich": L_d, "bb": L_b, "shade": L_s}`` (unit latencies in clocks), with
+    ``"shade_in": L_i`` when the configuration has a per-triangle shading stage, whose issue
+    clock is then ``shade_in`` (``None`` without the stage)."""
 
     w: int
     row_units: int                 # R as configured
@@ -104,6 +111,7 @@ class Schedule:
     push: tuple                    # clock of the output-buffer write of texture row j
     flag_time: int
     latency: int = field(default=0)
+    shade_in: int | None = field(default=None)
 
     @property
     def S(self) -> int:
@@ -129,6 +137,7 @@ class Schedule:
                 "shade_units": self.shade_units, "initiation_interval": self.II,
                 "latency": self.latency, "unit_latency": dict(self.lat),
                 "flag_time": self.flag_time, "push": list(self.push),
+                "shade_in": self.shade_in,
                 "ops": [{"kind": o.kind, "index": o.index, "unit": o.unit, "issue": o.issue,
                          "dest": o.dest} for o in self.ops],
                 "chunks": [{"j": c.j, "lo": c.lo, "hi": c.hi, "issue": c.issue}
@@ -205,10 +214,14 @@ def _free(table: dict, unit_count: int, II: int, t: int):
 
 def build(w: int, row_units: int, lat: dict) -> Schedule:
     """The greedy modulo schedule for row length ``w``, ``row_units`` basic-block units and
-    unit latencies ``lat`` (``dich``, ``bb``, ``shade``, each >= 0)."""
+    unit latencies ``lat`` (``dich``, ``bb``, ``shade``, each >= 0; ``shade_in`` >= 0 if the
+    configuration has a per-triangle shading stage, absent otherwise)."""
     if not isinstance(row_units, int) or row_units < 1:
         raise ScheduleError(f"row_units must be a positive integer, not {row_units!r}")
-    for k in ("dich", "bb", "shade"):
+    unknown = set(lat) - {"dich", "bb", "shade", "shade_in"}
+    if unknown:
+        raise ScheduleError(f"unknown unit latencies {sorted(unknown)}")
+    for k in ("dich", "bb", "shade") + (("shade_in",) if "shade_in" in lat else ()):
         if not isinstance(lat.get(k), int) or lat[k] < 0:
             raise ScheduleError(f"unit latency {k!r} must be a non-negative integer, not "
                                 f"{lat.get(k)!r}")
@@ -264,7 +277,10 @@ def build(w: int, row_units: int, lat: dict) -> Schedule:
     last = {}
     for q, (j, lo, hi) in enumerate(chunks):
         last[j] = q
-    start = 0
+    # the per-triangle shading inputs: one evaluation in clock 1 (the inputs readable); no
+    # chunk before its results are
+    shade_in = 1 if "shade_in" in lat else None
+    start = 0 if shade_in is None else shade_in + lat["shade_in"] + 1
     for q, (j, lo, hi) in enumerate(chunks):
         need = max(row_ready[pts[j][1][i][0]] for i in range(lo, hi))
         start = max(start, need - q)
@@ -273,7 +289,7 @@ def build(w: int, row_units: int, lat: dict) -> Schedule:
     chunk_ops = tuple(Chunk(j, lo, hi, start + q) for q, (j, lo, hi) in enumerate(chunks))
     push = tuple(start + last[j] + Ls + 1 for j in range(2 * w - 1))
     s = Schedule(w, row_units, units, P, II, dict(lat), dich, tuple(cols), tuple(rows),
-                 chunk_ops, push, flag_time, push[0] + 1)
+                 chunk_ops, push, flag_time, push[0] + 1, shade_in)
     check(s)
     return s
 
@@ -285,7 +301,9 @@ def check(s: Schedule) -> None:
     cover any lifetime, so only "readable" is a constraint) at the stated unit latencies; no
     unit, shade-bank or output-buffer residue used twice; every lattice point inside the
     triangle shaded once; beats in row order within one II; the flag formed after every
-    evaluation's flag is readable and before the first beat; II at least one beat per row."""
+    evaluation's flag is readable and before the first beat; II at least one beat per row;
+    the per-triangle shading inputs, when the latencies have the stage, issued once its
+    inputs are readable and readable before every shade chunk."""
     w, II = s.w, s.II
     dich_src, col_src, row_src = evaluations(w)
     S = 2 * w - 1
@@ -349,6 +367,19 @@ def check(s: Schedule) -> None:
     if s.flag_time < flag_need:
         raise ScheduleError(f"flag formed in clock {s.flag_time}, the last evaluation flag is "
                             f"readable from clock {flag_need}")
+    # the per-triangle shading inputs
+    if "shade_in" in s.lat:
+        if not isinstance(s.shade_in, int) or s.shade_in < 1:
+            raise ScheduleError(f"per-triangle shading inputs issued in clock {s.shade_in!r}; the "
+                                f"triangle's inputs are readable from clock 1")
+        si_ready = s.shade_in + s.lat["shade_in"] + 1
+        for c in s.chunks:
+            if c.issue < si_ready:
+                raise ScheduleError(f"shade chunk {c} issued in clock {c.issue}, the per-triangle "
+                                    f"shading inputs are readable from clock {si_ready}")
+    elif s.shade_in is not None:
+        raise ScheduleError(f"per-triangle shading inputs issued in clock {s.shade_in} but the "
+                            f"unit latencies {s.lat} have no shade_in stage")
     # shading: every inside point exactly once, after its row is readable; one chunk per residue
     pts = row_points(w)
     covered = {}
@@ -407,8 +438,22 @@ def check(s: Schedule) -> None:
 
 def from_config(cfg, lat: dict) -> Schedule:
     """The schedule of configuration ``cfg`` (``cfg.row_units``, ``cfg.w``) at unit latencies
-    ``lat`` (those of the RTL units at ``cfg.pipeline``)."""
+    ``lat`` (those of the RTL units at ``cfg.pipeline``); ``lat`` has ``shade_in`` exactly
+    when the configuration has per-triangle shading inputs (``shade_frac != 0`` or
+    ``shade_products = triangle``)."""
+    needs = has_shade_inputs(cfg)
+    if needs != ("shade_in" in lat):
+        raise ScheduleError(f"configuration {cfg.name!r} (shade_frac = {cfg.shade_frac}, "
+                            f"shade_products = {cfg.shade_products!r}) "
+                            f"{'needs a' if needs else 'has no'} per-triangle shading stage "
+                            f"(unit latency 'shade_in'); unit latencies {lat}")
     return build(cfg.w, cfg.row_units, lat)
+
+
+def has_shade_inputs(cfg) -> bool:
+    """Whether ``cfg`` forms shading inputs once per triangle
+    (:func:`model.blocks.shade_inputs`: L, H rounded into ``shade``, the ``I_l k`` products)."""
+    return cfg.shade_frac != 0 or cfg.shade_products == "triangle"
 
 
 def corrupt_swap_rows(s: Schedule, a: int, b: int) -> Schedule:

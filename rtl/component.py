@@ -15,6 +15,7 @@ from amaranth.lib.wiring import In, Out
 from ..model.config import Config
 from ..model.fixed import Fmt, IntBackend
 
+from . import dsp as _dsp
 from .fixed import AmaranthBackend, AVal
 
 __all__ = ["Port", "P", "BIT", "CONTROL", "_Block"]
@@ -122,6 +123,9 @@ class _Block(wiring.Component):
             raise ValueError(f"{type(self).__name__} is a block of arch {' or '.join(self.ARCHS)}"
                              f"; configuration {cfg.name!r} has arch {cfg.arch!r}")
         self._cfg = cfg
+        #: the instantiated multipliers' clock enable (rtl.dsp.dsp_enable at construction),
+        #: kept for a rebuild in a later elaborate
+        self._dsp_enable = _dsp.current_enable()
         ins = {p.name: p for p in map(self._resolve, self._inputs())}
         try:
             outs = self._dry_run(ins)
@@ -255,7 +259,7 @@ class _Block(wiring.Component):
 
     def _build(self):
         m = Module()
-        be = AmaranthBackend(self._cfg, m)
+        be = AmaranthBackend(self._cfg, m, enable=self._dsp_enable)
         vals = {n: be.input(getattr(self, n), self._ports[n].fmt, self._ports[n].shape)
                 for n in self.inputs}
         res = self._datapath(be, **vals)

@@ -19,7 +19,8 @@ Styles (:data:`STYLES`; the context manager :func:`dsp_style` sets the default t
   DSP cells (Nexus: yosys ``synth_nexus`` infers ``MULT18X18`` with its registers);
 - ``ecp5``: an ``Instance`` of Lattice ECP5 ``MULT18X18D`` with ``REG_INPUTA_CLK``,
   ``REG_INPUTB_CLK``, ``REG_PIPELINE_CLK`` and ``REG_OUTPUT_CLK`` on ``CLK0`` (clock enable
-  ``CE0`` tied high, reset ``RST0`` tied low, ``GSR`` disabled; the shift chain and the
+  ``CE0`` = the enable given to :func:`dsp_mul` or captured from :func:`dsp_enable`, else
+  tied high; reset ``RST0`` tied low, ``GSR`` disabled; the shift chain and the
   other clocks, enables and resets unconnected), ``SIGNEDA``/``SIGNEDB`` tied to the mode — yosys ``synth_ecp5`` never packs registers into MULT18X18D, so they
   are instantiated.  Cycle for cycle the same as ``behavioural``.
 
@@ -29,6 +30,13 @@ the configuration used here, written from the primitive's documented behaviour (
 TN1267, sysDSP: ``P = A x B``, operands two's complement when ``SIGNEDA``/``SIGNEDB`` is
 high, each register stage clocked by the named clock); it stops the simulation on any other
 configuration rather than mis-model it.
+
+Clock enable: Amaranth's ``EnableInserter`` (the global stall of :mod:`rtl.stream`) gates
+every ``d.sync`` register, so it covers the ``behavioural`` and ``infer`` styles, but not the
+registers inside an ``Instance``.  In the ``ecp5`` style the enable therefore goes to ``CE0``
+of every MULT18X18D: :func:`dsp_mul`'s ``enable`` argument, which
+:class:`rtl.fixed.AmaranthBackend` takes from the :func:`dsp_enable` in force when a
+:class:`rtl.component._Block` is constructed (the block keeps it for any later rebuild).
 """
 from __future__ import annotations
 
@@ -37,8 +45,8 @@ import contextvars
 
 from amaranth.hdl import Cat, ClockSignal, Const, Instance, Module, Signal, Value, signed, unsigned
 
-__all__ = ["LATENCY", "STYLES", "dsp_style", "current_style", "fits", "product_shape",
-           "dsp_mul", "ecp5_sim_model"]
+__all__ = ["LATENCY", "STYLES", "dsp_style", "current_style", "dsp_enable", "current_enable",
+           "fits", "product_shape", "dsp_mul", "ecp5_sim_model"]
 
 #: cycles from the operands to the product (input, pipeline and output register)
 LATENCY = 3
@@ -69,6 +77,33 @@ def current_style() -> str:
     return _STYLE.get()
 
 
+_ENABLE = contextvars.ContextVar("chebyshade_dsp_enable", default=None)
+
+
+@contextlib.contextmanager
+def dsp_enable(signal):
+    """Within the block, the blocks constructed (:class:`rtl.component._Block`) clock their
+    instantiated multipliers (``ecp5`` style: ``CE0``) with the one-bit ``signal``: the
+    enable an enclosing ``EnableInserter`` applies to the rest of the block.  ``None``: no
+    enable (``CE0`` tied high).  The ``behavioural`` and ``infer`` styles ignore it (their
+    registers are ``d.sync``, which ``EnableInserter`` gates)."""
+    if signal is not None:
+        signal = Value.cast(signal)
+        if len(signal) != 1:
+            raise ValueError(f"dsp_enable needs a one-bit signal, not {len(signal)} bits "
+                             f"({signal!r})")
+    token = _ENABLE.set(signal)
+    try:
+        yield
+    finally:
+        _ENABLE.reset(token)
+
+
+def current_enable():
+    """The multiplier clock enable in force (:func:`dsp_enable`; ``None``: none)."""
+    return _ENABLE.get()
+
+
 def fits(a_shape, b_shape) -> bool:
     """Whether operands of these shapes fit one MULT18X18D in a uniform mode."""
     if not a_shape.signed and not b_shape.signed:
@@ -92,10 +127,13 @@ def _ext18(v: Value) -> Value:
 
 
 def dsp_mul(m: Module, a: Value, b: Value, *, style: str | None = None,
-            name: str = "mul") -> Value:
+            name: str = "mul", enable=None) -> Value:
     """``a * b`` in one DSP multiplier with latency :data:`LATENCY` (operands at cycle
-    ``t``, product at ``t + 3``); returns a value of :func:`product_shape`.  Raises
-    ``ValueError`` if the operands do not :func:`fits` one multiplier."""
+    ``t``, product at ``t + 3``, counted in enabled clocks); returns a value of
+    :func:`product_shape`.  ``enable`` (one bit, ``ecp5`` style only): the instance's clock
+    enable ``CE0`` (``None``: tied high); the other styles build ``d.sync`` registers, which an
+    enclosing ``EnableInserter`` gates.  Raises ``ValueError`` if the operands do not
+    :func:`fits` one multiplier."""
     style = check_style(style or current_style())
     a, b = Value.cast(a), Value.cast(b)
     sa, sb = a.shape(), b.shape()
@@ -109,6 +147,12 @@ def dsp_mul(m: Module, a: Value, b: Value, *, style: str | None = None,
         po = Signal(ps, name=f"{name}_p", reset_less=True)
         m.d.sync += [ra.eq(a), rb.eq(b), pp.eq(ra * rb), po.eq(pp)]
         return po
+    if enable is None:
+        ce = Const(1, 1)
+    else:
+        ce = Value.cast(enable)
+        if len(ce) != 1:
+            raise ValueError(f"{name}: the clock enable must be one bit, not {len(ce)}")
     signed_mode = 1 if (sa.signed or sb.signed) else 0
     ea, eb = _ext18(a), _ext18(b)
     p = Signal(36, name=f"{name}_p36")
@@ -136,7 +180,7 @@ def dsp_mul(m: Module, a: Value, b: Value, *, style: str | None = None,
         "MULT18X18D", **params, **ports,
         i_SIGNEDA=Const(signed_mode, 1), i_SIGNEDB=Const(signed_mode, 1),
         i_SOURCEA=Const(0, 1), i_SOURCEB=Const(0, 1),
-        i_CLK0=ClockSignal("sync"), i_CE0=Const(1, 1), i_RST0=Const(0, 1))
+        i_CLK0=ClockSignal("sync"), i_CE0=ce, i_RST0=Const(0, 1))
     out = p[:ps.width]
     return out.as_signed() if ps.signed else out.as_unsigned()
 

@@ -169,7 +169,8 @@ class AmaranthBackend(Backend):
     to a later latency and :meth:`delay_valid` builds the matching ``valid`` pipeline.
     """
 
-    def __init__(self, cfg, m: Module, dsp: str | None = None, carry_bits: int | None = None):
+    def __init__(self, cfg, m: Module, dsp: str | None = None, carry_bits: int | None = None,
+                 enable=None):
         super().__init__(cfg.rounding, cfg.overflow)
         self.cfg = cfg
         self.m = m
@@ -178,6 +179,9 @@ class AmaranthBackend(Backend):
         #: ``rtl.dsp.dsp_style`` in force (``behavioural`` unless set)
         self.dsp = _dsp.check_style(dsp or _dsp.current_style())
         self.dsp_level = cfg.pipeline >= DSP_LEVEL
+        #: clock enable of the instantiated multipliers (``ecp5`` style: ``CE0``); default:
+        #: the ``rtl.dsp.dsp_enable`` in force (None: tied high)
+        self.enable = enable if enable is not None else _dsp.current_enable()
         #: at the DSP-speed level, an adder wider than ``carry_bits + 1`` bits takes two
         #: stages (low ``carry_bits`` bits and their carry, then the rest); None: one stage
         self.carry_bits = carry_bits if carry_bits is not None else \
@@ -466,7 +470,8 @@ class AmaranthBackend(Backend):
                 return [(y, lat, abs(v).bit_length() - 1, v < 0)]
         sx, sy = x.shape(), y.shape()
         if _dsp.fits(sx, sy):
-            p = _dsp.dsp_mul(self.m, x, y, style=self.dsp, name=self._name("mul", ()))
+            p = _dsp.dsp_mul(self.m, x, y, style=self.dsp, name=self._name("mul", ()),
+                             enable=self.enable)
             self.dsp_count += 1
             return [(p, lat + _dsp.LATENCY, 0, False)]
 

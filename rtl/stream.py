@@ -44,7 +44,8 @@ from ..model import schedule as ms
 from ..model.config import Config
 from ..model.lattice import lattice_map
 
-from .units import BasicBlock, Dichotomy, Shade
+from . import dsp as _dsp
+from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
 __all__ = ["StreamProcessor", "in_layout", "out_layout", "OUT_FIFO_DEPTH", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
@@ -82,6 +83,18 @@ def out_layout(cfg: Config) -> data.StructLayout:
 class StreamProcessor(wiring.Component):
     """The folded processor with stream ports; ``cfg.row_units`` basic-block units.
 
+    Every shading option of the configuration is supported: with ``shade_frac != 0`` or
+    ``shade_products = triangle`` one :class:`rtl.units.ShadeInputs` unit forms the
+    per-triangle shading inputs (L, H rounded into ``shade``; the ``I_l k`` products) once per
+    triangle, issued at the schedule's ``shade_in`` clock; its stored results drive the shade
+    units' ``i_l``/``i_h``/``i_ila``/``i_ild``/``i_ils`` ports.
+
+    ``dsp``: the multiplier style of the units at the DSP-speed level (``rtl.dsp.STYLES``;
+    default the :func:`rtl.dsp.dsp_style` in force when the processor is constructed; the
+    units are built at elaboration under it).  With ``ecp5`` every MULT18X18D's clock enable
+    ``CE0`` is the pipeline's enable (the global stall), which ``EnableInserter`` cannot reach
+    inside an instance.
+
     ``schedule`` (for tests only): a :class:`model.schedule.Schedule` to build instead of
     :func:`model.schedule.from_config`'s; it is checked (:func:`model.schedule.check`) unless
     ``unchecked=True``, which builds even a wrong schedule (to show that the simulation
@@ -101,7 +114,8 @@ class StreamProcessor(wiring.Component):
         stream_processor`` builds): the schedule of ``cfg.row_units``."""
         return cls(cfg=cfg)
 
-    def __init__(self, *, cfg: Config, schedule=None, unchecked: bool = False):
+    def __init__(self, *, cfg: Config, schedule=None, unchecked: bool = False,
+                 dsp: str | None = None):
         if not isinstance(cfg, Config):
             self._MustUse__silence = True
             raise TypeError(f"cfg must be a model.Config, not {cfg!r}")
@@ -109,19 +123,21 @@ class StreamProcessor(wiring.Component):
             self._MustUse__silence = True
             raise ValueError(f"StreamProcessor needs arch 'cheb'; configuration {cfg.name!r} has "
                              f"arch {cfg.arch!r}")
-        if cfg.shade_frac != 0 or cfg.shade_products != "point":
-            # the shade units' light ports then take per-triangle values (L, H rounded into the
-            # shading format; the I_l k products) that this core does not form yet
+        try:
+            self._dsp = _dsp.check_style(dsp or _dsp.current_style())
+        except ValueError:
             self._MustUse__silence = True
-            raise ValueError(f"StreamProcessor supports shade_frac = 0 and shade_products = "
-                             f"'point' (spec_table is fine); configuration {cfg.name!r} has "
-                             f"shade_frac = {cfg.shade_frac}, shade_products = "
-                             f"{cfg.shade_products!r}")
+            raise
         self._cfg = cfg
         bb, di, sh = BasicBlock(cfg=cfg), Dichotomy(cfg=cfg), Shade(cfg=cfg)
-        for u in (bb, di, sh):
-            u._MustUse__silence = True       # built to read latencies; the units come later
+        units = [bb, di, sh]
         self._lat = {"dich": di.latency, "bb": bb.latency, "shade": sh.latency}
+        if ms.has_shade_inputs(cfg):
+            si = ShadeInputs(cfg=cfg)
+            units.append(si)
+            self._lat["shade_in"] = si.latency
+        for u in units:
+            u._MustUse__silence = True       # built to read latencies; the units come later
         if schedule is None:
             schedule = ms.from_config(cfg, self._lat)
         else:
@@ -156,7 +172,13 @@ class StreamProcessor(wiring.Component):
 
     @property
     def unit_latency(self) -> dict:
+        """``{"dich", "bb", "shade"[, "shade_in"]: clocks}``: the units' latencies."""
         return dict(self._lat)
+
+    @property
+    def dsp(self) -> str:
+        """The multiplier style the units are built in (``rtl.dsp.STYLES``)."""
+        return self._dsp
 
     def protocol(self) -> dict:
         """The stream protocol as plain data (for the JSON sidecar): Verilog port names, the
@@ -244,12 +266,27 @@ class StreamProcessor(wiring.Component):
                        "elements two's complement; value = raw / 2**frac_bits",
             "units": {"row_units": s.row_units, "basic_block_units": s.units,
                       "dichotomy_units": ms.DICH_UNITS, "shade_units": s.shade_units,
+                      "shade_input_units": int(s.shade_in is not None),
                       "unit_latency": dict(self._lat)},
             "schedule": s.to_json(),
         }
 
     # --- hardware -------------------------------------------------------------------------
     def elaborate(self, platform):
+        m = Module()
+        core = Module()
+        fifo = SyncFIFO(width=out_layout(self._cfg).size, depth=OUT_FIFO_DEPTH)
+        m.submodules.fifo = fifo
+        en = Signal()
+        m.d.comb += en.eq(fifo.w_rdy)
+        m.submodules.core = EnableInserter(en)(core)
+        # the units are built here, in the processor's multiplier style; their instantiated
+        # multipliers (ecp5) take `en` as clock enable, as EnableInserter gives it the rest
+        with _dsp.dsp_style(self._dsp), _dsp.dsp_enable(en):
+            self._elaborate_core(m, core, fifo, en)
+        return m
+
+    def _elaborate_core(self, m, core, fifo, en):
         cfg, s = self._cfg, self._sched
         II, S, w = s.II, cfg.S, cfg.w
         Ld, Lb, Ls = self._lat["dich"], self._lat["bb"], self._lat["shade"]
@@ -258,14 +295,6 @@ class StreamProcessor(wiring.Component):
         fn = cfg.derived.formats["normal"]
         W = fn.width
         VW = 3 * W
-
-        m = Module()
-        core = Module()
-        fifo = SyncFIFO(width=out_layout(cfg).size, depth=OUT_FIFO_DEPTH)
-        m.submodules.fifo = fifo
-        en = Signal()
-        m.d.comb += en.eq(fifo.w_rdy)
-        m.submodules.core = EnableInserter(en)(core)
 
         phase = Signal(range(II), name="phase")
         # slot start (phase == 0) as a register: one flip-flop instead of a compare
@@ -322,7 +351,7 @@ class StreamProcessor(wiring.Component):
 
         in_reads = [o.issue for o in s.dich] + \
             [o.issue for o in s.cols if set(col_src[o.index]) & {"A", "B", "C"}] + \
-            [c.issue for c in s.chunks]
+            [c.issue for c in s.chunks] + ([s.shade_in] if s.shade_in is not None else [])
         tri = store(in_bits, 0, sorted(set(in_reads)), "tri")
         valid_rd = store(in_val, 0, sorted(set(s.push)), "tri_valid", reset_less=False)
 
@@ -426,11 +455,27 @@ class StreamProcessor(wiring.Component):
             core.d.comb += sh.i_valid.eq(1)
             shades.append(sh)
         light_port = {"i_l": "l", "i_h": "h", "i_il": "il", "i_ka": "ka", "i_kd": "kd", "i_ks": "ks"}
+        # the per-triangle shading inputs: one unit, issued in clock shade_in from the stored
+        # triangle; its results (o_x drives the shade units' i_x) stored for every chunk
+        shade_in = {}
+        if s.shade_in is not None:
+            si = ShadeInputs(cfg=cfg)
+            core.submodules.shade_in = si
+            core.d.comb += si.i_valid.eq(1)
+            t = s.shade_in
+            for port in si.inputs:
+                mux(getattr(si, port), [(t, tri_field(t, light_port[port]))], f"shade_in_{port}")
+            reads = sorted(set(c.issue for c in s.chunks))
+            for o in si.outputs:
+                shade_in["i_" + o[2:]] = store(getattr(si, o), t + self._lat["shade_in"], reads,
+                                               f"shade_in_{o[2:]}")
         for p, sh in enumerate(shades):
             for port in sh.inputs:
                 cases = []
                 for c in s.chunks:
-                    if port == "i_n":
+                    if port in shade_in:
+                        cases.append((c.issue, shade_in[port][c.issue]))
+                    elif port == "i_n":
                         i = c.lo + p
                         if i >= c.hi:
                             continue
@@ -485,7 +530,6 @@ class StreamProcessor(wiring.Component):
         m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(en & push_now),
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
-        return m
 
 
 #: the streaming blocks (CLI name -> class); ``gen.verilog`` emits them next to

@@ -37,7 +37,7 @@ from .component import BIT, CONTROL, P, Port, _Block
 
 __all__ = ["Port", "P", "BIT", "CONTROL", "CosPhi", "Recip", "Cheb", "N2", "Nk", "BasicBlock", "Dichotomy",
            "MatrixBlock", "NormalBlock", "Shade", "Processor", "Normalise", "LerpRow",
-           "LerpBlock"]
+           "LerpBlock", "ShadeInputs"]
 
 _FLAG = P("o_flag", "bit", (), "flag", "out-of-range: an edge (input pair) spans more than "
           "theta_max (outputs still defined)")
@@ -406,6 +406,53 @@ class Shade(_Block):
             ("i_ila", "i_ild", "i_ils")
         d, s = mb.shade_unit(be, self.cfg, i_n, i_l, i_h, *(k[n] for n in names))
         return {"o_diffuse": d, "o_specular": s}
+
+
+class ShadeInputs(_Block):
+    """The per-triangle part of the shading (:func:`model.blocks.shade_inputs`), formed once
+    per triangle and fed to every :class:`Shade` unit of the triangle:
+
+    - ``shade_frac != 0``: ``i_l``, ``i_h`` (3 x ``normal``) -> ``o_l``, ``o_h`` (3 x
+      ``shade``): L and H rounded (``cfg.rounding``) into the shading format;
+    - ``shade_products = triangle``: ``i_il``, ``i_ka``, ``i_kd``, ``i_ks`` (``light``) ->
+      ``o_ila``, ``o_ild``, ``o_ils`` (``lightk``): ``I_l k_a``, ``I_l k_d``, ``I_l k_s``
+      rounded and saturated into ``lightk``.
+
+    The outputs are named after the :class:`Shade` ports they drive (``o_x`` -> ``i_x``).
+    A configuration with neither option (``shade_frac = 0``, ``shade_products = point``) has
+    no per-triangle shading: building the block then raises ``ValueError``.
+    """
+
+    ARCHS = ("cheb", "lerp")
+    ITEM = "triangle"
+    UNIT = True
+
+    def _inputs(self):
+        cfg = self.cfg
+        light = _light(cfg)
+        return (light[:2] if cfg.shade_frac != 0 else []) + \
+            (light[2:] if cfg.shade_products == "triangle" else [])
+
+    def _outputs(self, produced):
+        cfg = self.cfg
+        out = []
+        if cfg.shade_frac != 0:
+            out += [P("o_l", "shade", ("xyz",), "light_l", "L rounded into the shading format"),
+                    P("o_h", "shade", ("xyz",), "light_h", "H rounded into the shading format")]
+        if cfg.shade_products == "triangle":
+            out += [P(f"o_il{k}", "lightk", (), f"il_k{k}", f"I_l k_{k} rounded into lightk")
+                    for k in "ads"]
+        return out
+
+    def _datapath(self, be, i_l=None, i_h=None, i_il=None, i_ka=None, i_kd=None, i_ks=None):
+        cfg = self.cfg
+        l, h, k = mb.shade_inputs(be, cfg, i_l, i_h, i_il, i_ka, i_kd, i_ks)
+        out = {}
+        if cfg.shade_frac != 0:
+            out.update({"o_l": l, "o_h": h})
+        if cfg.shade_products == "triangle":
+            out.update({"o_ila": k[0], "o_ild": k[1], "o_ils": k[2]})
+        return out
 
 
 class Processor(_Block):

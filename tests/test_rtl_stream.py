@@ -88,6 +88,14 @@ FAST = {
     "default3-R2-p2": _D.replace(name="d3", w=3, row_units=2, pipeline=2),
     "paper3-R4-p3": _D.replace(name="p3", w=3, form="paper", var="c", row_units=4, pipeline=3),
 }
+#: the cheaper shading options (a per-triangle ShadeInputs unit feeds the shade units), each
+#: at pipeline 1 and at the DSP-speed level 4
+SHADING = {"frac": {"shade_frac": -1}, "tri": {"shade_products": "triangle"},
+           "cheap": {"shade_frac": -1, "shade_products": "triangle", "spec_table": 10}}
+for _k, _kw in SHADING.items():
+    for _pl, _R in ((1, 2), (4, 1)):
+        FAST[f"{_k}3-R{_R}-p{_pl}"] = _D.replace(name=f"{_k}3", w=3, row_units=_R, pipeline=_pl,
+                                                 **_kw)
 
 
 @pytest.mark.parametrize("name", list(FAST))
@@ -103,10 +111,13 @@ SLOW["paper-R2-p0"] = _P.replace(row_units=2, pipeline=0)
 SLOW["default3-R31-p0"] = _D.replace(name="d3", w=3, row_units=31, pipeline=0)
 SLOW["default5-R1-p1"] = _D.replace(name="d5", w=5, row_units=1, pipeline=1)
 SLOW["paper5-R4-p3"] = _D.replace(name="p5", w=5, form="paper", var="c", row_units=4, pipeline=3)
+for _k, _kw in SHADING.items():
+    SLOW[f"{_k}-R2-p1"] = _D.replace(row_units=2, pipeline=1, **_kw)
 
 
 #: in the slow tier (CI): both presets at every R of the issue; the rest in the soak tier
-SLOW_CI = {f"{p}-R{R}-p{pl}" for p, pl in (("default", 1), ("paper", 3)) for R in (1, 2, 4, 31)}
+SLOW_CI = {f"{p}-R{R}-p{pl}" for p, pl in (("default", 1), ("paper", 3)) for R in (1, 2, 4, 31)} | \
+    {"cheap-R2-p1"}
 
 
 @pytest.mark.slow
@@ -163,15 +174,38 @@ def test_ports_and_errors():
         StreamProcessor(cfg=cfg, schedule=other)
 
 
-def test_stream_with_a_specular_table_and_the_refused_shading_options():
+def test_stream_with_a_specular_table():
     """The power table (a ROM in each shade unit, one clock more at pipeline >= 1) streams
-    bit-exactly; the options whose shade-unit ports take per-triangle values are refused by
-    name rather than built wrong."""
+    bit-exactly, through the CLI's simulation path (gen.sim)."""
     from chebyshade.gen.sim import simulate_block
     cfg = _D.replace(name="t3", w=3, row_units=2, pipeline=1, spec_table=10)
     rec = simulate_block(cfg, "stream_processor", n=6, seed=4)
     assert rec["pass"], rec.get("first_mismatch_text")
     assert rec["measured_ii"] == [rec["ii"]] and rec["measured_latency"] == [rec["latency"]]
-    for kw in ({"shade_frac": -1}, {"shade_products": "triangle"}):
-        with pytest.raises(ValueError, match="StreamProcessor supports shade_frac = 0"):
-            StreamProcessor(cfg=_D.replace(w=3, row_units=2, pipeline=1, **kw))
+
+
+@pytest.mark.parametrize("kw", list(SHADING.values()), ids=list(SHADING))
+def test_shade_inputs_unit_is_in_the_core_and_the_schedule(kw):
+    """With a per-triangle shading option the core has one ShadeInputs unit (and the default
+    shading none), its latency is the schedule's ``shade_in`` stage, and no shade chunk
+    issues before its results are readable."""
+    from amaranth.back import rtlil
+    from chebyshade.rtl.units import ShadeInputs
+    for pl in (1, 4):
+        cfg = _D.replace(name="t3", w=3, row_units=1, pipeline=pl, **kw)
+        dut = StreamProcessor(cfg=cfg)
+        si = ShadeInputs(cfg=cfg)
+        dut._MustUse__silence = si._MustUse__silence = True
+        s = dut.schedule
+        assert dut.unit_latency["shade_in"] == si.latency == s.lat["shade_in"]
+        assert s.shade_in == 1 and min(c.issue for c in s.chunks) >= 2 + si.latency
+        assert dut.protocol()["units"]["shade_input_units"] == 1
+        if pl == 1 and kw is SHADING["cheap"]:
+            text = rtlil.convert(dut, name="sp", emit_src=False)
+            assert text.count("module \\sp.core.shade_in\n") == 1
+            assert "module \\sp.core.shade0\n" in text
+    plain = StreamProcessor(cfg=_D.replace(name="t3", w=3, row_units=1, pipeline=1))
+    assert "shade_in" not in plain.unit_latency and plain.schedule.shade_in is None
+    assert plain.protocol()["units"]["shade_input_units"] == 0
+    if kw is SHADING["cheap"]:
+        assert "core.shade_in" not in rtlil.convert(plain, name="sp", emit_src=False)

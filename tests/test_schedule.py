@@ -38,6 +38,8 @@ def _replay(s, triangles=6):
         regs.setdefault(name, []).append((t, tag))
 
     written = {"tri": 0, "tri_flag": s.flag_time}
+    if s.shade_in is not None:
+        written["shade_in"] = s.shade_in + s.lat["shade_in"]
     for o in s.ops:
         nm = dich_src[o.dest][0] if o.kind == "dich" else f"{o.kind}{o.dest}"
         written[nm] = o.issue + L[o.kind]
@@ -102,10 +104,18 @@ def _replay(s, triangles=6):
             ev(base + s.flag_time, 1, lambda k=k, t=base + s.flag_time, o=o:
                read(f"flag_{o.kind}{o.index}", t, (k, o.kind, o.index)))
         ev(base + s.flag_time, 2, lambda k=k, t=base + s.flag_time: write("tri_flag", k, t))
+        if s.shade_in is not None:            # the per-triangle shading inputs' unit
+            t = base + s.shade_in
+            ev(t, 1, lambda k=k, t=t: read("tri", t, k))
+            ev(t, 1, lambda k=k, t=t: use("shade_in", t, k))
+            tw = t + s.lat["shade_in"]
+            ev(tw, 2, lambda k=k, tw=tw: write("shade_in", k, tw))
         for c in s.chunks:
             t = base + c.issue
             ev(t, 1, lambda k=k, t=t: read("tri", t, k))
             ev(t, 1, lambda k=k, t=t, c=c: use("shade", t, (k, c.j, c.lo)))
+            if s.shade_in is not None:
+                ev(t, 1, lambda k=k, t=t: read("shade_in", t, k))
             for i in range(c.lo, c.hi):
                 r = pts[c.j][1][i][0]
                 ev(t, 1, lambda k=k, t=t, r=r: read(f"row{r}", t, (k, "row", r)))
@@ -263,3 +273,80 @@ def test_row_units_config_field():
             cfg.replace(row_units=bad)
     s = ms.from_config(c4, LATS[1])
     assert s.units == 4 and s.row_units == 4
+
+
+#: unit latencies with a per-triangle shading stage (shade_frac != 0 or shade_products =
+#: triangle): a short one, and one so long that it, not the rows, decides the shading's start
+LATS_SI = [{"dich": 0, "bb": 0, "shade": 0, "shade_in": 0},
+           {"dich": 2, "bb": 4, "shade": 2, "shade_in": 3},
+           {"dich": 2, "bb": 4, "shade": 2, "shade_in": 90}]
+
+
+@pytest.mark.parametrize("w", [3, 9])
+@pytest.mark.parametrize("lat", LATS_SI, ids=lambda d: "-".join(map(str, d.values())))
+def test_shade_input_stage_is_scheduled_and_replays(w, lat):
+    """The per-triangle shading inputs issue in clock 1 (the triangle readable) on their own
+    unit; no shade chunk issues before their results are readable (clock 2 + L_i); the
+    replay reads each triangle's own values.  A long stage delays every chunk, and so the
+    latency, by exactly what it is late: the first chunk then issues in clock 2 + L_i."""
+    plain = {k: v for k, v in lat.items() if k != "shade_in"}
+    for R in (1, 2, 4, 31):
+        s, s0 = ms.build(w, R, lat), ms.build(w, R, plain)
+        ms.check(s)
+        _replay(s, triangles=3)
+        assert s.shade_in == 1 and s0.shade_in is None
+        ready = 2 + lat["shade_in"]
+        assert min(c.issue for c in s.chunks) >= ready
+        assert (s.II, s.units, s.shade_units) == (s0.II, s0.units, s0.shade_units)
+        first0 = min(c.issue for c in s0.chunks)
+        late = max(0, ready - first0)
+        assert min(c.issue for c in s.chunks) == first0 + late
+        assert s.latency == s0.latency + late
+        assert s.to_json()["shade_in"] == 1
+        if lat["shade_in"] == 90:
+            assert late > 0
+
+
+@pytest.mark.parametrize("corruption", ["chunk_before_shade_in", "stage_without_latency",
+                                        "latency_without_stage", "stage_before_inputs"])
+def test_shade_input_stage_corruptions_are_caught(corruption):
+    from dataclasses import replace
+    lat = LATS_SI[1]
+    s = ms.build(9, 2, lat)
+    if corruption == "chunk_before_shade_in":
+        # the stage's results come later than the chunks that read them
+        first = min(c.issue for c in s.chunks)
+        bad = replace(s, lat={**lat, "shade_in": first - s.shade_in})
+        msg = "per-triangle shading inputs are readable from clock"
+    elif corruption == "stage_without_latency":
+        bad = replace(ms.build(9, 2, LATS[2]), shade_in=1)
+        msg = "no shade_in stage"
+    elif corruption == "latency_without_stage":
+        bad = replace(s, shade_in=None)
+        msg = "issued in clock None"
+    else:
+        bad = replace(s, shade_in=0)
+        msg = "readable from clock 1"
+    with pytest.raises(ms.ScheduleError, match=msg):
+        ms.check(bad)
+    if corruption == "chunk_before_shade_in":
+        with pytest.raises(AssertionError):
+            _replay(bad, triangles=3)
+
+
+def test_from_config_needs_the_shade_input_stage_exactly_when_configured():
+    cfg = preset("default").replace(row_units=2)
+    for kw in ({"shade_frac": -1}, {"shade_products": "triangle"},
+               {"shade_frac": -1, "shade_products": "triangle", "spec_table": 12}):
+        c = cfg.replace(**kw)
+        assert ms.has_shade_inputs(c)
+        assert ms.from_config(c, LATS_SI[1]).shade_in == 1
+        with pytest.raises(ms.ScheduleError, match="needs a per-triangle shading stage"):
+            ms.from_config(c, LATS[2])
+    assert not ms.has_shade_inputs(cfg.replace(spec_table=12))
+    with pytest.raises(ms.ScheduleError, match="has no per-triangle shading stage"):
+        ms.from_config(cfg, LATS_SI[1])
+    with pytest.raises(ms.ScheduleError, match="unknown unit latencies"):
+        ms.build(9, 2, {**LATS[2], "shade_inn": 1})
+    with pytest.raises(ms.ScheduleError, match="'shade_in'"):
+        ms.build(9, 2, {**LATS[2], "shade_in": -1})
