@@ -436,3 +436,135 @@ def test_carry_bits_field_splits_the_basic_block_bit_exact():
     assert (run.outputs["o_flag"] == be.raw_of(flag)).all()
     with pytest.raises(ConfigError, match="carry_bits=12 .* needs pipeline=4"):
         base.replace(pipeline=3, carry_bits=12)
+# --- the global stall with instantiated multipliers (rtl.stream + rtl.dsp.dsp_enable) ------
+#: a small streaming core at the DSP-speed level with every cheaper shading option: DSPs in
+#: the dichotomy, basic-block, per-triangle and shade units (w = 3: S = 5)
+_STALL_CFG = preset("default").replace(name="stall3", w=3, row_units=1, pipeline=4, shade_frac=-1,
+                                       shade_products="triangle", spec_table=10)
+
+
+def _mult_instances(frag, out=None):
+    """Every MULT18X18D ``Instance`` in an elaborated fragment tree."""
+    from amaranth.hdl import Instance
+    out = [] if out is None else out
+    if isinstance(frag, Instance):
+        if frag.type == "MULT18X18D":
+            out.append(frag)
+        return out
+    for sub, _name, *_ in frag.subfragments:
+        _mult_instances(sub, out)
+    return out
+
+
+def test_dsp_enable_reaches_ce0():
+    """dsp_mul's enable, and rtl.dsp.dsp_enable captured when a block is constructed (not
+    when it is elaborated), drive CE0; without one CE0 is tied high; a wide enable is
+    refused."""
+    from amaranth.hdl import Const, Fragment
+    from chebyshade.rtl.units import BasicBlock
+    m = Module()
+    en = Signal(name="en_x")
+    dsp_mul(m, Signal(signed(8)), Signal(signed(8)), style="ecp5", name="a", enable=en)
+    dsp_mul(m, Signal(signed(8)), Signal(signed(8)), style="ecp5", name="b")
+    inst = _mult_instances(Fragment.get(m, None))
+    ce = [i.ports["CE0"][0] for i in inst]
+    assert len(inst) == 2 and ce[0] is en and isinstance(ce[1], Const) and ce[1].value == 1
+    with pytest.raises(ValueError, match="one bit"):
+        dsp_mul(Module(), Signal(signed(8)), Signal(signed(8)), style="ecp5", enable=Signal(2))
+    with pytest.raises(ValueError, match="one-bit"):
+        with dsp.dsp_enable(Signal(3)):
+            pass
+    cfg = preset("default").replace(pipeline=4)
+    en2 = Signal(name="en_bb")
+    with dsp_style("ecp5"), dsp.dsp_enable(en2):
+        bb = BasicBlock(cfg=cfg)
+    assert dsp.current_enable() is None
+    bb._module = None                         # force a rebuild at elaboration, out of dsp_enable
+    with dsp_style("ecp5"):
+        inst = _mult_instances(Fragment.get(bb, None))
+    assert inst and all(i.ports["CE0"][0] is en2 for i in inst)
+
+
+def test_stream_core_multipliers_are_clock_enabled():
+    """In the ecp5 style every MULT18X18D of the streaming core (all its units) has CE0 =
+    the pipeline's enable (the signal EnableInserter gives every other register), not a
+    constant; the behavioural style builds no instance."""
+    from amaranth.hdl import Fragment
+    from chebyshade.rtl.stream import StreamProcessor
+    dut = StreamProcessor(cfg=_STALL_CFG, dsp="ecp5")
+    inst = _mult_instances(Fragment.get(dut, None))
+    assert len(inst) > 0
+    ce = {id(i.ports["CE0"][0]): i.ports["CE0"][0] for i in inst}
+    assert len(ce) == 1
+    (en,) = ce.values()
+    assert isinstance(en, Signal) and en.name == "en"
+    beh = StreamProcessor(cfg=_STALL_CFG)
+    assert beh.dsp == "behavioural" and not _mult_instances(Fragment.get(beh, None))
+    with dsp_style("ecp5"):
+        sp = StreamProcessor(cfg=_STALL_CFG)
+    sp._MustUse__silence = True
+    assert sp.dsp == "ecp5"                                  # the style at construction
+    with pytest.raises(ValueError, match="dsp style"):
+        StreamProcessor(cfg=_STALL_CFG, dsp="xilinx")
+
+
+#: Verilator -Wall rules waived for the ecp5-style netlist with the MULT18X18D model appended
+_ECP5_WAIVERS = ("PINMISSING",)
+
+
+def _ecp5_stream_run(tmp_path, tie_ce: bool, n: int = 300):
+    """The streaming core in the ecp5 style (plus rtl.dsp.ecp5_sim_model) driven in
+    Verilator by the sidecar-only testbench (tests/stream_tb.py) with random input bubbles
+    and random o_row ready; ``tie_ce`` rewrites every CE0 connection to 1'h1 (the bug the
+    enable fixes).  Returns the testbench's exit code and output."""
+    import re
+    import sys
+    from pathlib import Path
+    from chebyshade.gen import tools
+    from chebyshade.gen import verilog as gv
+    from chebyshade.rtl.stream import StreamProcessor
+    from test_stream_external import TB, _verilator, _vectors
+    cfg, top = _STALL_CFG, gv.top_name("stream_processor")
+    comp = StreamProcessor(cfg=cfg, dsp="ecp5")
+    text = gv.to_verilog(comp, top)
+    sc = gv.stream_sidecar(cfg, "stream_processor", comp, text)
+    n_ce = len(re.findall(r"\.CE0\(", text))
+    assert n_ce > 0 and not re.search(r"\.CE0\(1'h1\)", text)
+    if tie_ce:
+        text, k = re.subn(r"\.CE0\([^()]*\)", ".CE0(1'h1)", text)
+        assert k == n_ce
+    d = tmp_path / ("tied" if tie_ce else "enabled")
+    d.mkdir()
+    (d / f"{top}.v").write_text(text + dsp.ecp5_sim_model())
+    (d / f"{top}.json").write_text(__import__("json").dumps(sc))
+    # the instances leave the shift chain and the unused clocks/enables/resets unconnected
+    # (as yosys's own mapping does; rtl/dsp.py), and the model ignores some inputs
+    (d / f"{top}.vlt").write_text(gv.waiver_text(top) + "".join(
+        f'lint_off -rule {r} -file "*{top}.v"\n' for r in _ECP5_WAIVERS))
+    vec = _vectors(cfg, n, 13, d / "v.json")
+    cmd = [sys.executable, str(TB), "--sidecar", str(d / f"{top}.json"),
+           "--verilog", str(d / f"{top}.v"), "--waivers", str(d / f"{top}.vlt"),
+           "--vectors", str(vec), "--work", str(d / "work"), "--verilator", _verilator(),
+           "--seed", "7", "--p-valid", "0.7", "--p-ready", "0.5"]
+    p = subprocess.run(["nice", *cmd], capture_output=True, text=True, env=tools.tool_env(),
+                       timeout=3600)
+    return p.returncode, p.stdout + p.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
+def test_ecp5_stream_core_stalls_in_verilator(tmp_path):
+    """The global stall with instantiated DSPs: 300 triangles through the ecp5-style core
+    in Verilator, random bubbles and o_row ready (p = 0.5), every beat the fast model's, II
+    and latency as the sidecar states."""
+    rc, out = _ecp5_stream_run(tmp_path, tie_ce=False)
+    assert rc == 0 and out.startswith("PASS 300 triangles"), out[-3000:]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
+def test_ecp5_stream_core_with_ce_tied_high_fails_in_verilator(tmp_path):
+    """The same run with every MULT18X18D's CE0 tied to 1 (the DSP pipelines run on while
+    the rest stalls) delivers wrong beats: the test above can fail."""
+    rc, out = _ecp5_stream_run(tmp_path, tie_ce=True)
+    assert rc == 1 and "FAIL beat=" in out, out[-3000:]
