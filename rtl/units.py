@@ -31,7 +31,8 @@ wider than ``theta_max``.
 from __future__ import annotations
 
 from ..model import blocks as mb
-from ..model.config import Config
+from ..model.config import Config, ConfigError
+from ..model.schedule import has_shade_inputs
 
 from .component import BIT, CONTROL, P, Port, _Block
 
@@ -426,6 +427,15 @@ class ShadeInputs(_Block):
     ARCHS = ("cheb", "lerp")
     ITEM = "triangle"
     UNIT = True
+
+    def __init__(self, *, cfg: Config):
+        if isinstance(cfg, Config) and not has_shade_inputs(cfg):
+            self._MustUse__silence = True
+            raise ConfigError(f"ShadeInputs: configuration {cfg.name!r} has shade_frac = 0 and "
+                              f"shade_products = 'point': no per-triangle shading inputs to form "
+                              f"(the block exists for shade_frac < 0 or shade_products = "
+                              f"'triangle')")
+        super().__init__(cfg=cfg)
 
     def _inputs(self):
         cfg = self.cfg

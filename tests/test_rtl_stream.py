@@ -127,6 +127,21 @@ def test_stream_equals_parallel_model_w9(name):
     assert _check(SLOW[name], n_random=8, seed=5) >= 20
 
 
+#: the processor the lead builds, synthesises and places on an LFE5U-85F: one row unit, the
+#: DSP-speed pipeline, every cheaper shading option (a power table of 2^12 entries)
+TARGET = _D.replace(row_units=1, pipeline=4, shade_frac=-1, shade_products="triangle",
+                    spec_table=12)
+
+
+@pytest.mark.slow
+def test_target_processor_w9():
+    """The target configuration at w = 9 in Amaranth's simulator (behavioural multipliers):
+    8 triangles (named extremes and random ones), the first 3 at full rate (II, latency, beat
+    clocks as the schedule states), the rest with input bubbles and output backpressure;
+    every beat the fast model's."""
+    assert _check(TARGET, n_random=2, seed=9, subset=[0, 3, 7, 12, 17, 21, -2, -1]) == 8
+
+
 def _swapped(cfg):
     """The schedule of ``cfg`` with two row evaluations issued in the same clock on different
     units exchanging their result registers."""
@@ -182,6 +197,57 @@ def test_stream_with_a_specular_table():
     rec = simulate_block(cfg, "stream_processor", n=6, seed=4)
     assert rec["pass"], rec.get("first_mismatch_text")
     assert rec["measured_ii"] == [rec["ii"]] and rec["measured_latency"] == [rec["latency"]]
+
+
+def _round_sat(raw, shift, fmt, rounding):
+    """Exact integer rounding of ``raw`` by ``shift`` fraction bits (``half_up``: add half an
+    ulp then floor) and saturation into ``fmt``: the rule the configuration states."""
+    v = [(int(x) + ((1 << (shift - 1)) if rounding == "half_up" else 0)) >> shift for x in raw]
+    return np.array([min(max(x, fmt.min_raw), fmt.max_raw) for x in v], dtype=object)
+
+
+@pytest.mark.parametrize("base", ["default", "paper"])
+@pytest.mark.parametrize("pl", [1, 4])
+def test_shade_inputs_unit_exact(base, pl):
+    """The ShadeInputs unit in Amaranth's simulator: L, H rounded into ``shade`` and the
+    ``I_l k`` products rounded and saturated into ``lightk``, against exact integer maths,
+    for random words and every input at its format's minimum and maximum (the maxima
+    overflow both targets: 2^17 - 1 in s(2,16) rounds to 2^15 in s(2,14), ~2 x ~2 > lightk),
+    at the unit's stated latency; a configuration without the options is refused by name."""
+    from chebyshade.model.config import ConfigError
+    from chebyshade.rtl.sim import simulate as sim_block, stimulus
+    from chebyshade.rtl.units import ShadeInputs
+    cfg = (_D if base == "default" else _P).replace(pipeline=pl, shade_frac=-1,
+                                                    shade_products="triangle")
+    f = cfg.derived.formats
+    dut = ShadeInputs(cfg=cfg)
+    ins = stimulus(dut, 60, seed=2)
+    for name in dut.inputs:
+        fm = dut.ports[name].fmt
+        corner = np.full((4,) + dut.ports[name].shape, fm.max_raw)
+        corner[1] = fm.min_raw
+        corner[2] = 0
+        ins[name] = np.concatenate([corner, ins[name]])
+    run = sim_block(dut, ins)
+    assert not run.valid_errors and run.latency == dut.latency
+    shift_v = f["normal"].frac_bits - f["shade"].frac_bits
+    shift_k = 2 * f["light"].frac_bits - f["lightk"].frac_bits
+    assert shift_v > 0 and shift_k > 0
+    for o, i in (("o_l", "i_l"), ("o_h", "i_h")):
+        want = _round_sat(ins[i].reshape(-1), shift_v, f["shade"], cfg.rounding).reshape(-1, 3)
+        assert (np.asarray(run.outputs[o], dtype=object) == want).all(), o
+    il = ins["i_il"]
+    for o, k in (("o_ila", "i_ka"), ("o_ild", "i_kd"), ("o_ils", "i_ks")):
+        prod = [int(a) * int(b) for a, b in zip(il, ins[k])]
+        want = _round_sat(prod, shift_k, f["lightk"], cfg.rounding)
+        assert (np.asarray(run.outputs[o], dtype=object) == want).all(), o
+        assert want[0] == f["lightk"].max_raw               # the saturating corner
+    assert run.outputs["o_l"][0][0] == f["shade"].max_raw
+    with pytest.raises(ConfigError, match="shade_frac = 0 and shade_products = 'point'"):
+        ShadeInputs(cfg=_D)
+    frac = ShadeInputs(cfg=_D.replace(shade_frac=-1))
+    frac._MustUse__silence = True
+    assert frac.outputs == ("o_l", "o_h") and frac.inputs == ("i_l", "i_h")
 
 
 @pytest.mark.parametrize("kw", list(SHADING.values()), ids=list(SHADING))
