@@ -3,8 +3,14 @@
 :class:`StreamProcessor` computes exactly what :func:`model.blocks.processor` computes (the
 same :mod:`rtl.blocks` units, so the same raw integers for every ``row_units``), with
 ``units = min(cfg.row_units, 3w + 4)`` basic-block units time-shared over the ``3w + 4``
-basic-block evaluations of a triangle, one dichotomy unit and a bank of ``P`` shade units, by
-the static modulo schedule of :mod:`model.schedule`.
+basic-block evaluations of a triangle, one dichotomy unit, a bank of ``P`` shade units and,
+when the configuration forms shading inputs once per triangle (``shade_frac != 0``: L, H
+rounded into ``shade``; ``shade_products = triangle``: the ``I_l k`` products), one
+:class:`rtl.units.ShadeInputs` unit, by the static modulo schedule of :mod:`model.schedule`.
+
+Multipliers at the DSP-speed level (``cfg.pipeline == 4``) are built in the processor's
+``dsp`` style; in the ``ecp5`` style (instantiated MULT18X18D) each instance's ``CE0`` is the
+pipeline's enable, so the global stall below freezes the DSP registers with the rest.
 
 Ports (``amaranth.lib.stream`` valid/ready streams; payloads are ``amaranth.lib.data``
 layouts, so the packing rule is the port type: fields at increasing offsets in the order
