@@ -436,6 +436,8 @@ def test_carry_bits_field_splits_the_basic_block_bit_exact():
     assert (run.outputs["o_flag"] == be.raw_of(flag)).all()
     with pytest.raises(ConfigError, match="carry_bits=12 .* needs pipeline=4"):
         base.replace(pipeline=3, carry_bits=12)
+
+
 # --- the global stall with instantiated multipliers (rtl.stream + rtl.dsp.dsp_enable) ------
 #: a small streaming core at the DSP-speed level with every cheaper shading option: DSPs in
 #: the dichotomy, basic-block, per-triangle and shade units (w = 3: S = 5)
@@ -508,42 +510,32 @@ def test_stream_core_multipliers_are_clock_enabled():
         StreamProcessor(cfg=_STALL_CFG, dsp="xilinx")
 
 
-#: Verilator -Wall rules waived for the ecp5-style netlist with the MULT18X18D model appended
-_ECP5_WAIVERS = ("PINMISSING",)
-
-
 def _ecp5_stream_run(tmp_path, tie_ce: bool, n: int = 300):
-    """The streaming core in the ecp5 style (plus rtl.dsp.ecp5_sim_model) driven in
-    Verilator by the sidecar-only testbench (tests/stream_tb.py) with random input bubbles
-    and random o_row ready; ``tie_ce`` rewrites every CE0 connection to 1'h1 (the bug the
-    enable fixes).  Returns the testbench's exit code and output."""
+    """The streaming core with ``dsp = ecp5`` through the project's own flow
+    (``gen.verilog.emit``: the netlist, its sidecar naming the MULT18X18D model, the waivers)
+    driven in Verilator by the sidecar-only testbench (tests/stream_tb.py) with random input
+    bubbles and random o_row ready; ``tie_ce`` first rewrites every CE0 connection of the
+    netlist to 1'h1 (the bug the enable fixes).  Returns the testbench's exit code and
+    output."""
     import re
     import sys
-    from pathlib import Path
     from chebyshade.gen import tools
     from chebyshade.gen import verilog as gv
-    from chebyshade.rtl.stream import StreamProcessor
     from test_stream_external import TB, _verilator, _vectors
-    cfg, top = _STALL_CFG, gv.top_name("stream_processor")
-    comp = StreamProcessor(cfg=cfg, dsp="ecp5")
-    text = gv.to_verilog(comp, top)
-    sc = gv.stream_sidecar(cfg, "stream_processor", comp, text)
+    cfg = _STALL_CFG.replace(dsp="ecp5")
+    d = tmp_path / ("tied" if tie_ce else "enabled")
+    sc = gv.emit(cfg, "stream_processor", d, error_triangles=0)
+    v = d / f"{sc['top']}.v"
+    text = v.read_text()
     n_ce = len(re.findall(r"\.CE0\(", text))
-    assert n_ce > 0 and not re.search(r"\.CE0\(1'h1\)", text)
+    assert n_ce == sc["cells"]["count"] > 0 and not re.search(r"\.CE0\(1'h1\)", text)
     if tie_ce:
         text, k = re.subn(r"\.CE0\([^()]*\)", ".CE0(1'h1)", text)
         assert k == n_ce
-    d = tmp_path / ("tied" if tie_ce else "enabled")
-    d.mkdir()
-    (d / f"{top}.v").write_text(text + dsp.ecp5_sim_model())
-    (d / f"{top}.json").write_text(__import__("json").dumps(sc))
-    # the instances leave the shift chain and the unused clocks/enables/resets unconnected
-    # (as yosys's own mapping does; rtl/dsp.py), and the model ignores some inputs
-    (d / f"{top}.vlt").write_text(gv.waiver_text(top) + "".join(
-        f'lint_off -rule {r} -file "*{top}.v"\n' for r in _ECP5_WAIVERS))
+        v.write_text(text)
     vec = _vectors(cfg, n, 13, d / "v.json")
-    cmd = [sys.executable, str(TB), "--sidecar", str(d / f"{top}.json"),
-           "--verilog", str(d / f"{top}.v"), "--waivers", str(d / f"{top}.vlt"),
+    cmd = [sys.executable, str(TB), "--sidecar", str(d / f"{sc['top']}.json"),
+           "--verilog", str(v), "--waivers", str(d / f"{sc['top']}.vlt"),
            "--vectors", str(vec), "--work", str(d / "work"), "--verilator", _verilator(),
            "--seed", "7", "--p-valid", "0.7", "--p-ready", "0.5"]
     p = subprocess.run(["nice", *cmd], capture_output=True, text=True, env=tools.tool_env(),

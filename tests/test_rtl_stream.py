@@ -127,15 +127,15 @@ def test_stream_equals_parallel_model_w9(name):
     assert _check(SLOW[name], n_random=8, seed=5) >= 20
 
 
-#: the processor the lead builds, synthesises and places on an LFE5U-85F: one row unit, the
-#: DSP-speed pipeline, every cheaper shading option (a power table of 2^12 entries)
-TARGET = _D.replace(row_units=1, pipeline=4, shade_frac=-1, shade_products="triangle",
-                    spec_table=12)
+#: the processor built, synthesised and placed on an LFE5U-85F (the ``fpga`` preset): one row
+#: unit, the DSP-speed pipeline, every cheaper shading option (a power table of 2^12 entries);
+#: Amaranth's simulator runs its generic (behavioural) multipliers
+TARGET = preset("fpga")
 
 
 @pytest.mark.slow
 def test_target_processor_w9():
-    """The target configuration at w = 9 in Amaranth's simulator (behavioural multipliers):
+    """The ``fpga`` preset's processor at w = 9 in Amaranth's simulator (behavioural multipliers):
     8 triangles (named extremes and random ones), the first 3 at full rate (II, latency, beat
     clocks as the schedule states), the rest with input bubbles and output backpressure;
     every beat the fast model's."""
