@@ -88,6 +88,14 @@ FAST = {
     "default3-R2-p2": _D.replace(name="d3", w=3, row_units=2, pipeline=2),
     "paper3-R4-p3": _D.replace(name="p3", w=3, form="paper", var="c", row_units=4, pipeline=3),
 }
+#: the cheaper shading options (a per-triangle ShadeInputs unit feeds the shade units), each
+#: at pipeline 1 and at the DSP-speed level 4
+SHADING = {"frac": {"shade_frac": -1}, "tri": {"shade_products": "triangle"},
+           "cheap": {"shade_frac": -1, "shade_products": "triangle", "spec_table": 10}}
+for _k, _kw in SHADING.items():
+    for _pl, _R in ((1, 2), (4, 1)):
+        FAST[f"{_k}3-R{_R}-p{_pl}"] = _D.replace(name=f"{_k}3", w=3, row_units=_R, pipeline=_pl,
+                                                 **_kw)
 
 
 @pytest.mark.parametrize("name", list(FAST))
@@ -103,10 +111,13 @@ SLOW["paper-R2-p0"] = _P.replace(row_units=2, pipeline=0)
 SLOW["default3-R31-p0"] = _D.replace(name="d3", w=3, row_units=31, pipeline=0)
 SLOW["default5-R1-p1"] = _D.replace(name="d5", w=5, row_units=1, pipeline=1)
 SLOW["paper5-R4-p3"] = _D.replace(name="p5", w=5, form="paper", var="c", row_units=4, pipeline=3)
+for _k, _kw in SHADING.items():
+    SLOW[f"{_k}-R2-p1"] = _D.replace(row_units=2, pipeline=1, **_kw)
 
 
 #: in the slow tier (CI): both presets at every R of the issue; the rest in the soak tier
-SLOW_CI = {f"{p}-R{R}-p{pl}" for p, pl in (("default", 1), ("paper", 3)) for R in (1, 2, 4, 31)}
+SLOW_CI = {f"{p}-R{R}-p{pl}" for p, pl in (("default", 1), ("paper", 3)) for R in (1, 2, 4, 31)} | \
+    {"cheap-R2-p1"}
 
 
 @pytest.mark.slow
@@ -114,6 +125,21 @@ SLOW_CI = {f"{p}-R{R}-p{pl}" for p, pl in (("default", 1), ("paper", 3)) for R i
                                   for n in SLOW])
 def test_stream_equals_parallel_model_w9(name):
     assert _check(SLOW[name], n_random=8, seed=5) >= 20
+
+
+#: the processor built, synthesised and placed on an LFE5U-85F (the ``fpga`` preset): one row
+#: unit, the DSP-speed pipeline, every cheaper shading option (a power table of 2^12 entries);
+#: Amaranth's simulator runs its generic (behavioural) multipliers
+TARGET = preset("fpga")
+
+
+@pytest.mark.slow
+def test_target_processor_w9():
+    """The ``fpga`` preset's processor at w = 9 in Amaranth's simulator (behavioural multipliers):
+    8 triangles (named extremes and random ones), the first 3 at full rate (II, latency, beat
+    clocks as the schedule states), the rest with input bubbles and output backpressure;
+    every beat the fast model's."""
+    assert _check(TARGET, n_random=2, seed=9, subset=[0, 3, 7, 12, 17, 21, -2, -1]) == 8
 
 
 def _swapped(cfg):
@@ -163,15 +189,89 @@ def test_ports_and_errors():
         StreamProcessor(cfg=cfg, schedule=other)
 
 
-def test_stream_with_a_specular_table_and_the_refused_shading_options():
+def test_stream_with_a_specular_table():
     """The power table (a ROM in each shade unit, one clock more at pipeline >= 1) streams
-    bit-exactly; the options whose shade-unit ports take per-triangle values are refused by
-    name rather than built wrong."""
+    bit-exactly, through the CLI's simulation path (gen.sim)."""
     from chebyshade.gen.sim import simulate_block
     cfg = _D.replace(name="t3", w=3, row_units=2, pipeline=1, spec_table=10)
     rec = simulate_block(cfg, "stream_processor", n=6, seed=4)
     assert rec["pass"], rec.get("first_mismatch_text")
     assert rec["measured_ii"] == [rec["ii"]] and rec["measured_latency"] == [rec["latency"]]
-    for kw in ({"shade_frac": -1}, {"shade_products": "triangle"}):
-        with pytest.raises(ValueError, match="StreamProcessor supports shade_frac = 0"):
-            StreamProcessor(cfg=_D.replace(w=3, row_units=2, pipeline=1, **kw))
+
+
+def _round_sat(raw, shift, fmt, rounding):
+    """Exact integer rounding of ``raw`` by ``shift`` fraction bits (``half_up``: add half an
+    ulp then floor) and saturation into ``fmt``: the rule the configuration states."""
+    v = [(int(x) + ((1 << (shift - 1)) if rounding == "half_up" else 0)) >> shift for x in raw]
+    return np.array([min(max(x, fmt.min_raw), fmt.max_raw) for x in v], dtype=object)
+
+
+@pytest.mark.parametrize("base", ["default", "paper"])
+@pytest.mark.parametrize("pl", [1, 4])
+def test_shade_inputs_unit_exact(base, pl):
+    """The ShadeInputs unit in Amaranth's simulator: L, H rounded into ``shade`` and the
+    ``I_l k`` products rounded and saturated into ``lightk``, against exact integer maths,
+    for random words and every input at its format's minimum and maximum (the maxima
+    overflow both targets: 2^17 - 1 in s(2,16) rounds to 2^15 in s(2,14), ~2 x ~2 > lightk),
+    at the unit's stated latency; a configuration without the options is refused by name."""
+    from chebyshade.model.config import ConfigError
+    from chebyshade.rtl.sim import simulate as sim_block, stimulus
+    from chebyshade.rtl.units import ShadeInputs
+    cfg = (_D if base == "default" else _P).replace(pipeline=pl, shade_frac=-1,
+                                                    shade_products="triangle")
+    f = cfg.derived.formats
+    dut = ShadeInputs(cfg=cfg)
+    ins = stimulus(dut, 60, seed=2)
+    for name in dut.inputs:
+        fm = dut.ports[name].fmt
+        corner = np.full((4,) + dut.ports[name].shape, fm.max_raw)
+        corner[1] = fm.min_raw
+        corner[2] = 0
+        ins[name] = np.concatenate([corner, ins[name]])
+    run = sim_block(dut, ins)
+    assert not run.valid_errors and run.latency == dut.latency
+    shift_v = f["normal"].frac_bits - f["shade"].frac_bits
+    shift_k = 2 * f["light"].frac_bits - f["lightk"].frac_bits
+    assert shift_v > 0 and shift_k > 0
+    for o, i in (("o_l", "i_l"), ("o_h", "i_h")):
+        want = _round_sat(ins[i].reshape(-1), shift_v, f["shade"], cfg.rounding).reshape(-1, 3)
+        assert (np.asarray(run.outputs[o], dtype=object) == want).all(), o
+    il = ins["i_il"]
+    for o, k in (("o_ila", "i_ka"), ("o_ild", "i_kd"), ("o_ils", "i_ks")):
+        prod = [int(a) * int(b) for a, b in zip(il, ins[k])]
+        want = _round_sat(prod, shift_k, f["lightk"], cfg.rounding)
+        assert (np.asarray(run.outputs[o], dtype=object) == want).all(), o
+        assert want[0] == f["lightk"].max_raw               # the saturating corner
+    assert run.outputs["o_l"][0][0] == f["shade"].max_raw
+    with pytest.raises(ConfigError, match="shade_frac = 0 and shade_products = 'point'"):
+        ShadeInputs(cfg=_D)
+    frac = ShadeInputs(cfg=_D.replace(shade_frac=-1))
+    frac._MustUse__silence = True
+    assert frac.outputs == ("o_l", "o_h") and frac.inputs == ("i_l", "i_h")
+
+
+@pytest.mark.parametrize("kw", list(SHADING.values()), ids=list(SHADING))
+def test_shade_inputs_unit_is_in_the_core_and_the_schedule(kw):
+    """With a per-triangle shading option the core has one ShadeInputs unit (and the default
+    shading none), its latency is the schedule's ``shade_in`` stage, and no shade chunk
+    issues before its results are readable."""
+    from amaranth.back import rtlil
+    from chebyshade.rtl.units import ShadeInputs
+    for pl in (1, 4):
+        cfg = _D.replace(name="t3", w=3, row_units=1, pipeline=pl, **kw)
+        dut = StreamProcessor(cfg=cfg)
+        si = ShadeInputs(cfg=cfg)
+        dut._MustUse__silence = si._MustUse__silence = True
+        s = dut.schedule
+        assert dut.unit_latency["shade_in"] == si.latency == s.lat["shade_in"]
+        assert s.shade_in == 1 and min(c.issue for c in s.chunks) >= 2 + si.latency
+        assert dut.protocol()["units"]["shade_input_units"] == 1
+        if pl == 1 and kw is SHADING["cheap"]:
+            text = rtlil.convert(dut, name="sp", emit_src=False)
+            assert text.count("module \\sp.core.shade_in\n") == 1
+            assert "module \\sp.core.shade0\n" in text
+    plain = StreamProcessor(cfg=_D.replace(name="t3", w=3, row_units=1, pipeline=1))
+    assert "shade_in" not in plain.unit_latency and plain.schedule.shade_in is None
+    assert plain.protocol()["units"]["shade_input_units"] == 0
+    if kw is SHADING["cheap"]:
+        assert "core.shade_in" not in rtlil.convert(plain, name="sp", emit_src=False)
