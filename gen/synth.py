@@ -350,7 +350,7 @@ def processor_block_sum(cfg, block_results: dict) -> dict:
 # --- CLI -----------------------------------------------------------------------------------
 def unit_blocks(cfg) -> tuple:
     """The unit blocks of ``cfg``'s architecture (``--block units``), from the registry."""
-    return tuple(n for n, c in BLOCKS.items() if c.UNIT and cfg.arch in c.ARCHS)
+    return tuple(n for n, c in BLOCKS.items() if c.UNIT and c.applies(cfg))
 
 
 def add_parser(sub) -> None:

@@ -151,6 +151,11 @@ class _Block(wiring.Component):
         """The block with its default arguments (what ``chebyshade verilog --block`` builds)."""
         return cls(cfg=cfg)
 
+    @classmethod
+    def applies(cls, cfg: Config) -> bool:
+        """Whether the block exists in ``cfg``'s datapath (its arch; a block may narrow it)."""
+        return cfg.arch in cls.ARCHS
+
     # --- to be provided by each block ---------------------------------------------------
     def _inputs(self) -> list:
         """Declarations (:func:`P`) of the data inputs, in port order."""

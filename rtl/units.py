@@ -428,6 +428,10 @@ class ShadeInputs(_Block):
     ITEM = "triangle"
     UNIT = True
 
+    @classmethod
+    def applies(cls, cfg: Config) -> bool:
+        return super().applies(cfg) and has_shade_inputs(cfg)
+
     def __init__(self, *, cfg: Config):
         if isinstance(cfg, Config) and not has_shade_inputs(cfg):
             self._MustUse__silence = True

@@ -10,14 +10,15 @@ from chebyshade.rtl.sim import stimulus
 
 CONFIGS = {"default": preset("default"), "paper": preset("paper"),
            "orthogonal": preset("default").replace(form="orthogonal", var="c", w=5),
-           "lerp": preset("default").replace(arch="lerp")}
+           "lerp": preset("default").replace(arch="lerp"),
+           "fpga": preset("fpga").replace(w=5)}
 BIG = ("processor", "normal_block", "lerp_block", "matrix_block")
 
 
 def _cases():
     for cname, cfg in CONFIGS.items():
         for name, cls in BLOCKS.items():
-            if cls.STREAM or cfg.arch not in cls.ARCHS or (name in BIG and cname != "default"):
+            if cls.STREAM or not cls.applies(cfg) or (name in BIG and cname != "default"):
                 continue
             if name == "cheb" and cfg.form == "recurrence":
                 continue                     # the recurrence uses no Chebyshev coefficients
