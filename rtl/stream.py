@@ -115,6 +115,11 @@ class StreamProcessor(wiring.Component):
     STREAM = True
 
     @classmethod
+    def applies(cls, cfg: Config) -> bool:
+        """Whether the block exists for ``cfg`` (the descriptor's rule: its arch)."""
+        return cfg.arch in cls.ARCHS
+
+    @classmethod
     def default(cls, cfg: Config):
         """The block with its default arguments (what ``chebyshade verilog --block
         stream_processor`` builds): the schedule of ``cfg.row_units``."""
