@@ -6,7 +6,7 @@ OUT    ?= build
 
 MESHES ?= ../shared/meshes
 
-.PHONY: all verilog synth synth-nexus synth-dsp error test test-slow test-soak bench bench-render bench-verilator sweep sweep-synth scene clean
+.PHONY: all verilog verilog-parallel synth synth-basic-block synth-nexus synth-dsp error test test-slow test-soak bench bench-render bench-verilator sweep sweep-synth scene clean
 
 all: verilog
 
@@ -15,11 +15,21 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-# main job: default processor -> Verilog, JSON sidecar, lint waivers, FuseSoC core; linted
+# main job: the buildable processor (preset fpga: streaming, R = 1, DSP speed with
+# instantiated MULT18X18D, cheap shading; fits an LFE5U-85F) -> Verilog, JSON sidecar, lint
+# waivers, FuseSoC core, MULT18X18D simulation model; linted
 verilog: $(STAMP)
-	$(PY) -m chebyshade verilog --preset default -o $(OUT)/verilog --lint
+	$(PY) -m chebyshade verilog --preset fpga --block stream_processor -o $(OUT)/verilog --lint
 
+# the one-triangle-per-clock processor of the default preset (31 basic blocks, 225 shade units)
+verilog-parallel: $(STAMP)
+	$(PY) -m chebyshade verilog --preset default --block processor -o $(OUT)/verilog_parallel --lint
+
+# the main job's processor synthesised, placed and routed whole on an LFE5U-85F (about an hour)
 synth: $(STAMP)
+	$(PY) -m chebyshade synth --preset fpga --block stream_processor --timeout 9000 --json $(OUT)/synth_stream_processor.json
+
+synth-basic-block: $(STAMP)
 	$(PY) -m chebyshade synth --preset default --block basic_block --json $(OUT)/synth_basic_block.json
 
 # the default basic block at pipeline 3 on the second FPGA family (Lattice Nexus LIFCL-40)

@@ -149,7 +149,14 @@ def cell_entry(cfg, top: str, text: str):
     if info is None:
         return None
     count = len(re.findall(rf"^\s*{info['cell']}\s", text, re.M))
-    return {**info, "count": count, "sim_model": cells_file(top)}
+    from ..model.target import target
+    tgt = target(cfg.dsp)
+    fit = next((d.name for d in tgt.devices if d.dsp >= count), None)
+    return {**info, "count": count, "sim_model": cells_file(top),
+            "smallest_device_by_dsp": fit,
+            "smallest_device_doc": f"the smallest {tgt.family} device with at least {count} "
+                                   f"{info['cell']} (DSP count only; `chebyshade synth` places "
+                                   f"and routes and reports LUT, FF, EBR and Fmax)"}
 
 
 _DECL = re.compile(r"^\s*(input|output|inout)\s+(?:wire\s+|reg\s+)?(signed\s+)?"
@@ -518,7 +525,18 @@ def _summary(sc: dict) -> list:
     if sc.get("cells"):
         c = sc["cells"]
         lines.append(f"  cells: {c['count']} x {c['cell']} ({c['family']}, instantiated with "
-                     f"its registers); simulation model {c['sim_model']}")
+                     f"its registers; by DSP count the smallest device is "
+                     f"{c['smallest_device_by_dsp'] or 'none of the family'}); simulation model "
+                     f"{c['sim_model']}")
+    if "protocol" in sc:
+        shading = [f"shading datapath {sc['derived']['formats'].get('shade', fm['normal'])['frac_bits']} "
+                   f"fraction bits", "I_l k per " + ("triangle" if cfg["shade_products"] == "triangle"
+                                                    else "point"),
+                   f"specular power from a 2^{cfg['spec_table']} table" if cfg["spec_table"]
+                   else "specular power by square-and-multiply"]
+        u = sc["protocol"]["units"]
+        lines.append(f"  units: {u['basic_block_units']} basic block(s), {u['dichotomy_units']} "
+                     f"dichotomy, {u['shade_units']} shade; " + ", ".join(shading))
     e = sc.get("expected_error")
     if e:
         lines.append(f"  expected max error ({e['triangles']} triangles): normals "

@@ -750,6 +750,9 @@ class AmaranthBackend(Backend):
         for g in range(0, len(live), per):
             group = live[g:g + per]
             mem = Memory(shape=shape_of(table.fmt), depth=table.entries, init=list(table.raw))
+            # elaborated with its module; a module built only to read a latency (the probe
+            # units of rtl.stream) is silenced as a whole, and its ROMs with it
+            mem._MustUse__silence = True
             self.m.submodules[self._name(f"{name}_rom", np.unravel_index(group[0], shape))] = mem
             for j in group:
                 rp = mem.read_port(domain="sync" if sync else "comb")

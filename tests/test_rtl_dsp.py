@@ -554,6 +554,7 @@ def test_ecp5_stream_core_stalls_in_verilator(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.soak          # the negative twin (~3 min); the fast netlist test guards CE0 in CI
 @pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
 def test_ecp5_stream_core_with_ce_tied_high_fails_in_verilator(tmp_path):
     """The same run with every MULT18X18D's CE0 tied to 1 (the DSP pipelines run on while
