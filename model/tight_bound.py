@@ -1,0 +1,877 @@
+"""A tight, proven error bound of the bit-true model (issue 12, item 2).
+
+``tight_bound(cfg)`` bounds, for every triangle whose edges span at most ``theta_max`` and
+for every light, the error of the fixed-point model against the exact maths
+(``model.reference``; for ``arch = "lerp"`` against its own exact maths, linear
+interpolation then exact normalisation): the lattice normals' angle (degrees), length
+error ``| |N| - 1 |``, component error (ulp of ``normal``), and the diffuse and specular
+outputs (LSB of ``out``).  It is a proof, not a sample: nothing in it is measured.
+
+Method: first-order error forms with interval coefficients, plus a rigorous bound of
+everything of higher order, over sub-intervals of the one parameter the block's maths
+depends on.
+
+1. **The datapath itself.** :class:`ErrorBackend` is a backend of the arithmetic of
+   :class:`model.fixed.Backend`: the block functions of :mod:`model.blocks`
+   (``basic_block``, ``dichotomy``, ``normalise``) run on it *unchanged*.  Every value is
+   ``exact + error``: the exact value is an interval enclosure (over the sub-interval) of
+   what the exact maths gives (for vectors: coefficients over a basis, ``A``, ``B`` of the
+   block; the block's arithmetic keeps every vector in their span), and the error is an
+   affine form ``sum_i c_i e_i`` in error symbols ``|e_i| <= 1`` with interval coefficients
+   ``c_i``, plus a remainder bound ``r`` for every product of two errors.
+2. **Error sources.**  Every ``be.quant`` site that drops bits adds a fresh symbol: half an
+   ulp (``half_up``) or, for ``floor``, ``-ulp/2`` (a bias shared by every site, so biases
+   of opposite-signed coefficients cancel) plus a symbol of half an ulp.  Vector sites add
+   a *box* symbol (each component independently in [-1, 1], in world coordinates); scalar
+   sites a scalar symbol.  The polynomial outputs (``c``/``s``, ``r``, ``g``, ``y0``) also
+   replace the exact value of the polynomial by the exact function (so the exact track
+   stays the exact maths) and add the fit error ``max |p - f|`` over the sub-interval,
+   bounded rigorously: ``|p - f|(v_mid)`` (float, padded) ``+ rad(v) max |p' - f'|``
+   (interval evaluation of both derivatives).  Inputs are rounded half-up (a box of half an
+   ulp, :meth:`model.config.Config.input_rule`).
+3. **Levels of the S x S block** (DESIGN §3).  Dichotomy from two rounded vertices
+   (box inputs) -> the midpoint error ``(E2, Einf)`` (2-norm and max-norm bounds);
+   columns from (vertex or midpoint) pairs -> their outputs' bounds; rows from column
+   outputs.  An inner block's end errors enter as *ball* symbols (any vector with those
+   two norms); their projections on ``A``, ``B`` (through ``x = A.B``) are grouped with
+   their direct terms into one 3 x 3 operator per symbol whose norm is computed in the
+   block's own frame, so the correlation of a wrong end and a wrong angle is kept.
+   Every level is evaluated over ``theta`` in ``[0, theta_max]`` (inner pairs of an exact
+   triangle are never wider than its widest edge, DESIGN §3).
+4. **Metrics.** Per output, the radial (along the exact normal) and tangential parts of the
+   error: angle ``<= atan(E_tan / (1 - E_rad))``, length ``<= E_rad + E2^2 / 2``,
+   component ``<= Einf``.  Shading: ``N.L``, ``N.H`` for every unit ``L``, ``H`` (the angle
+   ``psi`` between ``H`` and ``N`` in 4096 cells, the error of ``N.H`` at most
+   ``cos(psi) E_rad + sin(psi) E_tan`` plus the rounding of ``L``, ``H``), the
+   square-and-multiply chain step by step with its roundings, the light parameters
+   rounded half-up, the output rounding; outputs saturate on both sides (1-Lipschitz).
+
+The lerp baseline (``arch = "lerp"``) is a different datapath: its bound runs the same
+:func:`model.blocks.normalise` on this backend over sub-intervals of ``q = |p|^2`` in
+``[(1 + 2 cos theta_max) / 3, 1]`` (every lattice point is a convex combination of the
+vertices), against lerp-then-exact-normalisation.
+
+Floating point: interval end points are rounded outwards after every operation
+(``nextafter``), and every float evaluation of a fit error is padded, so the bound holds in
+real arithmetic.  Configurations with the shading options (``shade_frac``,
+``shade_products = triangle``, ``spec_table``) take the shading terms of
+:func:`model.bounds.shade_bound` (sound, looser) from the tight normal bound.
+"""
+from __future__ import annotations
+
+import math
+import time
+from functools import lru_cache
+
+import numpy as np
+
+from .blocks import basic_block, dichotomy, normalise
+from .config import Config
+from .fixed import Backend, Fmt
+
+__all__ = ["tight_bound", "ErrorBackend", "Af", "block_bound", "level_spans", "worst_measured",
+           "NSUB"]
+
+#: sub-intervals of theta (cheb) or q (lerp)
+NSUB = 1024
+
+
+# --------------------------------------------------------------------------------------
+# affine forms in the sub-interval parameter (numpy arrays, one entry per sub-interval)
+# --------------------------------------------------------------------------------------
+def _dn(x):
+    return np.nextafter(x, -np.inf)
+
+
+def _up(x):
+    return np.nextafter(x, np.inf)
+
+
+_EPSR = 2.0 ** -50                 # relative pad of every float operation of an affine form
+
+
+class Af:
+    """Affine forms in the sub-interval's parameter ``t`` in [-1, 1] (one per
+    sub-interval): ``c0 + c1 t + [-r, r]``.  The exact values and the error coefficients
+    are kept in this form, so that a dependent computation (a recurrence, a cancellation)
+    does not widen them as interval arithmetic would; every operation pads ``r`` for its
+    float rounding."""
+
+    __slots__ = ("c0", "c1", "r")
+
+    def __init__(self, c0, c1=0.0, r=0.0):
+        self.c0 = np.asarray(c0, dtype=np.float64)
+        self.c1 = np.asarray(c1, dtype=np.float64)
+        self.r = np.asarray(r, dtype=np.float64)
+
+    @staticmethod
+    def c(v):
+        return Af(v)
+
+    def _pad(self):
+        self.r = _up(self.r + _EPSR * (np.abs(self.c0) + np.abs(self.c1)) + 1e-300)
+        return self
+
+    def __add__(self, o):
+        o = _af(o)
+        return Af(self.c0 + o.c0, self.c1 + o.c1, self.r + o.r)._pad()
+
+    __radd__ = __add__
+
+    def __sub__(self, o):
+        o = _af(o)
+        return Af(self.c0 - o.c0, self.c1 - o.c1, self.r + o.r)._pad()
+
+    def __rsub__(self, o):
+        return _af(o) - self
+
+    def __neg__(self):
+        return Af(-self.c0, -self.c1, self.r)
+
+    def __mul__(self, o):
+        if not isinstance(o, Af):
+            f = np.asarray(o, dtype=np.float64)
+            return Af(self.c0 * f, self.c1 * f, self.r * np.abs(f))._pad()
+        q = self.c1 * o.c1                      # t^2 in [0, 1]: q/2 + (q/2)[-1, 1]
+        r = (np.abs(q) / 2 + self.r * (np.abs(o.c0) + np.abs(o.c1) + o.r)
+             + o.r * (np.abs(self.c0) + np.abs(self.c1)))
+        return Af(self.c0 * o.c0 + q / 2, self.c0 * o.c1 + self.c1 * o.c0, r)._pad()
+
+    __rmul__ = __mul__
+
+    def sq(self):
+        return self * self
+
+    def mag(self):
+        return _up(np.abs(self.c0) + np.abs(self.c1) + self.r)
+
+    def mig(self):
+        return np.maximum(0.0, _dn(np.abs(self.c0) - np.abs(self.c1) - self.r))
+
+    @property
+    def lo(self):
+        return _dn(self.c0 - np.abs(self.c1) - self.r)
+
+    @property
+    def hi(self):
+        return _up(self.c0 + np.abs(self.c1) + self.r)
+
+    def apply(self, f0, f1, f2max):
+        """``f(self)`` by Taylor: ``f(c0) + f'(c0)(c1 t + rho) + f''(xi) d^2 / 2``,
+        ``|d| <= |c1| + r``, ``f2max`` a bound of ``|f''|`` on the enclosure."""
+        v0, d1 = f0(self.c0), f1(self.c0)
+        d = np.abs(self.c1) + self.r
+        r = np.abs(d1) * self.r + 0.5 * f2max * d * d + 1e-15 * np.abs(v0)
+        return Af(v0, d1 * self.c1, r)._pad()
+
+    def recip(self):
+        m = self.mig()
+        if np.any(m <= 0):
+            raise ZeroDivisionError("reciprocal of an affine form that may be 0")
+        return self.apply(lambda x: 1.0 / x, lambda x: -1.0 / (x * x), 2.0 / m ** 3)
+
+    def cos(self):
+        return self.apply(np.cos, lambda x: -np.sin(x), 1.0)
+
+    def sin(self):
+        return self.apply(np.sin, np.cos, 1.0)
+
+    def sqrt(self):
+        m = self.mig()
+        return self.apply(np.sqrt, lambda x: 0.5 / np.sqrt(x), 0.25 * m ** -1.5)
+
+    def rsqrt(self):
+        m = self.mig()
+        return self.apply(lambda x: x ** -0.5, lambda x: -0.5 * x ** -1.5, 0.75 * m ** -2.5)
+
+
+def _af(o):
+    return o if isinstance(o, Af) else Af(o)
+
+
+def _sqrt_up(x):
+    return _up(np.sqrt(np.maximum(x, 0.0)))
+
+
+def _norm2_up(*mags):
+    return _sqrt_up(_up(sum(m * m for m in mags)))
+
+
+# --------------------------------------------------------------------------------------
+# error forms
+# --------------------------------------------------------------------------------------
+class S:
+    """Scalar: exact value ``val`` (Af), error ``sum lin[k] * e_k + [-rem, rem]``."""
+
+    __slots__ = ("val", "lin", "rem", "fmt")
+
+    def __init__(self, val, lin, rem, fmt):
+        self.val, self.lin, self.rem, self.fmt = val, lin, rem, fmt
+
+    def errmag(self):
+        m = self.rem
+        for c in self.lin.values():
+            m = _up(m + c.mag())
+        return m
+
+
+class V:
+    """Vector: exact value ``sum_i val[i] basis_i``; error ``sum_k slin[k] . basis * e_k``
+    (scalar symbols) ``+ sum_b box[b] * e_b`` (box symbols, world frame) ``+ sum_v ball[v] *
+    eps_v`` (input-error vectors) ``+ 2-norm remainder rem``."""
+
+    __slots__ = ("val", "slin", "box", "ball", "rem", "fmt")
+
+    def __init__(self, val, slin, box, ball, rem, fmt):
+        self.val, self.slin, self.box, self.ball, self.rem, self.fmt = val, slin, box, ball, rem, fmt
+
+
+def _addd(d1, d2, f1=None, f2=None):
+    """``f1(d1) + f2(d2)`` for dicts of Af (f: a scaling function)."""
+    out = {}
+    for d, f in ((d1, f1), (d2, f2)):
+        for k, v in d.items():
+            v = f(v) if f else v
+            out[k] = out[k] + v if k in out else v
+    return out
+
+
+def _addl(d1, d2, f1=None, f2=None):
+    """Same for dicts of coefficient lists (over the basis)."""
+    out = {}
+    for d, f in ((d1, f1), (d2, f2)):
+        for k, v in d.items():
+            v = [f(x) for x in v] if f else v
+            out[k] = [a + b for a, b in zip(out[k], v)] if k in out else v
+    return out
+
+
+class _Flag:
+    """Placeholder of the out-of-range flag (not part of the error analysis)."""
+
+
+class ErrorBackend(Backend):
+    """The arithmetic of :class:`model.fixed.Backend` on error forms (module docstring).
+
+    ``coords``: the orthonormal-frame coordinates (2D, Af pairs) of the basis vectors of the
+    block; ``balls``: ``{symbol: (E2, Einf)}`` of the input-error vectors; ``param``: the
+    sub-intervals' parameter (theta or q, an Af), for the exact values of the polynomial
+    outputs (:meth:`fit`)."""
+
+    FIT_SITES = {"c": "cos_phi", "s": "cos_phi", "r": "recip", "g": "dich", "y0": "rsqrt"}
+
+    def __init__(self, cfg: Config, coords, balls, n):
+        super().__init__(cfg.rounding, cfg.overflow, trace=False)
+        self.cfg = cfg
+        self.coords = coords
+        self.balls = dict(balls)
+        self.n = n
+        self.sites = {}
+        self._k = 0
+        self.zero = np.zeros(n)
+
+    # --- helpers -----------------------------------------------------------------------
+    def _sym(self, name):
+        self._k += 1
+        return (name, self._k)
+
+    def vnorm(self, coefs):
+        """Upper bound of ``|sum coefs[i] basis_i|`` (2-norm)."""
+        x = Af(0.0)
+        y = Af(0.0)
+        for c, (bx, by) in zip(coefs, self.coords):
+            x = x + c * bx
+            y = y + c * by
+        return _norm2_up(x.mag(), y.mag())
+
+    def vcoord(self, coefs):
+        x = Af(0.0)
+        y = Af(0.0)
+        for c, (bx, by) in zip(coefs, self.coords):
+            x = x + c * bx
+            y = y + c * by
+        return x, y
+
+    def verrmag(self, v: V):
+        """2-norm bound of a vector's error."""
+        m = v.rem
+        for cs in v.slin.values():
+            m = _up(m + self.vnorm(cs))
+        for c in v.box.values():
+            m = _up(m + math.sqrt(3) * (1 + 1e-15) * c.mag())
+        for k, c in v.ball.items():
+            m = _up(m + c.mag() * self.balls[k][0])
+        return m
+
+    # --- values ------------------------------------------------------------------------
+    def const(self, raw, fmt):
+        return S(Af(raw * fmt.ulp), {}, self.zero, fmt)
+
+    def raw_of(self, v):
+        return v
+
+    def reg(self, v, level):
+        return v
+
+    def output(self, a, name):
+        return a
+
+    def stack(self, vals, axis):
+        return list(vals)
+
+    def less(self, a, raw_threshold):
+        return _Flag()
+
+    # --- arithmetic --------------------------------------------------------------------
+    def mul(self, a: S, b: S):
+        lin = _addd(a.lin, b.lin, lambda c: c * b.val, lambda c: c * a.val)
+        rem = _up(a.val.mag() * b.rem + b.val.mag() * a.rem + a.errmag() * b.errmag())
+        return S(a.val * b.val, lin, rem, a.fmt.mul(b.fmt))
+
+    def scale(self, vec: V, s: S):
+        val = [c * s.val for c in vec.val]
+        slin = _addl(vec.slin, {}, lambda c: c * s.val)
+        for k, c in s.lin.items():
+            add = [c * x for x in vec.val]
+            slin[k] = [a + b for a, b in zip(slin[k], add)] if k in slin else add
+        box = {k: c * s.val for k, c in vec.box.items()}
+        ball = {k: c * s.val for k, c in vec.ball.items()}
+        rem = _up(s.val.mag() * vec.rem + self.vnorm(vec.val) * s.rem
+                  + self.verrmag(vec) * s.errmag())
+        return V(val, slin, box, ball, rem, vec.fmt.mul(s.fmt))
+
+    def _lin(self, a, b, sign, fmt):
+        f = (lambda c: -c) if sign < 0 else None
+        if isinstance(a, S):
+            return S(a.val + b.val if sign > 0 else a.val - b.val, _addd(a.lin, b.lin, None, f),
+                     _up(a.rem + b.rem), fmt)
+        return V([x + y if sign > 0 else x - y for x, y in zip(a.val, b.val)],
+                 _addl(a.slin, b.slin, None, f), _addd(a.box, b.box, None, f),
+                 _addd(a.ball, b.ball, None, f), _up(a.rem + b.rem), fmt)
+
+    def add(self, a, b):
+        return self._lin(a, b, 1, a.fmt.add(b.fmt))
+
+    def sub(self, a, b):
+        return self._lin(a, b, -1, a.fmt.sub(b.fmt))
+
+    def shl(self, a, k):
+        f = float(1 << k)
+        if isinstance(a, S):
+            return S(a.val * f, {s: c * f for s, c in a.lin.items()}, a.rem * f, a.fmt.shl(k))
+        return V([c * f for c in a.val], {s: [c * f for c in cs] for s, cs in a.slin.items()},
+                 {s: c * f for s, c in a.box.items()}, {s: c * f for s, c in a.ball.items()},
+                 a.rem * f, a.fmt.shl(k))
+
+    def value_as(self, v, fmt):
+        f = fmt.ulp / v.fmt.ulp
+        return S(v.val * f, {s: c * f for s, c in v.lin.items()}, v.rem * f, fmt)
+
+    def _gram(self, i, j):
+        (ax, ay), (bx, by) = self.coords[i], self.coords[j]
+        return ax * bx + ay * by
+
+    def _vdot(self, coefs, other_coefs):
+        t = Af(0.0)
+        for i, ci in enumerate(coefs):
+            for j, cj in enumerate(other_coefs):
+                t = t + ci * cj * self._gram(i, j)
+        return t
+
+    def dot(self, a: V, b: V):
+        val = self._vdot(a.val, b.val)
+        lin = {}
+        for u, w in ((a, b), (b, a)):             # u.val . (error of w)
+            for k, cs in w.slin.items():
+                t = self._vdot(u.val, cs)
+                lin[k] = lin[k] + t if k in lin else t
+            un = self.vnorm(u.val)
+            for k, c in w.box.items():            # u . (c e_box): |u . e| <= |u|_1 <= sqrt3 |u|
+                m = _up(c.mag() * un * math.sqrt(3) * (1 + 1e-15))
+                lin[self._sym("bproj")] = Af(m)
+            for k, c in w.ball.items():           # c u . eps = c sum_i u_i (basis_i . eps)
+                for i, ui in enumerate(u.val):
+                    if isinstance(k, tuple) and k[0] == "eps" and k[1] == i:
+                        continue                  # the tangential error is orthogonal to its end
+                    key = ("proj", k, i)
+                    t = c * ui * self.balls[k][0]
+                    lin[key] = lin[key] + t if key in lin else t
+        rem = _up(self.vnorm(a.val) * b.rem + self.vnorm(b.val) * a.rem
+                  + self.verrmag(a) * self.verrmag(b))
+        return S(val, lin, rem, a.fmt.mul(b.fmt).sum_of(3))
+
+    # --- the lossy operation -----------------------------------------------------------
+    def quant(self, a, fmt: Fmt, name, level=3):
+        exact = a.fmt.frac_bits <= fmt.frac_bits
+        if isinstance(a, S) and name in self.FIT_SITES:
+            val, fit = self.fit(name, a)
+            a = S(val, dict(a.lin), a.rem, a.fmt)
+            a.lin[self._sym("fit_" + name)] = Af(fit)
+        self._range(a, fmt, name)
+        if not exact:
+            half = fmt.ulp / 2
+            if isinstance(a, S):
+                lin = dict(a.lin)
+                lin[self._sym("q_" + name)] = Af(half)
+                if self.rounding == "floor":
+                    lin["bias"] = lin["bias"] - half if "bias" in lin else Af(-half)
+                a = S(a.val, lin, a.rem, fmt)
+            else:
+                box = dict(a.box)
+                box[self._sym("q_" + name)] = Af(half)
+                if self.rounding == "floor":
+                    box["bias"] = box["bias"] - half if "bias" in box else Af(-half)
+                a = V(a.val, a.slin, box, a.ball, a.rem, fmt)
+        else:
+            a = S(a.val, a.lin, a.rem, fmt) if isinstance(a, S) else \
+                V(a.val, a.slin, a.box, a.ball, a.rem, fmt)
+        self.sites[name] = a
+        return a
+
+    def _range(self, a, fmt, name):
+        """The value with its error stays inside ``fmt`` (no saturation, no wrap), else the
+        first-order analysis does not apply: a clear error naming the site."""
+        if isinstance(a, S):
+            lo = np.min(a.val.lo - a.errmag())
+            hi = np.max(a.val.hi + a.errmag())
+        else:
+            m = np.max(self.vnorm(a.val) + self.verrmag(a))
+            lo, hi = -m, m
+        if lo < fmt.min_value or hi > fmt.max_value:
+            raise OverflowError(f"tight_bound: signal {name!r} may leave its format {fmt} "
+                                f"(range [{lo:.6g}, {hi:.6g}] with its error); the bound does "
+                                f"not cover saturation or wrap at this site")
+
+    # --- polynomial fits -----------------------------------------------------------------
+    def fit(self, name, a: S):
+        """Exact function value (an affine form in the sub-interval's parameter, from
+        ``self.param``: theta, or q for the lerp baseline) and the fit-error bound at a
+        polynomial output site: ``p(v) - f(v)`` evaluated as an affine form of the same
+        parameter (``v`` the exact input, the polynomial's quantised coefficients), so its
+        magnitude is ``|p - f|`` at the sub-interval's centre, plus the first-order change
+        across it, plus a rigorous second-order remainder."""
+        func = self.FIT_SITES[name]
+        cfg = self.cfg
+        p = cfg.derived.polys[func]
+        v = self.sites[p.var].val                       # exact input, affine in the parameter
+        fval = _exact_fn(func, cfg, p.var, self.param)
+        acc = Af(0.0)
+        for r, f in zip(reversed(p.coef_raw), reversed(p.coef_fmt)):
+            acc = acc * v + r * f.ulp
+        return fval, (acc - fval).mag()
+
+
+def _exact_fn(func, cfg, var, param: Af) -> Af:
+    """The exact value of a polynomial's target as an affine form of theta (or q)."""
+    w = cfg.w
+    if func == "rsqrt":
+        return param.rsqrt()
+    if func == "dich":
+        return ((param * 0.5).cos() * 2.0).recip()            # 1/sqrt(2(1+cos t))
+    phi = param * (1.0 / (w - 1))
+    if func == "cos_phi":
+        if var == "x":
+            return phi.cos()
+        return (phi * 0.5).sin().sq() * 2.0                   # 1 - cos(phi)
+    if func == "recip":
+        return _cheb_u(w - 2, phi.cos()).recip()
+    raise ValueError(func)
+
+
+def _cheb_u(n, c: Af) -> Af:
+    """``U_n(c)`` by its three-term recurrence, on affine forms."""
+    u0, u1 = 1.0, c * 2.0
+    for _ in range(n - 1):
+        u0, u1 = u1, c * u1 * 2.0 - u0
+    return u1
+
+
+# --------------------------------------------------------------------------------------
+# per-output norms
+# --------------------------------------------------------------------------------------
+def _op2(m00, m01, m10, m11):
+    """Upper bound of the 2-norm of a 2x2 interval matrix."""
+    F = _up(m00.mag() ** 2 + m01.mag() ** 2 + m10.mag() ** 2 + m11.mag() ** 2)
+    det = m00 * m11 - m01 * m10
+    d2 = det.mig() ** 2
+    return _sqrt_up(_up(0.5 * (F + _sqrt_up(np.maximum(F * F - 4 * d2, 0.0)))) * (1 + 1e-12))
+
+
+def output_norms(be: ErrorBackend, v: V, exact=None):
+    """``(E2, Einf, Erad, Etan)`` arrays (per sub-interval) of a vector's error: 2-norm,
+    max-norm, along the exact normal, across it.  ``exact``: the exact unit normal's
+    coordinates (default: the value track)."""
+    nx, ny = exact if exact is not None else be.vcoord(v.val)
+    tx, ty = -ny, nx
+    E2 = Ei = Er = Et = v.rem
+    groups = {}
+    for k, cs in v.slin.items():
+        if isinstance(k, tuple) and k[0] == "proj":
+            groups.setdefault(k[1], {})[k[2]] = cs
+            continue
+        x, y = be.vcoord(cs)
+        m = _norm2_up(x.mag(), y.mag())
+        E2, Ei = _up(E2 + m), _up(Ei + m)
+        Er = _up(Er + (x * nx + y * ny).mag())
+        Et = _up(Et + (x * tx + y * ty).mag())
+    cb = sum((c.mag() for c in v.box.values()), be.zero)
+    s3 = math.sqrt(3) * (1 + 1e-15)
+    E2, Ei, Er, Et = _up(E2 + s3 * cb), _up(Ei + cb), _up(Er + s3 * cb), _up(Et + s3 * cb)
+    for k in set(v.ball) | set(groups):
+        c = v.ball.get(k, Af(0.0))
+        e2, ei = be.balls[k]
+        # M = c I + sum_i w_i basis_i^T (proj coefficient lists already carry E2)
+        m = [[c, Af(0.0)], [Af(0.0), c]]
+        for i, cs in groups.get(k, {}).items():
+            wx, wy = be.vcoord(cs)
+            wx, wy = wx * (1.0 / e2), wy * (1.0 / e2)
+            bx, by = be.coords[i]
+            m[0][0], m[0][1] = m[0][0] + wx * bx, m[0][1] + wx * by
+            m[1][0], m[1][1] = m[1][0] + wy * bx, m[1][1] + wy * by
+        E2 = _up(E2 + np.maximum(c.mag(), _op2(m[0][0], m[0][1], m[1][0], m[1][1])) * e2)
+        wsum = be.zero
+        for i, cs in groups.get(k, {}).items():
+            wsum = _up(wsum + be.vnorm(cs))
+        Ei = _up(Ei + c.mag() * ei + wsum)
+        rx, ry = m[0][0] * nx + m[1][0] * ny, m[0][1] * nx + m[1][1] * ny     # M^T n
+        Er = _up(Er + _norm2_up(rx.mag(), ry.mag()) * e2)
+        qx, qy = m[0][0] * tx + m[1][0] * ty, m[0][1] * tx + m[1][1] * ty     # M^T t
+        Et = _up(Et + np.maximum(_norm2_up(qx.mag(), qy.mag()), c.mag()) * e2)
+    return E2, Ei, Er, Et
+
+
+# --------------------------------------------------------------------------------------
+# one block over theta sub-intervals
+# --------------------------------------------------------------------------------------
+def _theta_frame(theta_max_deg, n):
+    """theta over ``n`` equal sub-intervals of ``[0, theta_max]`` as affine forms, and
+    ``cos``, ``sin`` of it."""
+    t = np.linspace(0.0, math.radians(theta_max_deg), n + 1)
+    th = Af(0.5 * (t[:-1] + t[1:]), 0.5 * (t[1:] - t[:-1]))._pad()
+    return th, th.cos(), th.sin()
+
+
+def _end(be, kind, which, fmt_n, bounds, n):
+    """End normal ``which`` (0 = A, 1 = B) of a block with an input error of ``kind``:
+    ``box`` (a processor input rounded half-up: half an ulp per component) or ``ball`` (an
+    inner normal's error, ``bounds = (E_rad, E_tan, E_inf)``: a radial part ``e_r X``,
+    ``|e_r| <= E_rad``, a scalar symbol, plus a tangential vector ``eps``, ``eps . X = 0``,
+    ``|eps| <= E_tan``, with ``X`` the exact end)."""
+    val = [Af(1.0), Af(0.0)] if which == 0 else [Af(0.0), Af(1.0)]
+    z = np.zeros(n)
+    if kind == "box":
+        half = fmt_n.ulp / 2
+        return V(val, {}, {("in", which): Af(half)}, {}, z, fmt_n)
+    er, et, ei = bounds
+    key = ("eps", which)
+    be.balls[key] = (et, min(et, ei + er))
+    rad = [Af(er), Af(0.0)] if which == 0 else [Af(0.0), Af(er)]
+    return V(val, {("rad", which): rad}, {}, {key: Af(1.0)}, z, fmt_n)
+
+
+def block_bound(cfg: Config, fn, ends=("box", "box"), bounds=(None, None), n=NSUB, span_deg=None):
+    """Error bounds of one block (``basic_block`` or ``dichotomy``) over theta in
+    ``[0, theta_max]``: a list, per output (N_1..N_w, or the midpoint), of ``(E2, Einf, Erad,
+    Etan)`` arrays over the sub-intervals.  ``span_deg``: the widest pair (default
+    ``theta_max``)."""
+    th, x, st = _theta_frame(cfg.theta_max_deg if span_deg is None else span_deg, n)
+    coords = [(Af(1.0), Af(0.0)), (x, st)]
+    be = ErrorBackend(cfg, coords, {}, n)
+    be.param = th
+    fn_ = cfg.derived.formats["normal"]
+    a = _end(be, ends[0], 0, fn_, bounds[0], n)
+    b = _end(be, ends[1], 1, fn_, bounds[1], n)
+    if fn is dichotomy:
+        m, _ = dichotomy(be, cfg, a, b)
+        outs = [m]
+        half = th * 0.5
+        exacts = [(half.cos(), half.sin())]
+    else:
+        outs, _ = basic_block(be, cfg, a, b, flag=False)
+        exacts = []
+        for k in range(cfg.w):
+            tk = th * (k / (cfg.w - 1))
+            exacts.append((tk.cos(), tk.sin()))
+    res = [output_norms(be, o, e) for o, e in zip(outs, exacts)]
+    return res
+
+
+# --------------------------------------------------------------------------------------
+# shading
+# --------------------------------------------------------------------------------------
+def _shade_terms(cfg: Config, E2, Einf, Erad, Etan, ncell=4096):
+    """Diffuse and specular bounds (LSB) for lattice normals whose error has these bounds,
+    over every unit L, H and every light parameter in [0, 1] (module docstring)."""
+    fm = cfg.derived.formats
+    rho = (lambda f: f.ulp if cfg.rounding == "floor" else f.ulp / 2)
+    un, uo = fm["normal"].ulp, fm["out"].ulp
+    ul = fm["light"].ulp / 2
+    q = math.sqrt(3) * un / 2                    # |N.e_L| <= |N|_1 u/2, e_L the rounding of L
+    rd = rho(fm["dot"])
+    kk = 2 * ul + ul * ul                         # |I^ k^ - I k|
+    dd = E2 * (1 + q) + q + rd
+    diffuse = kk + kk * (1 + dd) + dd + rho(fm["out"])
+    # specular: h = cos(psi) in cells of psi
+    n = cfg.spec_exp
+    ps = np.linspace(0.0, math.pi / 2, ncell + 1)
+    h_hi = np.minimum(1.0, _up(np.cos(ps[:-1])) * (1 + 1e-15))
+    s_hi = _up(np.sin(ps[1:])) * (1 + 1e-15)
+    dh = _up(h_hi * Erad + s_hi * Etan + E2 * q + q + rd)
+    bits = bin(n)[3:]
+    acc_hi, err, e = h_hi, dh, 1
+    for bit in bits:
+        err = _up(err * (2 * acc_hi + err) + rd)
+        e *= 2
+        acc_hi = h_hi ** e
+        if bit == "1":
+            err = _up(err * (h_hi + dh) + acc_hi * dh + rd)
+            e += 1
+            acc_hi = h_hi ** e
+    spec = _up(kk * (acc_hi + err) + err + rho(fm["out"]))
+    # both the output and the exact value lie in [0, 1 - 2^-O]: no error exceeds that
+    top = 1 - uo
+    return min(diffuse, top) / uo, min(float(np.max(spec)), top) / uo
+
+
+# --------------------------------------------------------------------------------------
+# the bound
+# --------------------------------------------------------------------------------------
+def _mx(t):
+    return tuple(float(np.max(v)) for v in t)
+
+
+def level_spans(theta_max_deg: float) -> dict:
+    """The widest pair (degrees) of every level of the S x S block of a triangle whose edges
+    span at most ``theta_max`` (exact normals):
+
+    - dichotomy: an edge, ``theta_max``;
+    - columns: a half edge (``theta_max / 2``) or a midsegment ``M_AB M_BC`` (or
+      ``M_AC M_BC``), ``cos = (1 + AB + AC + BC) / (2 sqrt((1 + AB)(1 + AC)))`` with every
+      dot product at least ``c = cos(theta_max)``: for a fixed product ``(1 + AB)(1 + AC) =
+      P`` the sum is least at ``AB = AC`` and the bound ``1 - (1 - c) / (2 sqrt(P))`` grows
+      with ``P``, so ``cos >= (1 + 3c) / (2 + 2c)`` (60 deg at theta_max = 90 deg);
+    - rows: two points of the (convex) spherical triangle, at most its diameter, the widest
+      edge ``theta_max``.
+    """
+    c = math.cos(math.radians(theta_max_deg))
+    mid = math.degrees(math.acos(min(1.0, (1 + 3 * c) / (2 + 2 * c)))) * (1 + 1e-12)
+    return {"dichotomy": theta_max_deg, "columns": max(theta_max_deg / 2, mid),
+            "rows": theta_max_deg}
+
+
+def _cheb_levels(cfg: Config, n):
+    fn = cfg.derived.formats["normal"]
+    u = fn.ulp
+    s3 = math.sqrt(3) * u / 2
+    vin = (s3, u / 2, s3, s3)                       # (E2, Einf, Erad, Etan) of a rounded input
+    mid = _mx(block_bound(cfg, dichotomy, ("box", "box"), n=n)[0])
+    e_mid = (mid[2], mid[3], mid[1])
+    # columns: (vertex, midpoint), (midpoint, midpoint), (midpoint, vertex)
+    cols = None
+    spans = level_spans(cfg.theta_max_deg)
+    for ends in (("box", "ball"), ("ball", "ball"), ("ball", "box")):
+        r = [_mx(o) for o in block_bound(cfg, basic_block, ends, (e_mid, e_mid), n,
+                                         spans["columns"])]
+        cols = r if cols is None else [tuple(max(p, q) for p, q in zip(a, b)) for a, b in zip(cols, r)]
+    # row inputs: any column output (its ends are vertices or midpoints)
+    allc = cols + [vin, mid]
+    e_col = (max(c[2] for c in allc), max(c[3] for c in allc), max(c[1] for c in allc))
+    rows = [_mx(r) for r in block_bound(cfg, basic_block, ("ball", "ball"), (e_col, e_col), n,
+                                        spans["rows"])]
+    # lattice normals: vertices, midpoints, column outputs, row outputs
+    every = [vin, mid] + cols + rows[1:-1]
+    return {"inputs": vin, "dichotomy": mid, "columns": cols, "rows": rows}, every
+
+
+def _lerp_levels(cfg: Config, n):
+    fm = cfg.derived.formats
+    fn = fm["normal"]
+    u = fn.ulp
+    tm = math.radians(cfg.theta_max_deg)
+    q_min = (1 + 2 * math.cos(tm)) / 3
+    qs = np.linspace(q_min * (1 - 1e-12), 1.0, n + 1)
+    q = Af(0.5 * (qs[:-1] + qs[1:]), 0.5 * (qs[1:] - qs[:-1]))._pad()
+    sq = q.sqrt()
+    coords = [(Af(1.0), Af(0.0))]
+    be = ErrorBackend(cfg, coords, {}, n)
+    be.param = q
+    w = cfg.w
+    k = 2 * int(round(math.log2(w - 1))) + 1       # lattice weight fraction bits (blocks.lerp_weights)
+    half = u / 2
+    # exact convex combination of the rounded vertices: p + sum w_i e_i, |.|_inf <= u/2
+    p = V([sq], {}, {("in",): Af(half)}, {}, np.zeros(n), Fmt(True, 2, fn.frac_bits + k))
+    p = be.quant(p, fm["p"], "p")
+    N = normalise(be, cfg, p)
+    res = output_norms(be, N, (Af(1.0), Af(0.0)))
+    vin = (math.sqrt(3) * half, half, math.sqrt(3) * half, math.sqrt(3) * half)
+    return {"inputs": vin, "lerp": _mx(res)}, [vin, _mx(res)]
+
+
+@lru_cache(maxsize=256)
+def tight_bound(cfg: Config, n: int = NSUB) -> dict:
+    """The proven bound of ``cfg`` (module docstring): ``{"angle_deg", "length",
+    "normal_ulp", "diffuse_lsb", "specular_lsb", "method", "subintervals", "seconds",
+    "levels", "vacuous"}``.  Raises ``OverflowError`` (naming the signal) where a signal
+    with its error could leave its format, which this analysis does not cover."""
+    t0 = time.perf_counter()
+    levels, every = (_lerp_levels if cfg.arch == "lerp" else _cheb_levels)(cfg, n)
+    E2 = max(e[0] for e in every)
+    Ei = max(e[1] for e in every)
+    Er = max(e[2] for e in every)
+    Et = max(e[3] for e in every)
+    un = cfg.derived.formats["normal"].ulp
+    vac = not (E2 < 1 and Er < 1)
+    ang = 90.0 if vac else math.degrees(math.atan(Et / (1 - Er)))
+    length = Er + E2 * E2 / 2
+    if (cfg.shade_frac, cfg.shade_products, cfg.spec_table) == (0, "point", 0):
+        dif, spe = _shade_terms(cfg, E2, Ei, Er, Et)
+        shading = "tight_bound shading terms"
+    else:
+        from .bounds import shade_bound
+        sb = shade_bound(cfg, E2)
+        top = 2.0 ** cfg.out_bits - 1
+        dif, spe = min(sb["diffuse_lsb"], top), min(sb["specular_lsb"], top)
+        shading = "model.bounds.shade_bound (shading options)"
+    ref = "lerp then exact normalisation" if cfg.arch == "lerp" else "exact equal-angle maths"
+    var = "q = |p|^2" if cfg.arch == "lerp" else "theta"
+    return {"angle_deg": float(min(ang, 90.0) if not vac else 90.0), "length": float(length),
+            "normal_ulp": float(Ei / un), "diffuse_lsb": float(dif), "specular_lsb": float(spe),
+            "method": f"proof: first-order error forms with interval coefficients over {n} "
+                      f"sub-intervals of {var}, every quantisation site's exact rounding error, "
+                      f"polynomial fit errors bounded per sub-interval, second-order remainder "
+                      f"bounded; against the {ref}; shading: {shading} (model.tight_bound)",
+            "subintervals": n, "seconds": time.perf_counter() - t0, "vacuous": vac,
+            "errors": {"E2": E2, "Einf": Ei, "Erad": Er, "Etan": Et},
+            "levels": levels}
+
+
+# --------------------------------------------------------------------------------------
+# the worst measured error (a targeted, seeded search; a sample, not a bound)
+# --------------------------------------------------------------------------------------
+def _rotations(rng, n):
+    q, r = np.linalg.qr(rng.normal(size=(n, 3, 3)))
+    q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
+    det = np.linalg.det(q)
+    q[:, :, 0] *= det[:, None]
+    return q
+
+
+def _normal_metrics(cfg: Config, tris):
+    """Per triangle and lattice point: model normals (real), exact normals, valid mask."""
+    from .api import Light, quantise_inputs, run_raw
+    from .errors import exact_normals
+    from .lattice import lattice_map
+    raw = run_raw(quantise_inputs(tris, cfg, Light()), cfg)
+    fm = cfg.derived.formats
+    valid = lattice_map(cfg.w)[3]
+    mn = raw.normals[:, valid] * fm["normal"].ulp
+    ex = exact_normals(cfg, tris, own=True)[:, valid]
+    return mn, ex, raw.normals[:, valid]
+
+
+def _tri_scores(cfg, tris):
+    from . import reference as ref
+    mn, ex, rawn = _normal_metrics(cfg, tris)
+    ang = np.degrees(ref.angle(mn, ex))
+    ln = np.linalg.norm(mn, axis=-1) - 1
+    ulp = np.abs(rawn - ex * 2.0 ** cfg.derived.formats["normal"].frac_bits).max(axis=-1)
+    return {"angle_deg": ang, "length": np.abs(ln), "normal_ulp": ulp, "len_pos": ln,
+            "len_neg": -ln}, ex
+
+
+def _in_range(cfg, tris):
+    from .api import edge_angles
+    return (edge_angles(tris) <= math.radians(cfg.theta_max_deg) * (1 - 1e-12)).all(axis=-1)
+
+
+def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int = 64,
+                   seed: int = 0) -> dict:
+    """The largest errors found by a seeded, targeted search (model vs exact maths, the
+    architecture's own for ``lerp``): random triangles (uniform and wide spreads), rotated
+    equilateral and isosceles triangles at ``theta_max``, then ``rounds`` of hill climbing
+    (the ``pop`` worst triangles of each metric, rotated and jittered); then, at the worst
+    lattice point of the worst triangles for the length error, head-on lights (``L = H =``
+    the exact normal there) with a scan of ``I_l``, ``k_a``, ``k_d``, ``k_s``.  Returns each
+    metric's maximum and the number of triangles run (``triangles``)."""
+    from .api import Light, quantise_inputs, run_raw
+    from .lattice import lattice_map
+    from .triangles import random_triangles, extreme_triangles
+    from . import reference as ref
+    rng = np.random.default_rng(seed)
+    tm = cfg.theta_max_deg
+    seeds = [random_triangles(n_random // 2, tm, seed + 1),
+             random_triangles(n_random - n_random // 2, tm, seed + 2, spread="wide")]
+    base = []
+    eq = extreme_triangles(tm)["equilateral_theta_max"][0]
+    base.append(eq)
+    ez, ex_ = np.array([0, 0, 1.0]), np.array([1.0, 0, 0])
+    from .triangles import rotate_towards
+    for f in np.linspace(0.0, 1.0, 9):
+        b = rotate_towards(ez[None], ex_[None], math.radians(tm) * (1 - 1e-9))[0]
+        # C at theta_max from A, angle to B in [0, 60 deg]-ish so BC <= theta_max
+        d = np.array([math.cos(f * math.pi / 3), math.sin(f * math.pi / 3), 0.0])
+        c = rotate_towards(ez[None], d[None], math.radians(tm) * (1 - 1e-9))[0]
+        base.append(np.stack([ez, b, c]))
+    base = np.array(base)
+    rot = _rotations(rng, 64 * len(base))
+    seeds.append(np.einsum("nij,nkj->nki", rot, np.repeat(base, 64, axis=0)))
+    tris = np.concatenate(seeds)
+    tris = tris[_in_range(cfg, tris)]
+    total = len(tris)
+    best = {}
+    worst_tris = {}
+
+    def absorb(t):
+        sc, _ = _tri_scores(cfg, t)
+        for k, v in sc.items():
+            per = v.max(axis=-1)
+            order = np.argsort(-per)[:pop]
+            cand = np.concatenate([worst_tris.get(k, np.empty((0, 3, 3))), t[order]])
+            cper = np.concatenate([best.get(k + "_all", np.empty(0)), per[order]])
+            keep = np.argsort(-cper)[:pop]
+            worst_tris[k], best[k + "_all"] = cand[keep], cper[keep]
+
+    absorb(tris)
+    scale = math.radians(min(tm, 10.0)) * 0.05
+    for r in range(rounds):
+        kids = []
+        for k in ("angle_deg", "len_pos", "len_neg", "normal_ulp"):
+            par = worst_tris[k]
+            m = len(par) * 4
+            t = np.repeat(par, 4, axis=0)
+            if r % 2 == 0:                               # a whole rotation: other roundings
+                t = np.einsum("nij,nkj->nki", _rotations(rng, m), t)
+            t = t + rng.normal(size=t.shape) * scale / (1 + r)
+            t /= np.linalg.norm(t, axis=-1, keepdims=True)
+            kids.append(t[_in_range(cfg, t)])
+        kids = np.concatenate(kids)
+        total += len(kids)
+        absorb(kids)
+    out = {k: float(best[k + "_all"][0]) for k in ("angle_deg", "normal_ulp")}
+    out["length"] = float(max(best["len_pos_all"][0], best["len_neg_all"][0]))
+    # shading: head-on light at the worst point of the worst length-error triangles
+    cand = np.concatenate([worst_tris["len_pos"][:16], worst_tris["len_neg"][:16],
+                           worst_tris["angle_deg"][:8]])
+    sc, exn = _tri_scores(cfg, cand)
+    pt = np.argmax(np.abs(sc["len_pos"]), axis=-1)
+    nh = exn[np.arange(len(cand)), pt]
+    grid = np.linspace(0.0, 1.0, 33)
+    ks, ia = np.meshgrid(grid, np.linspace(0.5, 1.0, 9))
+    ks, ia = ks.ravel(), ia.ravel()
+    m = len(ks)
+    T = np.repeat(cand, m, axis=0)
+    Hh = np.repeat(nh, m, axis=0)
+    light = Light(L=Hh, H=Hh, I_l=np.tile(ia, len(cand)), k_a=np.tile(ks * 0.5, len(cand)),
+                  k_d=np.tile(1 - ks * 0.5, len(cand)), k_s=np.tile(ks, len(cand)))
+    raw = run_raw(quantise_inputs(T, cfg, light), cfg)
+    exact = ref.lerp_normalise_block(T[:, 0], T[:, 1], T[:, 2], cfg.w) if cfg.arch == "lerp" \
+        else ref.normal_block(T[:, 0], T[:, 1], T[:, 2], cfg.w)
+    d_ref, s_ref = ref.shade_light(exact, light, cfg.spec_exp, cfg.out_bits)
+    valid = lattice_map(cfg.w)[3]
+    so = 2.0 ** cfg.out_bits
+    out["diffuse_lsb"] = float(np.abs(raw.diffuse[:, valid] - d_ref[:, valid] * so).max())
+    out["specular_lsb"] = float(np.abs(raw.specular[:, valid] - s_ref[:, valid] * so).max())
+    out["triangles"] = int(total)
+    out["lit_triangles"] = int(len(T))
+    out["seed"] = seed
+    return out

@@ -1,0 +1,148 @@
+"""The proven error bound of model.tight_bound (issue 12, item 2): its building blocks
+enclose what they claim (against dense float sampling), the bound holds against the
+bit-true model on independent random triangles (soundness), and it is tight: bound / worst
+measured <= 3 (slow tier; a configuration that misses it states its achieved ratio)."""
+import math
+
+import numpy as np
+import pytest
+
+from chebyshade.model import preset
+from chebyshade.model.bounds import error_bound
+from chebyshade.model.errors import measure
+from chebyshade.model.fit import target
+from chebyshade.model import tight_bound as tb
+
+from configs import NARROW, WIDE
+
+SIX = {
+    "default": preset("default"), "paper": preset("paper"), "narrow": NARROW, "wide": WIDE,
+    "w5": preset("default").replace(name="w5", w=5),
+    "lerp": preset("default").replace(name="lerp", arch="lerp"),
+}
+KEYS = ("angle_deg", "length", "normal_ulp", "diffuse_lsb", "specular_lsb")
+#: measure()'s metric of each bound key
+MEASURED = {"angle_deg": ("normals", "max_angle_deg"), "length": ("normals", "max_len_err"),
+            "normal_ulp": ("normals", "max_ulp"), "diffuse_lsb": ("diffuse", "max_lsb"),
+            "specular_lsb": ("specular", "max_lsb")}
+
+
+# --- building blocks -------------------------------------------------------------------
+def test_affine_forms_enclose_their_functions():
+    rng = np.random.default_rng(4)
+    n = 200
+    c0 = rng.uniform(0.2, 1.4, n)
+    c1 = rng.uniform(-0.05, 0.05, n)
+    a = tb.Af(c0, c1, np.full(n, 1e-6))
+    b = tb.Af(rng.uniform(-1, 1, n), rng.uniform(-0.1, 0.1, n))
+    forms = {"mul": (a * b, lambda x, y: x * y), "sub": (a - b * 2.0, lambda x, y: x - 2 * y),
+             "cos": (a.cos(), lambda x, y: np.cos(x)), "sin": (a.sin(), lambda x, y: np.sin(x)),
+             "recip": (a.recip(), lambda x, y: 1 / x), "sqrt": (a.sqrt(), lambda x, y: np.sqrt(x)),
+             "rsqrt": (a.rsqrt(), lambda x, y: x ** -0.5), "sq": (b.sq(), lambda x, y: y * y)}
+    for t in np.linspace(-1, 1, 41):
+        for e in (-1e-6, 0.0, 1e-6):
+            x = c0 + c1 * t + e
+            y = b.c0 + b.c1 * t
+            for name, (f, fn) in forms.items():
+                v = fn(x, y)
+                assert np.all(f.lo <= v) and np.all(v <= f.hi), name
+
+
+@pytest.mark.parametrize("name", ["default", "paper"])
+def test_fit_error_bound_covers_a_dense_sample(name):
+    """The per-sub-interval fit bound of every polynomial site (at the bound's own
+    sub-intervals) is at least |p - f| on 64 points of each sub-interval (float evaluation, independent of the bound's method)."""
+    cfg = SIX[name]
+    n = tb.NSUB
+    th, x, st = tb._theta_frame(cfg.theta_max_deg, n)
+    for func, p in cfg.derived.polys.items():
+        be = tb.ErrorBackend(cfg, [(tb.Af(1.0), tb.Af(0.0)), (x, st)], {}, n)
+        be.param = th
+        theta = th.c0[:, None] + th.c1[:, None] * np.linspace(-1, 1, 64)[None, :]
+        phi = theta / (cfg.w - 1)
+        v = {"x": np.cos(theta), "u": 1 - np.cos(theta), "c": np.cos(phi),
+             "s": 1 - np.cos(phi)}[p.var]
+        ph = th * (1.0 / (cfg.w - 1))
+        vaf = {"x": th.cos(), "u": 1.0 - th.cos(), "c": ph.cos(),
+               "s": (ph * 0.5).sin().sq() * 2.0}[p.var]
+        be.sites[p.var] = tb.S(vaf, {}, np.zeros(n), None)
+        site = {"cos_phi": "c" if cfg.var == "c" else "s", "recip": "r", "dich": "g"}[func]
+        fval, e = be.fit(site, None)
+        coeffs = [r * f.ulp for r, f in zip(p.coef_raw, p.coef_fmt)]
+        err = np.abs(np.polynomial.polynomial.polyval(v, np.asarray(coeffs))
+                     - target(func, cfg.w, v, p.var)).max(axis=1)
+        assert np.all(err <= e), (func, float((err / e).max()))
+        # and it is tight: within 2 % of the polynomial's largest error of the sample
+        assert np.all(e <= err + 0.02 * err.max() + 1e-12), (func, float((e - err).max()))
+        f_exact = target(func, cfg.w, v, p.var)
+        assert np.all(fval.lo[:, None] <= f_exact + 1e-15) and np.all(f_exact - 1e-15 <= fval.hi[:, None])
+
+
+def test_level_spans():
+    sp = tb.level_spans(90.0)
+    assert sp["columns"] == pytest.approx(60.0) and sp["rows"] == 90.0
+    # the midsegment of the octant triangle is exactly 60 deg; of a thin 30 deg one
+    a, b, c = np.eye(3)
+    mab, mbc = (a + b) / np.linalg.norm(a + b), (b + c) / np.linalg.norm(b + c)
+    assert math.degrees(math.acos(mab @ mbc)) == pytest.approx(sp["columns"])
+    assert tb.level_spans(30.0)["columns"] > 15.0
+
+
+# --- soundness ---------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["default", "narrow", "w5", "lerp"])
+def test_bound_holds_on_random_triangles(name):
+    """Soundness: every metric of the model on independent random triangles with random
+    lights (and the named extremes) is within the proven bound."""
+    cfg = SIX[name]
+    b = tb.tight_bound(cfg, 256)
+    assert set(KEYS) <= set(b) and b["subintervals"] == 256 and b["seconds"] > 0
+    assert "proof" in b["method"]
+    r = measure(cfg, n_triangles=300, seed=1234, with_bound=False)
+    got = r["own"]
+    for k in KEYS:
+        grp, m = MEASURED[k]
+        assert got[grp][m] <= b[k], (k, got[grp][m], b[k])
+
+
+def test_tighter_than_the_first_order_bound():
+    cfg = SIX["default"]
+    t = tb.tight_bound(cfg, 256)
+    o = error_bound(cfg)
+    assert t["angle_deg"] < o["normals"]["max_angle_deg"] / 2
+    assert t["specular_lsb"] < o["specular"]["max_lsb"] / 2
+
+
+def test_shading_options_take_the_shade_bound_terms():
+    cfg = SIX["default"].replace(name="tab", spec_table=10)
+    b = tb.tight_bound(cfg, 128)
+    assert "shade_bound" in b["method"]
+    r = measure(cfg, n_triangles=100, seed=9, with_bound=False)
+    assert r["specular"]["max_lsb"] <= b["specular_lsb"]
+    assert r["diffuse"]["max_lsb"] <= b["diffuse_lsb"]
+
+
+def test_wrap_at_a_site_that_may_overflow_is_refused():
+    be = tb.ErrorBackend(SIX["default"], [(tb.Af(1.0), tb.Af(0.0))], {}, 1)
+    from chebyshade.model.fixed import Fmt
+    v = tb.S(tb.Af(1.9), {"e": tb.Af(0.2)}, np.zeros(1), Fmt(True, 3, 4))
+    with pytest.raises(OverflowError, match="'probe'"):
+        be.quant(v, Fmt(True, 2, 2), "probe")
+
+
+# --- tightness (slow: the targeted search) --------------------------------------------------
+#: (configuration, metric) -> achieved ratio where 3 is missed; see the module docstring of
+#: model.tight_bound and the report.  The test still fails if the ratio grows past it.
+MISSES = {}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(SIX))
+def test_bound_is_sound_and_within_3x_of_the_worst_found(name):
+    cfg = SIX[name]
+    b = tb.tight_bound(cfg)
+    m = tb.worst_measured(cfg, rounds=8, seed=7)
+    assert m["triangles"] > 5000
+    for k in KEYS:
+        assert m[k] <= b[k], (k, m[k], b[k])                    # sound
+        limit = MISSES.get((name, k), 3.0)
+        assert b[k] / m[k] <= limit, (name, k, b[k], m[k], b[k] / m[k])
