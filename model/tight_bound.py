@@ -334,10 +334,13 @@ class ErrorBackend(Backend):
         for k, c in s.lin.items():
             add = [c * x for x in vec.val]
             slin[k] = [a + b for a, b in zip(slin[k], add)] if k in slin else add
+        # the scalar's remainder times the exact vector: a fresh scalar symbol along it
+        # (keeps its direction, e.g. radial for a normalisation's y)
+        if np.any(s.rem > 0):
+            slin[self._sym("srem")] = [x * s.rem for x in vec.val]
         box = {k: c * s.val for k, c in vec.box.items()}
         ball = {k: c * s.val for k, c in vec.ball.items()}
-        rem = _up(s.val.mag() * vec.rem + self.vnorm(vec.val) * s.rem
-                  + self.verrmag(vec) * s.errmag())
+        rem = _up(s.val.mag() * vec.rem + self.verrmag(vec) * s.errmag())
         return V(val, slin, box, ball, rem, vec.fmt.mul(s.fmt))
 
     def _lin(self, a, b, sign, fmt):
@@ -537,7 +540,7 @@ def output_norms(be: ErrorBackend, v: V, exact=None):
         Er = _up(Er + _norm2_up(rx.mag(), ry.mag()) * e2)
         qx, qy = m[0][0] * tx + m[1][0] * ty, m[0][1] * tx + m[1][1] * ty     # M^T t
         Et = _up(Et + np.maximum(_norm2_up(qx.mag(), qy.mag()), c.mag()) * e2)
-    return E2, Ei, Er, Et
+    return E2, np.minimum(Ei, E2), Er, Et
 
 
 # --------------------------------------------------------------------------------------
@@ -640,7 +643,135 @@ def _mx(t):
     return tuple(float(np.max(v)) for v in t)
 
 
-def level_spans(theta_max_deg: float) -> dict:
+# --- the widest pair of each level ----------------------------------------------------
+def _cos_iv(lo, hi):
+    """cos of ``[lo, hi]`` within [0, pi] (decreasing), outward rounded; intervals are
+    ``(lo, hi)`` pairs of arrays here."""
+    return _dn(np.cos(hi)) - 1e-16, _up(np.cos(lo)) + 1e-16
+
+
+def _mul(a, b):
+    p = [a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1]]
+    return _dn(np.minimum.reduce(p)), _up(np.maximum.reduce(p))
+
+
+def _add(a, b):
+    return _dn(a[0] + b[0]), _up(a[1] + b[1])
+
+
+def _div_pos(a, b):
+    """``a / b`` for ``b > 0``."""
+    return _mul(a, (_dn(1 / b[1]), _up(1 / b[0])))
+
+
+def _acos_iv(a):
+    lo, hi = np.clip(a[0], -1, 1), np.clip(a[1], -1, 1)
+    return _dn(np.arccos(hi)) - 1e-15, _up(np.arccos(lo)) + 1e-15
+
+
+def _w_iv(tau, al):
+    """``sin(tau al) / sin(al)`` (a slerp weight; increasing in ``al`` on [0, pi/2], ``tau``
+    at 0); the caller makes sure ``al <= pi/2``."""
+    def f(x):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v = np.sin(tau * x) / np.sin(x)
+        return np.where(x < 1e-8, tau, v)
+    return _dn(f(np.maximum(al[0], 0))) - 1e-15, _up(f(al[1])) + 1e-15
+
+
+#: the three matrix blocks' (left column, right column), columns as (top, bottom)
+_MB_COLUMNS = ((("A", "MAC"), ("MAB", "MBC")), (("MAB", "MBC"), ("B", "MBC")),
+               (("MAC", "C"), ("MBC", "C")))
+
+
+def _spans_ub(a, b, c, w):
+    """Upper bounds (radians) of every row span of the three matrix blocks, for boxes of
+    side lengths ``(lo, hi)`` (``a = BC``, ``b = AC``, ``c = AB``): every dot product of the
+    corners is an explicit function of the sides (``A.M_BC = (cos b + cos c) / (2 cos(a/2))``,
+    ``M_AB.M_BC = (1 + cos a + cos b + cos c) / (4 cos(a/2) cos(c/2))``, ...), and a row's
+    end points are slerps of them, ``P.Q = sum w w' (X.X')`` with non-negative weights."""
+    ca, cb, cc = _cos_iv(*a), _cos_iv(*b), _cos_iv(*c)
+    ha, hb, hc = (_cos_iv(v[0] / 2, v[1] / 2) for v in (a, b, c))
+    num = _add(_add(_add(ca, cb), cc), (1.0, 1.0))
+    one = (1.0, 1.0)
+    d = {"A.MAB": hc, "A.MAC": hb, "B.MAB": hc, "B.MBC": ha, "C.MAC": hb, "C.MBC": ha,
+         "A.MBC": _div_pos(_add(cb, cc), _mul((2.0, 2.0), ha)),
+         "B.MAC": _div_pos(_add(ca, cc), _mul((2.0, 2.0), hb)),
+         "C.MAB": _div_pos(_add(ca, cb), _mul((2.0, 2.0), hc)),
+         "MAB.MAC": _div_pos(num, _mul((4.0, 4.0), _mul(hb, hc))),
+         "MAB.MBC": _div_pos(num, _mul((4.0, 4.0), _mul(ha, hc))),
+         "MAC.MBC": _div_pos(num, _mul((4.0, 4.0), _mul(ha, hb))),
+         "A.A": one, "B.B": one, "C.C": one, "MBC.MBC": one}
+
+    def dot(x, y):
+        return d[f"{x}.{y}"] if f"{x}.{y}" in d else d[f"{y}.{x}"]
+
+    out = []
+    for (x, y), (xp, yp) in _MB_COLUMNS:
+        al, alp = _acos_iv(dot(x, y)), _acos_iv(dot(xp, yp))
+        coarse = (al[1] > 0.49 * math.pi) | (alp[1] > 0.49 * math.pi)   # no bound: split
+        for j in range(w):
+            t = j / (w - 1)
+            wa, wb = _w_iv(1 - t, al), _w_iv(t, al)
+            wa2, wb2 = _w_iv(1 - t, alp), _w_iv(t, alp)
+            s = _add(_add(_mul(_mul(wa, wa2), dot(x, xp)), _mul(_mul(wa, wb2), dot(x, yp))),
+                     _add(_mul(_mul(wb, wa2), dot(y, xp)), _mul(_mul(wb, wb2), dot(y, yp))))
+            out.append(np.where(coarse, math.pi, _acos_iv(s)[1]))
+    return np.max(out, axis=0)
+
+
+@lru_cache(maxsize=64)
+def row_span_bound(tm_deg: float, w: int = 9, tol: float = 0.01, max_evals: int = 60000):
+    """A proven upper bound (degrees) of the span of every row basic block of the S x S
+    block, over every spherical triangle whose sides are at most ``tm_deg``: branch and
+    bound over boxes of the three side lengths (:func:`_spans_ub`, interval arithmetic),
+    boxes that hold no triangle (one side longer than the other two) dropped, boxes split
+    while their bound exceeds the largest span found at a box centre by ``tol tm_deg``
+    (within ``max_evals`` box evaluations; beyond, the remaining boxes' own bound).
+    Returns ``(bound, largest found, boxes evaluated, boxes left)``; 61.1 deg at 90 deg
+    (60.37 found, near the octant triangle)."""
+    tm = math.radians(tm_deg)
+    tol_rad = tol * tm
+    n0 = 12
+    e = np.linspace(0, tm, n0 + 1)
+    A, B, C = np.meshgrid(np.arange(n0), np.arange(n0), np.arange(n0), indexing="ij")
+    lo = np.stack([e[A.ravel()], e[B.ravel()], e[C.ravel()]], 1)
+    hi = np.stack([e[A.ravel() + 1], e[B.ravel() + 1], e[C.ravel() + 1]], 1)
+    best_lb, done_ub, evals = 0.0, 0.0, 0
+    while True:
+        # prune boxes that cannot hold a triangle (a side longer than the other two together)
+        ok = ((lo[:, 0] <= hi[:, 1] + hi[:, 2]) & (lo[:, 1] <= hi[:, 0] + hi[:, 2])
+              & (lo[:, 2] <= hi[:, 0] + hi[:, 1]))
+        lo, hi = lo[ok], hi[ok]
+        ub = _spans_ub((lo[:, 0], hi[:, 0]), (lo[:, 1], hi[:, 1]), (lo[:, 2], hi[:, 2]), w)
+        m = 0.5 * (lo + hi)
+        # centre values (a lower estimate of the max, where the centre is a triangle)
+        cv = _spans_ub((m[:, 0], m[:, 0]), (m[:, 1], m[:, 1]), (m[:, 2], m[:, 2]), w)
+        val = ((m[:, 0] <= m[:, 1] + m[:, 2]) & (m[:, 1] <= m[:, 0] + m[:, 2])
+               & (m[:, 2] <= m[:, 0] + m[:, 1]))
+        if val.any():
+            best_lb = max(best_lb, float(cv[val].max()) - 1e-9)
+        evals += len(lo)
+        keep = ub > best_lb + tol_rad
+        done_ub = max(done_ub, float(ub[~keep].max()) if (~keep).any() else 0.0)
+        lo, hi = lo[keep], hi[keep]
+        if not len(lo) or evals + 8 * len(lo) > max_evals:
+            break                                   # converged, or out of budget (sound)
+        # split along every axis
+        md = 0.5 * (lo + hi)
+        nl, nh = [], []
+        for bits in range(8):
+            sel = [(bits >> k) & 1 for k in range(3)]
+            nl.append(np.where(sel, md, lo))
+            nh.append(np.where(sel, hi, md))
+        lo, hi = np.concatenate(nl), np.concatenate(nh)
+    bound = max(done_ub, best_lb + tol_rad)
+    if len(lo):                                     # not converged: the remaining boxes' bound
+        bound = max(bound, float(ub.max()))
+    return math.degrees(bound), math.degrees(best_lb), evals, len(lo)
+
+
+def level_spans(theta_max_deg: float, w: int = 9) -> dict:
     """The widest pair (degrees) of every level of the S x S block of a triangle whose edges
     span at most ``theta_max`` (exact normals):
 
@@ -650,13 +781,13 @@ def level_spans(theta_max_deg: float) -> dict:
       dot product at least ``c = cos(theta_max)``: for a fixed product ``(1 + AB)(1 + AC) =
       P`` the sum is least at ``AB = AC`` and the bound ``1 - (1 - c) / (2 sqrt(P))`` grows
       with ``P``, so ``cos >= (1 + 3c) / (2 + 2c)`` (60 deg at theta_max = 90 deg);
-    - rows: two points of the (convex) spherical triangle, at most its diameter, the widest
-      edge ``theta_max``.
+    - rows: :func:`row_span_bound` (a branch and bound over the side lengths; 61.1 deg at
+      theta_max = 90 deg), never more than the triangle's diameter ``theta_max``.
     """
     c = math.cos(math.radians(theta_max_deg))
     mid = math.degrees(math.acos(min(1.0, (1 + 3 * c) / (2 + 2 * c)))) * (1 + 1e-12)
-    return {"dichotomy": theta_max_deg, "columns": max(theta_max_deg / 2, mid),
-            "rows": theta_max_deg}
+    rows = min(theta_max_deg, row_span_bound(float(theta_max_deg), w)[0])
+    return {"dichotomy": theta_max_deg, "columns": max(theta_max_deg / 2, mid), "rows": rows}
 
 
 def _cheb_levels(cfg: Config, n):
@@ -668,7 +799,7 @@ def _cheb_levels(cfg: Config, n):
     e_mid = (mid[2], mid[3], mid[1])
     # columns: (vertex, midpoint), (midpoint, midpoint), (midpoint, vertex)
     cols = None
-    spans = level_spans(cfg.theta_max_deg)
+    spans = level_spans(cfg.theta_max_deg, cfg.w)
     for ends in (("box", "ball"), ("ball", "ball"), ("ball", "box")):
         r = [_mx(o) for o in block_bound(cfg, basic_block, ends, (e_mid, e_mid), n,
                                          spans["columns"])]
@@ -779,6 +910,32 @@ def _tri_scores(cfg, tris):
             "len_neg": -ln}, ex
 
 
+def _rodrigues(axis, ang):
+    """Rotation matrices about unit ``axis`` (n, 3) by ``ang`` (n,)."""
+    k = axis
+    K = np.zeros(k.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    c, s_ = np.cos(ang)[..., None, None], np.sin(ang)[..., None, None]
+    return np.eye(3) + s_ * K + (1 - c) * (K @ K)
+
+
+def _to_diagonal(cfg, tris, metric, rng):
+    """``tris`` rotated so that the exact normal of the lattice point where ``metric`` is
+    worst becomes a diagonal (+-1, +-1, +-1)/sqrt(3) (where a component-wise rounding error
+    has its largest projection on the normal), then spun about it at random."""
+    sc, ex = _tri_scores(cfg, tris)
+    pt = np.argmax(sc[metric], axis=-1)
+    n = ex[np.arange(len(tris)), pt]
+    d = rng.choice([-1.0, 1.0], size=n.shape) / math.sqrt(3)
+    ax = np.cross(n, d)
+    sn = np.linalg.norm(ax, axis=-1)
+    ax = np.where(sn[:, None] > 1e-12, ax / np.where(sn > 1e-12, sn, 1)[:, None], [1.0, 0, 0])
+    R = _rodrigues(ax, np.arctan2(sn, np.sum(n * d, axis=-1)))
+    R = _rodrigues(d, rng.uniform(0, 2 * math.pi, len(n))) @ R
+    return np.einsum("nij,nkj->nki", R, tris)
+
+
 def _in_range(cfg, tris):
     from .api import edge_angles
     return (edge_angles(tris) <= math.radians(cfg.theta_max_deg) * (1 - 1e-12)).all(axis=-1)
@@ -790,13 +947,9 @@ def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int 
     architecture's own for ``lerp``): random triangles (uniform and wide spreads), rotated
     equilateral and isosceles triangles at ``theta_max``, then ``rounds`` of hill climbing
     (the ``pop`` worst triangles of each metric, rotated and jittered); then, at the worst
-    lattice point of the worst triangles for the length error, head-on lights (``L = H =``
-    the exact normal there) with a scan of ``I_l``, ``k_a``, ``k_d``, ``k_s``.  Returns each
-    metric's maximum and the number of triangles run (``triangles``)."""
-    from .api import Light, quantise_inputs, run_raw
-    from .lattice import lattice_map
+    lattice point of the worst triangles, the lights of :func:`_lit_search`.  Returns each
+    metric's maximum and the numbers of triangles run (``triangles``, ``lit_triangles``)."""
     from .triangles import random_triangles, extreme_triangles
-    from . import reference as ref
     rng = np.random.default_rng(seed)
     tm = cfg.theta_max_deg
     seeds = [random_triangles(n_random // 2, tm, seed + 1),
@@ -839,8 +992,10 @@ def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int 
             par = worst_tris[k]
             m = len(par) * 4
             t = np.repeat(par, 4, axis=0)
-            if r % 2 == 0:                               # a whole rotation: other roundings
+            if r % 3 == 0:                               # a whole rotation: other roundings
                 t = np.einsum("nij,nkj->nki", _rotations(rng, m), t)
+            elif r % 3 == 1:                             # worst point onto a diagonal
+                t = _to_diagonal(cfg, t, k, rng)
             t = t + rng.normal(size=t.shape) * scale / (1 + r)
             t /= np.linalg.norm(t, axis=-1, keepdims=True)
             kids.append(t[_in_range(cfg, t)])
@@ -849,29 +1004,65 @@ def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int 
         absorb(kids)
     out = {k: float(best[k + "_all"][0]) for k in ("angle_deg", "normal_ulp")}
     out["length"] = float(max(best["len_pos_all"][0], best["len_neg_all"][0]))
-    # shading: head-on light at the worst point of the worst length-error triangles
-    cand = np.concatenate([worst_tris["len_pos"][:16], worst_tris["len_neg"][:16],
-                           worst_tris["angle_deg"][:8]])
-    sc, exn = _tri_scores(cfg, cand)
-    pt = np.argmax(np.abs(sc["len_pos"]), axis=-1)
-    nh = exn[np.arange(len(cand)), pt]
-    grid = np.linspace(0.0, 1.0, 33)
-    ks, ia = np.meshgrid(grid, np.linspace(0.5, 1.0, 9))
-    ks, ia = ks.ravel(), ia.ravel()
-    m = len(ks)
-    T = np.repeat(cand, m, axis=0)
-    Hh = np.repeat(nh, m, axis=0)
-    light = Light(L=Hh, H=Hh, I_l=np.tile(ia, len(cand)), k_a=np.tile(ks * 0.5, len(cand)),
-                  k_d=np.tile(1 - ks * 0.5, len(cand)), k_s=np.tile(ks, len(cand)))
-    raw = run_raw(quantise_inputs(T, cfg, light), cfg)
-    exact = ref.lerp_normalise_block(T[:, 0], T[:, 1], T[:, 2], cfg.w) if cfg.arch == "lerp" \
-        else ref.normal_block(T[:, 0], T[:, 1], T[:, 2], cfg.w)
-    d_ref, s_ref = ref.shade_light(exact, light, cfg.spec_exp, cfg.out_bits)
-    valid = lattice_map(cfg.w)[3]
-    so = 2.0 ** cfg.out_bits
-    out["diffuse_lsb"] = float(np.abs(raw.diffuse[:, valid] - d_ref[:, valid] * so).max())
-    out["specular_lsb"] = float(np.abs(raw.specular[:, valid] - s_ref[:, valid] * so).max())
+    # shading: at the worst point of the worst triangles, the lights that expose its error
+    lit = _lit_search(cfg, worst_tris, rng)
+    out["diffuse_lsb"], out["specular_lsb"] = lit["diffuse_lsb"], lit["specular_lsb"]
     out["triangles"] = int(total)
-    out["lit_triangles"] = int(len(T))
+    out["lit_triangles"] = lit["triangles"]
     out["seed"] = seed
     return out
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _lit_search(cfg: Config, worst_tris: dict, rng) -> dict:
+    """Lights that expose the normal error ``d = N_model - N`` at the worst lattice point
+    of the worst triangles: specular with ``H`` along ``N`` (the length error, ``n h^(n-1)``
+    at h = 1) and at ``atan(1/sqrt(n-1))`` from it towards ``d`` (where ``n cos^(n-1) sin``
+    peaks, the angle error), ``L = H``, ``I_l = 1``, ``k_s`` scanned below the saturation;
+    diffuse with ``L`` at ``atan(|d_t| / d_r)`` from ``N`` (along ``d``) and head-on, ``k_a``
+    scanned across output codes.  Returns the largest errors (LSB) and the triangles run."""
+    from .api import Light, quantise_inputs, run_raw
+    from .lattice import lattice_map
+    from . import reference as ref
+    valid = lattice_map(cfg.w)[3]
+    so = 2.0 ** cfg.out_bits
+    cand = np.concatenate([worst_tris["len_pos"][:12], worst_tris["len_neg"][:12],
+                           worst_tris["angle_deg"][:12]])
+    mn, ex, _ = _normal_metrics(cfg, cand)
+    d = mn - ex
+    rad = np.sum(d * ex, axis=-1)
+    pt = np.argmax(np.linalg.norm(d, axis=-1) + np.abs(rad), axis=-1)
+    i = np.arange(len(cand))
+    N, dN, dr = ex[i, pt], d[i, pt], rad[i, pt]
+    dt = dN - dr[:, None] * N
+    tn = np.linalg.norm(dt, axis=-1)
+    t = np.where(tn[:, None] > 0, dt / np.where(tn > 0, tn, 1)[:, None], _unit(np.cross(N, [0.3, 0.5, 0.8])))
+    n = cfg.spec_exp
+    psi = math.atan(1 / math.sqrt(n - 1)) if n > 1 else math.pi / 4
+    dirs = [N] + [_unit(N * math.cos(f * psi) + t * math.sin(f * psi)) for f in (0.5, 0.75, 1.0, 1.3)]
+    dirs += [_unit(N * np.cos(a)[:, None] + t * np.sin(a)[:, None])
+             for a in np.arctan2(tn, np.abs(dr) + 1e-300)[None, :] * np.array([[0.8], [1.0]])]
+    dirs += [_unit(N + rng.normal(size=N.shape) * cfg.derived.formats["normal"].ulp) for _ in range(2)]
+    # k_s: coarse, and in steps of 1/16 LSB below 0.98 (the fraction of the output code);
+    # k_a likewise in steps of 1/16 LSB with k_d = 0.8 (no saturation)
+    fine = np.arange(32) / (16 * so)
+    ks = np.concatenate([np.linspace(0.3, 1.0, 15), 0.98 - fine, 0.9 - fine])
+    ka = np.resize(np.concatenate([0.1 + fine, 0.15 + fine]), len(ks))
+    best = {"diffuse_lsb": 0.0, "specular_lsb": 0.0, "triangles": 0}
+    for D in dirs:
+        m = len(ks)
+        T = np.repeat(cand, m, axis=0)
+        Dd = np.repeat(D, m, axis=0)
+        kk = np.tile(np.clip(ks, 0, 1), len(cand))
+        light = Light(L=Dd, H=Dd, I_l=1.0, k_a=np.tile(ka, len(cand)), k_d=0.8, k_s=kk)
+        raw = run_raw(quantise_inputs(T, cfg, light), cfg)
+        exact = ref.lerp_normalise_block(T[:, 0], T[:, 1], T[:, 2], cfg.w) if cfg.arch == "lerp" \
+            else ref.normal_block(T[:, 0], T[:, 1], T[:, 2], cfg.w)
+        d_ref, s_ref = ref.shade_light(exact, light, cfg.spec_exp, cfg.out_bits)
+        best["diffuse_lsb"] = max(best["diffuse_lsb"], float(np.abs(raw.diffuse[:, valid] - d_ref[:, valid] * so).max()))
+        best["specular_lsb"] = max(best["specular_lsb"], float(np.abs(raw.specular[:, valid] - s_ref[:, valid] * so).max()))
+        best["triangles"] += len(T)
+    return best

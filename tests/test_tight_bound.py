@@ -78,14 +78,36 @@ def test_fit_error_bound_covers_a_dense_sample(name):
         assert np.all(fval.lo[:, None] <= f_exact + 1e-15) and np.all(f_exact - 1e-15 <= fval.hi[:, None])
 
 
-def test_level_spans():
-    sp = tb.level_spans(90.0)
-    assert sp["columns"] == pytest.approx(60.0) and sp["rows"] == 90.0
-    # the midsegment of the octant triangle is exactly 60 deg; of a thin 30 deg one
-    a, b, c = np.eye(3)
-    mab, mbc = (a + b) / np.linalg.norm(a + b), (b + c) / np.linalg.norm(b + c)
-    assert math.degrees(math.acos(mab @ mbc)) == pytest.approx(sp["columns"])
-    assert tb.level_spans(30.0)["columns"] > 15.0
+def _spans_of(tris, w):
+    """Column and row spans (degrees) of real triangles, from the float reference."""
+    from chebyshade.model import reference as ref
+    from chebyshade.model.lattice import lattice_map
+    col_pairs, row_pairs, _, _ = lattice_map(w)
+    na, nb, nc = tris[:, 0], tris[:, 1], tris[:, 2]
+    pts = {"A": na, "B": nb, "C": nc, "M_AB": ref.midpoint(na, nb),
+           "M_AC": ref.midpoint(na, nc), "M_BC": ref.midpoint(nb, nc)}
+    top = np.stack([pts[t] for t, _ in col_pairs], axis=-2)
+    bot = np.stack([pts[b] for _, b in col_pairs], axis=-2)
+    cols = ref.slerp_row(top, bot, w).reshape(len(tris), 5 * w, 3)
+    left = cols[:, [lc * w + j for lc, _, j in row_pairs]]
+    right = cols[:, [rc * w + j for _, rc, j in row_pairs]]
+    return np.degrees(ref.angle(top, bot)).max(), np.degrees(ref.angle(left, right)).max()
+
+
+@pytest.mark.parametrize("tm, w", [(90.0, 9), (90.0, 5), (45.0, 9)])
+def test_level_spans_hold_for_real_triangles(tm, w):
+    """The proven widest column and row pairs are at least the widest of 20,000 random
+    (wide-spread) triangles and of the equilateral one, and not far above them."""
+    from chebyshade.model.triangles import extreme_triangles, random_triangles
+    sp = tb.level_spans(tm, w)
+    tris = np.concatenate([random_triangles(20000, tm, 3, spread="wide"),
+                           extreme_triangles(tm)["equilateral_theta_max"]])
+    col, row = _spans_of(tris, w)
+    assert col <= sp["columns"] <= col + 1e-6            # the equilateral triangle attains it
+    assert row <= sp["rows"] <= row + 0.02 * tm
+    assert sp["rows"] < tm and sp["dichotomy"] == tm
+    if tm == 90.0:                                       # the octant: midsegment 60 deg
+        assert sp["columns"] == pytest.approx(60.0)
 
 
 # --- soundness ---------------------------------------------------------------------------
