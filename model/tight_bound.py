@@ -411,6 +411,7 @@ class ErrorBackend(Backend):
             a = S(val, dict(a.lin), a.rem, a.fmt)
             a.lin[self._sym("fit_" + name)] = Af(fit)
         self._range(a, fmt, name)
+        a = self._symbolic_rem(a)
         if not exact:
             half = fmt.ulp / 2
             if isinstance(a, S):
@@ -430,6 +431,23 @@ class ErrorBackend(Backend):
                 V(a.val, a.slin, a.box, a.ball, a.rem, fmt)
         self.sites[name] = a
         return a
+
+    def _symbolic_rem(self, a):
+        """The remainder as a fresh symbol (scalar) or a fresh unit-ball vector with the
+        remainder as its coefficient: later linear steps then carry it with its sign (a
+        remainder bound itself would add up in absolute value through a recurrence,
+        ``r_k = 2 r_(k-1) + r_(k-2)``, growing like ``(1 + sqrt 2)^k``)."""
+        if not np.any(a.rem > 0):
+            return a
+        if isinstance(a, S):
+            lin = dict(a.lin)
+            lin[self._sym("rem")] = Af(a.rem)
+            return S(a.val, lin, np.zeros(self.n), a.fmt)
+        key = self._sym("vrem")
+        self.balls[key] = (1.0, 1.0)
+        ball = dict(a.ball)
+        ball[key] = Af(a.rem)
+        return V(a.val, a.slin, a.box, ball, np.zeros(self.n), a.fmt)
 
     def _range(self, a, fmt, name):
         """The value with its error stays inside ``fmt`` (no saturation, no wrap), else the
