@@ -7,53 +7,67 @@ interpolation then exact normalisation): the lattice normals' angle (degrees), l
 error ``| |N| - 1 |``, component error (ulp of ``normal``), and the diffuse and specular
 outputs (LSB of ``out``).  It is a proof, not a sample: nothing in it is measured.
 
-Method: first-order error forms with interval coefficients, plus a rigorous bound of
+Method: first-order error forms with affine coefficients, plus a rigorous bound of
 everything of higher order, over sub-intervals of the one parameter the block's maths
 depends on.
 
 1. **The datapath itself.** :class:`ErrorBackend` is a backend of the arithmetic of
    :class:`model.fixed.Backend`: the block functions of :mod:`model.blocks`
    (``basic_block``, ``dichotomy``, ``normalise``) run on it *unchanged*.  Every value is
-   ``exact + error``: the exact value is an interval enclosure (over the sub-interval) of
-   what the exact maths gives (for vectors: coefficients over a basis, ``A``, ``B`` of the
-   block; the block's arithmetic keeps every vector in their span), and the error is an
-   affine form ``sum_i c_i e_i`` in error symbols ``|e_i| <= 1`` with interval coefficients
-   ``c_i``, plus a remainder bound ``r`` for every product of two errors.
+   ``exact + error``: the exact value is an affine form :class:`Af` in the sub-interval's
+   parameter ``t`` in [-1, 1] (``theta = theta_mid + rad t``; rigorous remainder) of what
+   the exact maths gives (for vectors: coefficients over the block's ends ``A``, ``B``,
+   whose span holds every vector of the block), and the error is a linear form
+   ``sum_i c_i e_i`` in error symbols ``|e_i| <= 1`` with affine coefficients ``c_i``, plus
+   a remainder bound for every product of two errors.  At every quantisation site the
+   remainder becomes a fresh symbol, so that a recurrence carries it with its sign.
 2. **Error sources.**  Every ``be.quant`` site that drops bits adds a fresh symbol: half an
    ulp (``half_up``) or, for ``floor``, ``-ulp/2`` (a bias shared by every site, so biases
    of opposite-signed coefficients cancel) plus a symbol of half an ulp.  Vector sites add
    a *box* symbol (each component independently in [-1, 1], in world coordinates); scalar
    sites a scalar symbol.  The polynomial outputs (``c``/``s``, ``r``, ``g``, ``y0``) also
    replace the exact value of the polynomial by the exact function (so the exact track
-   stays the exact maths) and add the fit error ``max |p - f|`` over the sub-interval,
-   bounded rigorously: ``|p - f|(v_mid)`` (float, padded) ``+ rad(v) max |p' - f'|``
-   (interval evaluation of both derivatives).  Inputs are rounded half-up (a box of half an
-   ulp, :meth:`model.config.Config.input_rule`).
+   stays the exact maths) and add the fit error: ``p(v) - f(v)`` evaluated as an affine form
+   of ``t`` (``v`` the exact input, the quantised coefficients).  Inputs are rounded
+   half-up (a box of half an ulp, :meth:`model.config.Config.input_rule`).  A site whose
+   value with its error may leave its format is refused (``OverflowError`` naming it) with
+   ``overflow = wrap``; with ``saturate`` (and the exact value inside) it becomes a fresh
+   symbol of the error plus the rounding (clipping never moves a value further away).
 3. **Levels of the S x S block** (DESIGN §3).  Dichotomy from two rounded vertices
-   (box inputs) -> the midpoint error ``(E2, Einf)`` (2-norm and max-norm bounds);
-   columns from (vertex or midpoint) pairs -> their outputs' bounds; rows from column
-   outputs.  An inner block's end errors enter as *ball* symbols (any vector with those
-   two norms); their projections on ``A``, ``B`` (through ``x = A.B``) are grouped with
-   their direct terms into one 3 x 3 operator per symbol whose norm is computed in the
-   block's own frame, so the correlation of a wrong end and a wrong angle is kept.
-   Every level is evaluated over ``theta`` in ``[0, theta_max]`` (inner pairs of an exact
-   triangle are never wider than its widest edge, DESIGN §3).
+   (box inputs) -> the midpoint error; columns from (vertex or midpoint) pairs; rows from
+   column outputs.  An inner block's end error enters as a radial part (a scalar symbol
+   times the end) plus a tangential *ball* (any vector orthogonal to the end with that
+   norm); the ball's projection on the other end (through ``x = A.B``) is grouped with its
+   direct terms into one operator per symbol whose norm is computed in the block's own
+   frame, so the correlation of a wrong end and a wrong angle is kept.  Each level is
+   evaluated over the widest pair it can see, proven by :func:`level_spans` (dichotomy
+   ``theta_max``; columns the midsegment bound, 60 deg at 90 deg; rows a branch and bound
+   over the triangle's side lengths, 61.1 deg at 90 deg).
 4. **Metrics.** Per output, the radial (along the exact normal) and tangential parts of the
    error: angle ``<= atan(E_tan / (1 - E_rad))``, length ``<= E_rad + E2^2 / 2``,
    component ``<= Einf``.  Shading: ``N.L``, ``N.H`` for every unit ``L``, ``H`` (the angle
    ``psi`` between ``H`` and ``N`` in 4096 cells, the error of ``N.H`` at most
    ``cos(psi) E_rad + sin(psi) E_tan`` plus the rounding of ``L``, ``H``), the
    square-and-multiply chain step by step with its roundings, the light parameters
-   rounded half-up, the output rounding; outputs saturate on both sides (1-Lipschitz).
+   rounded half-up, the output rounding; outputs saturate on both sides (1-Lipschitz) and
+   no error exceeds the top code.
+
+Limits: the analysis is first order plus a crude second-order remainder, so it is tight
+where the errors are small (every configuration a user would build: within 3x of the
+worst found for default, paper, wide, w = 5 and lerp) and loose where they are large
+(``paper`` at F = 10: 11 deg against 2.7 deg measured).  Each level takes the worst case
+of the level below for both row ends independently, and sums of many roundings of
+similar size are bounded as if aligned (NARROW, F = 10 C = 12: 5.1x on the angle).
 
 The lerp baseline (``arch = "lerp"``) is a different datapath: its bound runs the same
 :func:`model.blocks.normalise` on this backend over sub-intervals of ``q = |p|^2`` in
 ``[(1 + 2 cos theta_max) / 3, 1]`` (every lattice point is a convex combination of the
 vertices), against lerp-then-exact-normalisation.
 
-Floating point: interval end points are rounded outwards after every operation
-(``nextafter``), and every float evaluation of a fit error is padded, so the bound holds in
-real arithmetic.  Configurations with the shading options (``shade_frac``,
+Floating point: every operation of an affine form pads its remainder for its float
+rounding (relative 2^-50), the interval end points of the span search are rounded outwards
+(``nextafter``), so the bound holds in real arithmetic.  Configurations with the shading
+options (``shade_frac``,
 ``shade_products = triangle``, ``spec_table``) take the shading terms of
 :func:`model.bounds.shade_bound` (sound, looser) from the tight normal bound.
 """
@@ -70,6 +84,7 @@ from .config import Config
 from .fixed import Backend, Fmt
 
 __all__ = ["tight_bound", "ErrorBackend", "Af", "block_bound", "level_spans", "worst_measured",
+           "bound_vs_measured", "row_span_bound",
            "NSUB"]
 
 #: sub-intervals of theta (cheb) or q (lerp)
@@ -109,7 +124,7 @@ class Af:
         return Af(v)
 
     def _pad(self):
-        self.r = _up(self.r + _EPSR * (np.abs(self.c0) + np.abs(self.c1)) + 1e-300)
+        self.r = _up(self.r + _EPSR * (np.abs(self.c0) + np.abs(self.c1)))
         return self
 
     def __add__(self, o):
@@ -223,7 +238,8 @@ class V:
     __slots__ = ("val", "slin", "box", "ball", "rem", "fmt")
 
     def __init__(self, val, slin, box, ball, rem, fmt):
-        self.val, self.slin, self.box, self.ball, self.rem, self.fmt = val, slin, box, ball, rem, fmt
+        self.val, self.slin, self.box, self.ball = val, slin, box, ball
+        self.rem, self.fmt = rem, fmt
 
 
 def _addd(d1, d2, f1=None, f2=None):
@@ -410,7 +426,8 @@ class ErrorBackend(Backend):
             val, fit = self.fit(name, a)
             a = S(val, dict(a.lin), a.rem, a.fmt)
             a.lin[self._sym("fit_" + name)] = Af(fit)
-        self._range(a, fmt, name)
+        if not self._range(a, fmt, name):
+            return self._saturated(a, fmt, name, exact)
         a = self._symbolic_rem(a)
         if not exact:
             half = fmt.ulp / 2
@@ -450,18 +467,42 @@ class ErrorBackend(Backend):
         return V(a.val, a.slin, a.box, ball, np.zeros(self.n), a.fmt)
 
     def _range(self, a, fmt, name):
-        """The value with its error stays inside ``fmt`` (no saturation, no wrap), else the
-        first-order analysis does not apply: a clear error naming the site."""
+        """True if the value with its error stays inside ``fmt`` (no saturation, no wrap).
+        Else, with ``overflow = saturate`` and the exact value inside ``fmt``, False (the
+        caller bounds the saturated result); otherwise a clear error naming the site."""
         if isinstance(a, S):
-            lo = np.min(a.val.lo - a.errmag())
-            hi = np.max(a.val.hi + a.errmag())
+            m = a.errmag()
+            lo, hi = np.min(a.val.lo - m), np.max(a.val.hi + m)
+            xlo, xhi = np.min(a.val.lo), np.max(a.val.hi)
         else:
-            m = np.max(self.vnorm(a.val) + self.verrmag(a))
-            lo, hi = -m, m
-        if lo < fmt.min_value or hi > fmt.max_value:
-            raise OverflowError(f"tight_bound: signal {name!r} may leave its format {fmt} "
-                                f"(range [{lo:.6g}, {hi:.6g}] with its error); the bound does "
-                                f"not cover saturation or wrap at this site")
+            n = self.vnorm(a.val)
+            m = np.max(n + self.verrmag(a))
+            lo, hi, xlo, xhi = -m, m, -np.max(n), np.max(n)
+        tiny = 1e-250                                  # outward rounding of an exact 0
+        if lo >= fmt.min_value - tiny and hi <= fmt.max_value + tiny:
+            return True
+        if (self.overflow == "saturate" and xlo >= fmt.min_value - tiny
+                and xhi <= fmt.max_value + tiny):
+            return False
+        raise OverflowError(f"tight_bound: signal {name!r} may leave its format {fmt} "
+                            f"(range [{lo:.6g}, {hi:.6g}] with its error, overflow="
+                            f"{self.overflow!r}); the bound does not cover this site")
+
+    def _saturated(self, a, fmt, name, exact):
+        """A site that may saturate: the exact value lies inside ``fmt``, so clipping the
+        rounded value moves it no further from it, ``|sat(round(v)) - v_exact| <= |e| +
+        rho``: a fresh symbol of that size (a fresh unit-ball vector for vectors)."""
+        rho = 0.0 if exact else (fmt.ulp if self.rounding == "floor" else fmt.ulp / 2)
+        if isinstance(a, S):
+            out = S(a.val, {self._sym("sat_" + name): Af(_up(a.errmag() + rho))},
+                    np.zeros(self.n), fmt)
+        else:
+            key = self._sym("sat_" + name)
+            self.balls[key] = (1.0, 1.0)
+            out = V(a.val, {}, {}, {key: Af(_up(self.verrmag(a) + math.sqrt(3) * rho))},
+                    np.zeros(self.n), fmt)
+        self.sites[name] = out
+        return out
 
     # --- polynomial fits -----------------------------------------------------------------
     def fit(self, name, a: S):
@@ -590,7 +631,8 @@ def _end(be, kind, which, fmt_n, bounds, n):
     return V(val, {("rad", which): rad}, {}, {key: Af(1.0)}, z, fmt_n)
 
 
-def block_bound(cfg: Config, fn, ends=("box", "box"), bounds=(None, None), n=NSUB, span_deg=None):
+def block_bound(cfg: Config, fn, ends=("box", "box"), bounds=(None, None), n=NSUB,
+                span_deg=None):
     """Error bounds of one block (``basic_block`` or ``dichotomy``) over theta in
     ``[0, theta_max]``: a list, per output (N_1..N_w, or the midpoint), of ``(E2, Einf, Erad,
     Etan)`` arrays over the sub-intervals.  ``span_deg``: the widest pair (default
@@ -620,7 +662,7 @@ def block_bound(cfg: Config, fn, ends=("box", "box"), bounds=(None, None), n=NSU
 # --------------------------------------------------------------------------------------
 # shading
 # --------------------------------------------------------------------------------------
-def _shade_terms(cfg: Config, E2, Einf, Erad, Etan, ncell=4096):
+def _shade_terms(cfg: Config, E2, Erad, Etan, ncell=4096):
     """Diffuse and specular bounds (LSB) for lattice normals whose error has these bounds,
     over every unit L, H and every light parameter in [0, 1] (module docstring)."""
     fm = cfg.derived.formats
@@ -821,7 +863,8 @@ def _cheb_levels(cfg: Config, n):
     for ends in (("box", "ball"), ("ball", "ball"), ("ball", "box")):
         r = [_mx(o) for o in block_bound(cfg, basic_block, ends, (e_mid, e_mid), n,
                                          spans["columns"])]
-        cols = r if cols is None else [tuple(max(p, q) for p, q in zip(a, b)) for a, b in zip(cols, r)]
+        cols = r if cols is None else [tuple(max(p, q) for p, q in zip(a, b))
+                                       for a, b in zip(cols, r)]
     # row inputs: any column output (its ends are vertices or midpoints)
     allc = cols + [vin, mid]
     e_col = (max(c[2] for c in allc), max(c[3] for c in allc), max(c[1] for c in allc))
@@ -845,7 +888,7 @@ def _lerp_levels(cfg: Config, n):
     be = ErrorBackend(cfg, coords, {}, n)
     be.param = q
     w = cfg.w
-    k = 2 * int(round(math.log2(w - 1))) + 1       # lattice weight fraction bits (blocks.lerp_weights)
+    k = 2 * int(round(math.log2(w - 1))) + 1       # weight fraction bits (blocks.lerp_weights)
     half = u / 2
     # exact convex combination of the rounded vertices: p + sum w_i e_i, |.|_inf <= u/2
     p = V([sq], {}, {("in",): Af(half)}, {}, np.zeros(n), Fmt(True, 2, fn.frac_bits + k))
@@ -873,7 +916,7 @@ def tight_bound(cfg: Config, n: int = NSUB) -> dict:
     ang = 90.0 if vac else math.degrees(math.atan(Et / (1 - Er)))
     length = Er + E2 * E2 / 2
     if (cfg.shade_frac, cfg.shade_products, cfg.spec_table) == (0, "point", 0):
-        dif, spe = _shade_terms(cfg, E2, Ei, Er, Et)
+        dif, spe = _shade_terms(cfg, E2, Er, Et)
         shading = "tight_bound shading terms"
     else:
         from .bounds import shade_bound
@@ -1057,13 +1100,16 @@ def _lit_search(cfg: Config, worst_tris: dict, rng) -> dict:
     N, dN, dr = ex[i, pt], d[i, pt], rad[i, pt]
     dt = dN - dr[:, None] * N
     tn = np.linalg.norm(dt, axis=-1)
-    t = np.where(tn[:, None] > 0, dt / np.where(tn > 0, tn, 1)[:, None], _unit(np.cross(N, [0.3, 0.5, 0.8])))
+    t = np.where(tn[:, None] > 0, dt / np.where(tn > 0, tn, 1)[:, None],
+                 _unit(np.cross(N, [0.3, 0.5, 0.8])))
     n = cfg.spec_exp
     psi = math.atan(1 / math.sqrt(n - 1)) if n > 1 else math.pi / 4
-    dirs = [N] + [_unit(N * math.cos(f * psi) + t * math.sin(f * psi)) for f in (0.5, 0.75, 1.0, 1.3)]
+    dirs = [N] + [_unit(N * math.cos(f * psi) + t * math.sin(f * psi))
+                  for f in (0.5, 0.75, 1.0, 1.3)]
     dirs += [_unit(N * np.cos(a)[:, None] + t * np.sin(a)[:, None])
              for a in np.arctan2(tn, np.abs(dr) + 1e-300)[None, :] * np.array([[0.8], [1.0]])]
-    dirs += [_unit(N + rng.normal(size=N.shape) * cfg.derived.formats["normal"].ulp) for _ in range(2)]
+    un = cfg.derived.formats["normal"].ulp
+    dirs += [_unit(N + rng.normal(size=N.shape) * un) for _ in range(2)]
     # k_s: coarse, and in steps of 1/16 LSB below 0.98 (the fraction of the output code);
     # k_a likewise in steps of 1/16 LSB with k_d = 0.8 (no saturation)
     fine = np.arange(32) / (16 * so)
@@ -1080,7 +1126,28 @@ def _lit_search(cfg: Config, worst_tris: dict, rng) -> dict:
         exact = ref.lerp_normalise_block(T[:, 0], T[:, 1], T[:, 2], cfg.w) if cfg.arch == "lerp" \
             else ref.normal_block(T[:, 0], T[:, 1], T[:, 2], cfg.w)
         d_ref, s_ref = ref.shade_light(exact, light, cfg.spec_exp, cfg.out_bits)
-        best["diffuse_lsb"] = max(best["diffuse_lsb"], float(np.abs(raw.diffuse[:, valid] - d_ref[:, valid] * so).max()))
-        best["specular_lsb"] = max(best["specular_lsb"], float(np.abs(raw.specular[:, valid] - s_ref[:, valid] * so).max()))
+        de = np.abs(raw.diffuse[:, valid] - d_ref[:, valid] * so).max()
+        se = np.abs(raw.specular[:, valid] - s_ref[:, valid] * so).max()
+        best["diffuse_lsb"] = max(best["diffuse_lsb"], float(de))
+        best["specular_lsb"] = max(best["specular_lsb"], float(se))
         best["triangles"] += len(T)
     return best
+
+
+def bound_vs_measured(cfg: Config, rounds: int = 8, seed: int = 7, n: int = NSUB) -> dict:
+    """The proven bound beside the worst measured error, per metric: ``{metric: {"bound",
+    "sample_max", "ratio"}}`` plus ``"bound_method"``, ``"bound_seconds"`` and ``"sample"``
+    (how the sample was drawn: :func:`worst_measured`, its triangles and seed), ready for a
+    sidecar or ``error --json`` that keeps the two apart."""
+    b = tight_bound(cfg, n)
+    m = worst_measured(cfg, rounds=rounds, seed=seed)
+    out = {k: {"bound": b[k], "sample_max": m[k], "ratio": b[k] / m[k] if m[k] > 0 else math.inf}
+           for k in ("angle_deg", "length", "normal_ulp", "diffuse_lsb", "specular_lsb")}
+    out["bound_method"] = b["method"]
+    out["bound_seconds"] = b["seconds"]
+    out["sample"] = {"method": "model.tight_bound.worst_measured: seeded targeted search "
+                               "(random, equilateral and isosceles triangles at theta_max, "
+                               f"{rounds} rounds of hill climbing, lights along the error)",
+                     "triangles": m["triangles"], "lit_triangles": m["lit_triangles"],
+                     "seed": seed}
+    return out

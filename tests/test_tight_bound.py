@@ -51,7 +51,8 @@ def test_affine_forms_enclose_their_functions():
 @pytest.mark.parametrize("name", ["default", "paper"])
 def test_fit_error_bound_covers_a_dense_sample(name):
     """The per-sub-interval fit bound of every polynomial site (at the bound's own
-    sub-intervals) is at least |p - f| on 64 points of each sub-interval (float evaluation, independent of the bound's method)."""
+    sub-intervals) is at least |p - f| on 64 points of each sub-interval (float
+    evaluation, independent of the bound's method)."""
     cfg = SIX[name]
     n = tb.NSUB
     th, x, st = tb._theta_frame(cfg.theta_max_deg, n)
@@ -75,7 +76,8 @@ def test_fit_error_bound_covers_a_dense_sample(name):
         # and it is tight: within 2 % of the polynomial's largest error of the sample
         assert np.all(e <= err + 0.02 * err.max() + 1e-12), (func, float((e - err).max()))
         f_exact = target(func, cfg.w, v, p.var)
-        assert np.all(fval.lo[:, None] <= f_exact + 1e-15) and np.all(f_exact - 1e-15 <= fval.hi[:, None])
+        assert np.all(fval.lo[:, None] <= f_exact + 1e-15)
+        assert np.all(f_exact - 1e-15 <= fval.hi[:, None])
 
 
 def _spans_of(tris, w):
@@ -143,28 +145,49 @@ def test_shading_options_take_the_shade_bound_terms():
     assert r["diffuse"]["max_lsb"] <= b["diffuse_lsb"]
 
 
-def test_wrap_at_a_site_that_may_overflow_is_refused():
-    be = tb.ErrorBackend(SIX["default"], [(tb.Af(1.0), tb.Af(0.0))], {}, 1)
+def test_a_site_that_may_overflow():
+    """wrap: refused with the site's name; saturate: the clipped value is no further from
+    the exact one than the unclipped (a fresh symbol of the error plus the rounding)."""
     from chebyshade.model.fixed import Fmt
-    v = tb.S(tb.Af(1.9), {"e": tb.Af(0.2)}, np.zeros(1), Fmt(True, 3, 4))
+    cfg = SIX["default"]
+    v = tb.S(tb.Af(1.7), {"e": tb.Af(0.2)}, np.zeros(1), Fmt(True, 3, 4))
+    frame = [(tb.Af(1.0), tb.Af(0.0))]
+    be = tb.ErrorBackend(cfg.replace(name="wrap", overflow="wrap"), frame, {}, 1)
     with pytest.raises(OverflowError, match="'probe'"):
         be.quant(v, Fmt(True, 2, 2), "probe")
+    be = tb.ErrorBackend(cfg, [(tb.Af(1.0), tb.Af(0.0))], {}, 1)
+    q = be.quant(v, Fmt(True, 2, 2), "probe")
+    assert q.errmag() == pytest.approx(0.2 + 0.125)
+    with pytest.raises(OverflowError):                 # the exact value itself is outside
+        be.quant(tb.S(tb.Af(2.5), {}, np.zeros(1), Fmt(True, 3, 4)), Fmt(True, 2, 2), "big")
+    # a narrow theta_max at few bits: u = 1 - x may saturate below 0; still sound
+    c = cfg.replace(name="t10", theta_max_deg=10.0, normal_frac=10, coef_frac=12)
+    b = tb.tight_bound(c, 128)
+    r = measure(c, n_triangles=200, seed=4, with_bound=False)
+    assert r["normals"]["max_angle_deg"] <= b["angle_deg"]
+    assert r["specular"]["max_lsb"] <= b["specular_lsb"]
 
 
 # --- tightness (slow: the targeted search) --------------------------------------------------
-#: (configuration, metric) -> achieved ratio where 3 is missed; see the module docstring of
-#: model.tight_bound and the report.  The test still fails if the ratio grows past it.
-MISSES = {}
+#: (configuration, metric) -> the achieved ratio (+5 %) where 3 is missed, so that the test
+#: still fails if it grows.  NARROW (F = 10, C = 12, G = 2, orthogonal): achieved 5.13
+#: (angle), 3.42 (length), 4.40 (ulp), 4.06 (specular).  Why: its error is a sum of many
+#: roundings of similar size (T_j and s with only two bits more than the normals, K, D, the
+#: three levels) whose worst-case alignment the proof must assume and no search produces,
+#: and the row ends' length errors, which bend a row, are bounded as if the two columns had
+#: opposite worst signs.  The per-block bound is within 1.5-2x of a 200,000-pair sample.
+MISSES = {("narrow", "angle_deg"): 5.4, ("narrow", "length"): 3.6,
+          ("narrow", "normal_ulp"): 4.6, ("narrow", "specular_lsb"): 4.3}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SIX))
 def test_bound_is_sound_and_within_3x_of_the_worst_found(name):
-    cfg = SIX[name]
-    b = tb.tight_bound(cfg)
-    m = tb.worst_measured(cfg, rounds=8, seed=7)
-    assert m["triangles"] > 5000
+    """Per metric, the worst error a targeted search finds (about 9,000 triangles) is
+    within the bound, and the bound is at most 3x it (MISSES: the achieved ratio)."""
+    r = tb.bound_vs_measured(SIX[name], rounds=8, seed=7)
+    assert r["sample"]["triangles"] > 5000 and "proof" in r["bound_method"]
     for k in KEYS:
-        assert m[k] <= b[k], (k, m[k], b[k])                    # sound
-        limit = MISSES.get((name, k), 3.0)
-        assert b[k] / m[k] <= limit, (name, k, b[k], m[k], b[k] / m[k])
+        b, m = r[k]["bound"], r[k]["sample_max"]
+        assert m <= b, (k, m, b)                                    # sound
+        assert r[k]["ratio"] <= MISSES.get((name, k), 3.0), (name, k, b, m, r[k]["ratio"])
