@@ -37,9 +37,9 @@ depends on.
    (box inputs) -> the midpoint error; columns from (vertex or midpoint) pairs; rows from
    column outputs.  An inner block's end error enters as a radial part (a scalar symbol
    times the end) plus a tangential *ball* (any vector orthogonal to the end with that
-   norm); the ball's projection on the other end (through ``x = A.B``) is grouped with its
-   direct terms into one operator per symbol whose norm is computed in the block's own
-   frame, so the correlation of a wrong end and a wrong angle is kept.  Each level is
+   norm); the projections of a ball or a box symbol on the ends (through ``x = A.B``) are
+   grouped with its direct term into one operator per symbol whose norm is computed in
+   the block's own frame, so the correlation of a wrong end and a wrong angle is kept.  Each level is
    evaluated over the widest pair it can see, proven by :func:`level_spans` (dichotomy
    ``theta_max``; columns the midsegment bound, 60 deg at 90 deg; rows a branch and bound
    over the triangle's side lengths, 61.1 deg at 90 deg).
@@ -57,7 +57,7 @@ where the errors are small (every configuration a user would build: within 3x of
 worst found for default, paper, wide, w = 5 and lerp) and loose where they are large
 (``paper`` at F = 10: 11 deg against 2.7 deg measured).  Each level takes the worst case
 of the level below for both row ends independently, and sums of many roundings of
-similar size are bounded as if aligned (NARROW, F = 10 C = 12: 5.1x on the angle).
+similar size are bounded as if aligned (NARROW, F = 10 C = 12: 4.8x on the angle).
 
 The lerp baseline (``arch = "lerp"``) is a different datapath: its bound runs the same
 :func:`model.blocks.normalise` on this backend over sub-intervals of ``q = |p|^2`` in
@@ -202,6 +202,9 @@ class Af:
 
 def _af(o):
     return o if isinstance(o, Af) else Af(o)
+
+
+_S3 = math.sqrt(3) * (1 + 1e-15)       # sqrt 3, rounded up: |e|_2 <= sqrt3 for a unit box
 
 
 def _sqrt_up(x):
@@ -404,10 +407,11 @@ class ErrorBackend(Backend):
             for k, cs in w.slin.items():
                 t = self._vdot(u.val, cs)
                 lin[k] = lin[k] + t if k in lin else t
-            un = self.vnorm(u.val)
-            for k, c in w.box.items():            # u . (c e_box): |u . e| <= |u|_1 <= sqrt3 |u|
-                m = _up(c.mag() * un * math.sqrt(3) * (1 + 1e-15))
-                lin[self._sym("bproj")] = Af(m)
+            for k, c in w.box.items():            # c u . e = c sum_i u_i (basis_i . e), e a box
+                for i, ui in enumerate(u.val):    # |basis_i . e| <= |basis_i|_1 <= sqrt 3
+                    key = ("proj", k, i)
+                    t = c * ui * _S3
+                    lin[key] = lin[key] + t if key in lin else t
             for k, c in w.ball.items():           # c u . eps = c sum_i u_i (basis_i . eps)
                 for i, ui in enumerate(u.val):
                     if isinstance(k, tuple) and k[0] == "eps" and k[1] == i:
@@ -576,24 +580,30 @@ def output_norms(be: ErrorBackend, v: V, exact=None):
         E2, Ei = _up(E2 + m), _up(Ei + m)
         Er = _up(Er + (x * nx + y * ny).mag())
         Et = _up(Et + (x * tx + y * ty).mag())
-    cb = sum((c.mag() for c in v.box.values()), be.zero)
-    s3 = math.sqrt(3) * (1 + 1e-15)
-    E2, Ei, Er, Et = _up(E2 + s3 * cb), _up(Ei + cb), _up(Er + s3 * cb), _up(Et + s3 * cb)
-    for k in set(v.ball) | set(groups):
-        c = v.ball.get(k, Af(0.0))
-        e2, ei = be.balls[k]
-        # M = c I + sum_i w_i basis_i^T (proj coefficient lists already carry E2)
+    # box symbols without projections: each component in [-c, c]
+    cb = sum((c.mag() for k, c in v.box.items() if k not in groups), be.zero)
+    E2, Ei, Er, Et = _up(E2 + _S3 * cb), _up(Ei + cb), _up(Er + _S3 * cb), _up(Et + _S3 * cb)
+    # a symbol with projections (through x = A.B): one operator M = c I + sum_i w_i b_i^T
+    # on its vector: a ball (|eps| <= E2, |eps|_inf <= Einf) or a unit box (|e| <= sqrt 3)
+    for k in (set(v.ball) | set(v.box) | set(groups)):
+        if k not in groups and k not in v.ball:
+            continue
+        if k in v.box or (k not in v.ball and k not in be.balls):
+            c, e2, ei = v.box.get(k, Af(0.0)), _S3, 1.0
+        else:
+            c = v.ball.get(k, Af(0.0))
+            e2, ei = be.balls[k]
+        # the projection coefficient lists already carry e2
         m = [[c, Af(0.0)], [Af(0.0), c]]
+        wsum = be.zero
         for i, cs in groups.get(k, {}).items():
             wx, wy = be.vcoord(cs)
+            wsum = _up(wsum + be.vnorm(cs))
             wx, wy = wx * (1.0 / e2), wy * (1.0 / e2)
             bx, by = be.coords[i]
             m[0][0], m[0][1] = m[0][0] + wx * bx, m[0][1] + wx * by
             m[1][0], m[1][1] = m[1][0] + wy * bx, m[1][1] + wy * by
         E2 = _up(E2 + np.maximum(c.mag(), _op2(m[0][0], m[0][1], m[1][0], m[1][1])) * e2)
-        wsum = be.zero
-        for i, cs in groups.get(k, {}).items():
-            wsum = _up(wsum + be.vnorm(cs))
         Ei = _up(Ei + c.mag() * ei + wsum)
         rx, ry = m[0][0] * nx + m[1][0] * ny, m[0][1] * nx + m[1][1] * ny     # M^T n
         Er = _up(Er + _norm2_up(rx.mag(), ry.mag()) * e2)

@@ -170,14 +170,14 @@ def test_a_site_that_may_overflow():
 
 # --- tightness (slow: the targeted search) --------------------------------------------------
 #: (configuration, metric) -> the achieved ratio (+5 %) where 3 is missed, so that the test
-#: still fails if it grows.  NARROW (F = 10, C = 12, G = 2, orthogonal): achieved 5.13
-#: (angle), 3.42 (length), 4.40 (ulp), 4.06 (specular).  Why: its error is a sum of many
+#: still fails if it grows.  NARROW (F = 10, C = 12, G = 2, orthogonal): achieved 4.81
+#: (angle), 3.19 (length), 4.11 (ulp), 3.78 (specular).  Why: its error is a sum of many
 #: roundings of similar size (T_j and s with only two bits more than the normals, K, D, the
 #: three levels) whose worst-case alignment the proof must assume and no search produces,
 #: and the row ends' length errors, which bend a row, are bounded as if the two columns had
-#: opposite worst signs.  The per-block bound is within 1.5-2x of a 200,000-pair sample.
-MISSES = {("narrow", "angle_deg"): 5.4, ("narrow", "length"): 3.6,
-          ("narrow", "normal_ulp"): 4.6, ("narrow", "specular_lsb"): 4.3}
+#: opposite worst signs.  Per level the bound is within 1.5-2x of a 200,000-pair sample.
+MISSES = {("narrow", "angle_deg"): 5.05, ("narrow", "length"): 3.35,
+          ("narrow", "normal_ulp"): 4.35, ("narrow", "specular_lsb"): 4.0}
 
 
 @pytest.mark.slow
