@@ -385,11 +385,17 @@ def _expected_error(cfg, n_triangles: int):
         from ..model.errors import measure
     except ImportError:
         return None
+    from ..model.tight_bound import tight_bound
     r = measure(cfg, n_triangles, with_bound=False)
     keep = {k: r[k] for k in ("normals", "diffuse", "specular") if k in r}
     keep["triangles"] = r.get("triangles", n_triangles)
     keep["seed"] = r.get("seed")
-    keep["doc"] = "model.errors.measure against the float reference (max over the seeded set)"
+    keep["doc"] = ("normals/diffuse/specular: sample maxima, model.errors.measure against the "
+                   "float reference over the seeded set (a measurement, not a bound); bound: "
+                   "proven for every triangle within theta_max and every light")
+    b = tight_bound(cfg)
+    keep["bound"] = {k: b[k] for k in ("angle_deg", "length", "normal_ulp", "diffuse_lsb",
+                                       "specular_lsb", "method") if k in b}
     return keep
 
 
@@ -542,6 +548,11 @@ def _summary(sc: dict) -> list:
         lines.append(f"  expected max error ({e['triangles']} triangles): normals "
                      f"{e['normals']['max_angle_deg']:.4g} deg, diffuse "
                      f"{e['diffuse']['max_lsb']:.3g} LSB, specular {e['specular']['max_lsb']:.3g} LSB")
+        b = e.get("bound")
+        if b and "angle_deg" in b:
+            lines.append(f"  proven bound (every triangle within theta_max, every light): normals "
+                         f"{b['angle_deg']:.4g} deg, diffuse {b['diffuse_lsb']:.3g} LSB, specular "
+                         f"{b['specular_lsb']:.3g} LSB")
     return lines
 
 

@@ -144,3 +144,26 @@ def test_external_stream_testbench_w9(tmp_path, R, name):
     p = _run(d, vec, tmp_path / "w", seed=R)
     assert p.returncode == 0, p.stdout + p.stderr
     assert p.stdout.startswith("PASS 10000 triangles"), p.stdout
+
+
+@pytest.mark.slow
+def test_external_stream_testbench_fpga_preset(tmp_path):
+    """The main job's processor (preset ``fpga``: R = 1, instantiated MULT18X18D with the
+    stall on CE0, cheap shading), exactly as ``make`` emits it, driven by the sidecar-only
+    testbench with the sidecar's cell model: 10,000 triangles with random input bubbles and
+    output backpressure, every beat bit-exact with the fast model."""
+    cfg = model.preset("fpga")
+    d = gv.generate(cfg, "stream_processor", BUILD)
+    from chebyshade.model.cost import cost_summary, shade_cost
+    sc = json.loads((d / f"{TOP}.json").read_text())
+    u = sc["protocol"]["units"]
+    # the model's DSP count: units x their multipliers, + the 3 per-triangle I_l k products
+    want = (u["basic_block_units"] * cost_summary(cfg, "basic_block")["dsp_estimate"] +
+            u["dichotomy_units"] * cost_summary(cfg, "dichotomy")["dsp_estimate"] +
+            u["shade_units"] * shade_cost(cfg)["mult18_estimate"] + 3)
+    assert sc["cells"]["count"] == want == 121
+    assert sc["cells"]["smallest_device_by_dsp"] == "LFE5U-85F"
+    vec = _vectors(cfg, 10_000, 47, tmp_path / "v.json")
+    p = _run(d, vec, tmp_path / "w", seed=7, p_valid=0.8, p_ready=0.7)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert p.stdout.startswith("PASS 10000 triangles"), p.stdout
