@@ -255,3 +255,15 @@ def test_ecp5_cells_lint_clean_and_lint_needs_the_model(tmp_path):
     (tmp_path / sc["cells"]["sim_model"]).unlink()
     ok, report = gv.lint(tmp_path, sc["top"])
     assert not ok and "MULT18X18D" in report
+
+
+def test_sidecar_expected_error_keeps_the_proven_bound_apart_from_the_sample():
+    """``expected_error``: sample maxima (measured, labelled with their triangle count and
+    seed) and ``bound`` (proven, with its method); the bound covers the sample."""
+    e = gv._expected_error(model.preset("default").replace(w=5), 200)
+    assert e["triangles"] >= 200 and e["seed"] is not None and "sample maxima" in e["doc"]
+    b = e["bound"]
+    assert b["method"] and "proven" in e["doc"]
+    assert e["normals"]["max_angle_deg"] <= b["angle_deg"]
+    assert e["diffuse"]["max_lsb"] <= b["diffuse_lsb"]
+    assert e["specular"]["max_lsb"] <= b["specular_lsb"]
