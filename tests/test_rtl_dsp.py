@@ -544,6 +544,7 @@ def _ecp5_stream_run(tmp_path, tie_ce: bool, n: int = 300):
 
 
 @pytest.mark.slow
+@pytest.mark.soak          # CI runs the w = 9 twin: tests/test_stream_external.py fpga preset
 @pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
 def test_ecp5_stream_core_stalls_in_verilator(tmp_path):
     """The global stall with instantiated DSPs: 300 triangles through the ecp5-style core

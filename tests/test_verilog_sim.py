@@ -63,6 +63,7 @@ def test_ecp5_cells_bit_exact_through_the_cli_flow(block):
 
 
 @pytest.mark.slow
+@pytest.mark.soak          # covered in CI by the fpga preset's processor (tests/test_stream_external.py)
 def test_ecp5_cells_basic_block_bit_exact_w9():
     """The default basic block with MULT18X18D instances (36), w = 9, through the CLI flow."""
     cfg = model.preset("default").replace(pipeline=4, dsp="ecp5")
