@@ -1,8 +1,11 @@
 """The DSP multiplier primitive of the DSP-speed pipeline (``cfg.pipeline == 4``).
 
-:func:`dsp_mul` builds one ``a * b`` with an input, a pipeline and an output register:
-the exact product of the operands present at cycle ``t`` appears at cycle ``t + 3``
-(:data:`LATENCY`).  Operands are Amaranth values, each signed or unsigned by its own shape;
+:func:`dsp_mul` builds one ``a * b`` with an input, a pipeline and an output register in
+the DSP and one register in the fabric after it: the exact product of the operands present
+at cycle ``t`` appears at cycle ``t + 4`` (:data:`LATENCY`).  The fabric register ends the
+route out of the DSP column at a flip-flop: on the default basic block (LFE5U-85F, carry
+chains split at 20 bits) the path MULT18X18D output -> LUT -> 20-bit carry chain was 6.7 ns
+(148 MHz), 3.2 ns of it the route from the DSP.  Operands are Amaranth values, each signed or unsigned by its own shape;
 they must fit one 18 x 18 multiplier (:func:`fits`): both unsigned and at most 18 bits, or
 otherwise each at most 18 bits if signed and 17 bits if unsigned (an unsigned operand is
 zero-extended into the signed mode, so the primitive is only ever used in its two uniform
@@ -48,8 +51,9 @@ from amaranth.hdl import Cat, ClockSignal, Const, Instance, Module, Signal, Valu
 __all__ = ["LATENCY", "STYLES", "dsp_style", "current_style", "dsp_enable", "current_enable",
            "fits", "product_shape", "dsp_mul", "ecp5_sim_model"]
 
-#: cycles from the operands to the product (input, pipeline and output register)
-LATENCY = 3
+#: cycles from the operands to the product (input, pipeline and output register in the DSP,
+#: one fabric register after it)
+LATENCY = 4
 STYLES = ("behavioural", "infer", "ecp5")
 
 _STYLE = contextvars.ContextVar("chebyshade_dsp_style", default="behavioural")
@@ -129,7 +133,7 @@ def _ext18(v: Value) -> Value:
 def dsp_mul(m: Module, a: Value, b: Value, *, style: str | None = None,
             name: str = "mul", enable=None) -> Value:
     """``a * b`` in one DSP multiplier with latency :data:`LATENCY` (operands at cycle
-    ``t``, product at ``t + 3``, counted in enabled clocks); returns a value of
+    ``t``, product at ``t + 4``, counted in enabled clocks); returns a value of
     :func:`product_shape`.  ``enable`` (one bit, ``ecp5`` style only): the instance's clock
     enable ``CE0`` (``None``: tied high); the other styles build ``d.sync`` registers, which an
     enclosing ``EnableInserter`` gates.  Raises ``ValueError`` if the operands do not
@@ -146,7 +150,7 @@ def dsp_mul(m: Module, a: Value, b: Value, *, style: str | None = None,
         pp = Signal(ps, name=f"{name}_pp", reset_less=True)
         po = Signal(ps, name=f"{name}_p", reset_less=True)
         m.d.sync += [ra.eq(a), rb.eq(b), pp.eq(ra * rb), po.eq(pp)]
-        return po
+        return _fabric_reg(m, po, ps, name)
     if enable is None:
         ce = Const(1, 1)
     else:
@@ -182,7 +186,15 @@ def dsp_mul(m: Module, a: Value, b: Value, *, style: str | None = None,
         i_SOURCEA=Const(0, 1), i_SOURCEB=Const(0, 1),
         i_CLK0=ClockSignal("sync"), i_CE0=ce, i_RST0=Const(0, 1))
     out = p[:ps.width]
-    return out.as_signed() if ps.signed else out.as_unsigned()
+    return _fabric_reg(m, out.as_signed() if ps.signed else out.as_unsigned(), ps, name)
+
+
+def _fabric_reg(m: Module, v: Value, shape, name: str) -> Value:
+    """``v`` one clock later, through a fabric flip-flop (``d.sync``: an enclosing
+    ``EnableInserter`` gates it like the rest of the block)."""
+    r = Signal(shape, name=f"{name}_pf", reset_less=True)
+    m.d.sync += r.eq(v)
+    return r
 
 
 _REGS = ("INPUTA", "INPUTB", "PIPELINE", "OUTPUT")

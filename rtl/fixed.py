@@ -21,7 +21,7 @@ registers, so every pipeline is balanced.  Constants (and the constant zeros of
 
 DSP speed (``cfg.pipeline == 4``, :data:`DSP_LEVEL`; the same raw integers as every other
 level): every product goes through :func:`rtl.dsp.dsp_mul` (input, pipeline and output
-register: 3 cycles) in the backend's ``dsp`` style (``behavioural``, ``infer`` or ``ecp5``);
+register in the DSP, one fabric register: 4 cycles) in the backend's ``dsp`` style (``behavioural``, ``infer`` or ``ecp5``);
 an operand wider than the multiplier (e.g. the default's s(2,17) = 19 bits) is split: up to
 2 excess low bits become LUT-side corrections (``y`` masked by the bit, added as a term),
 more become partial products.  Sums are *pending* (:class:`_Sum`: shifted, signed terms
