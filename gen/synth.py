@@ -265,7 +265,22 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     res["area"]["doc"] = (f"the block alone ({tgt.synth_command} -noflatten; wrapper registers "
                           f"excluded); dsp in {tgt.dsp_shape[0]}x{tgt.dsp_shape[1]} multiplier units")
     res["wrapper_ff"] = tgt.area(_cells(stat, WRAPPER))["ff"] - res["area"]["ff"]
+    a = res["area"]
+    counts = {"luts": a["lut4_equiv"], "ffs": a["ff"], "dsp": a["dsp"], "ebr": a["ebr"]}
+    fit = tgt.smallest_fit(counts)
+    res["fits_by_synthesis"] = fit.name if fit else None
+    res["fits_by_synthesis_doc"] = ("the smallest device with at least the block's LUT4 "
+                                    "equivalents, FFs, DSPs and EBRs after synthesis (wrapper "
+                                    "excluded; place and route may still fail)")
     if not pnr:
+        return res
+    over = {k: (v, getattr(dev, k)) for k, v in counts.items() if k != "dsp" and v > getattr(dev, k)}
+    if over:
+        res["fmax_mhz"] = None
+        res["fmax_unavailable"] = ("the synthesised block needs more than the " + dev.name +
+                                   " has: " + ", ".join(f"{k} {v:,} > {lim:,}"
+                                                        for k, (v, lim) in over.items()) +
+                                   "; place and route not attempted")
         return res
     netlist = "synth.json"
     limit, need = dev.dsp, res["area"]["dsp"]
@@ -401,6 +416,8 @@ def _line(r: dict) -> str:
                f"{r['area_fit']['lut4_equiv']} LUT4, {r['area_fit']['dsp']} DSP)")
     if r.get("fmax_mhz"):
         fm += f" on {r['device']}, fits {r.get('fits_device') or 'no device of the family'}"
+    elif "fits_by_synthesis" in r:
+        fm += f"; by synthesis counts fits {r['fits_by_synthesis'] or 'no device of the family'}"
     if r.get("triangles_per_second"):
         fm += (f", II {r['initiation_interval']}: {r['triangles_per_second'] / 1e6:.2f} M "
                f"triangles/s")

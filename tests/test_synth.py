@@ -237,3 +237,22 @@ def test_sweep_synth_end_to_end(tmp_path):
         assert r["synth_target"] == "ecp5" and r["synth_device"] == "LFE5U-85F"
         f = float(r["synth_fmax_mhz"])
         assert 1 < f < 500 and float(r["synth_normals_per_second"]) == f * 1e6 * 3
+
+
+@needs_tools
+@pytest.mark.slow
+def test_over_capacity_block_is_not_placed(monkeypatch):
+    """A block whose synthesised LUT4 equivalents exceed the device's LUTs is not sent to
+    place and route (hours for nothing): Fmax is null with the counts named, and the
+    smallest device that holds it by synthesis counts is reported."""
+    cfg = model.preset("default")
+    ecp5 = synth.TARGETS["ecp5"]
+    a = synth.synth_block(cfg, "recip", BUILD, pnr=False)
+    assert a["fits_by_synthesis"] == "LFE5U-25F"
+    luts = a["area"]["lut4_equiv"]
+    tiny = dataclasses.replace(ecp5.devices[-1], luts=luts - 1)
+    monkeypatch.setitem(synth.TARGETS, "ecp5", ecp5.replace(devices=(tiny,)))
+    r = synth.synth_block(cfg, "recip", BUILD)
+    assert r["fmax_mhz"] is None and "pnr_seconds" not in r
+    assert f"luts {luts:,} > {luts - 1:,}" in r["fmax_unavailable"]
+    assert r["fits_by_synthesis"] is None
