@@ -8,7 +8,12 @@ Metrics, over the valid lattice points of every triangle:
 - ``normals.max_ulp``: max component error in ulp of ``normal``;
 - ``diffuse.max_lsb`` / ``specular.max_lsb``: max |raw - exact * 2^O| in output LSBs
   (the exact value is real-valued, so rounding alone contributes up to 0.5 LSB with
-  ``half_up`` and 1 LSB with ``floor``).
+  ``half_up`` and 1 LSB with ``floor``);
+- ``diffuse.worst_light_max_lsb`` / ``specular.worst_light_max_lsb`` (with
+  ``worst_light_triangles`` > 0): the same error under the worst light found per lattice
+  point -- every direction, ``I_l`` and ``k``'s in [0, 1] (:func:`model.worst_light.worst_light`)
+  -- on a subset of the test set; ``diffuse.worst_light`` / ``specular.worst_light`` name
+  the worst triangle (A, B, C), lattice point (i, j) and light (L, H, V, I_l, k's).
 """
 from __future__ import annotations
 
@@ -97,10 +102,50 @@ def poly_report(cfg: Config) -> dict:
     return out
 
 
+def worst_light_subset(n_total: int, n_extremes: int, k: int) -> np.ndarray:
+    """Indices of the test set checked under the worst light: every distinct extreme
+    triangle (the last ``n_extremes`` rows repeat each extreme once per extreme light, and
+    the light does not matter here) and evenly spaced random ones, ``k`` in all (fewer if
+    the set is smaller)."""
+    if k <= 0:
+        return np.zeros(0, dtype=np.int64)
+    n_rand = n_total - n_extremes
+    ext = np.arange(n_rand, n_total)
+    m = max(0, k - len(ext))
+    rnd = np.unique(np.linspace(0, n_rand - 1, m).astype(np.int64)) if m and n_rand else \
+        np.zeros(0, dtype=np.int64)
+    return np.concatenate([rnd, ext])[:max(k, 0)]
+
+
+def worst_light_metrics(cfg: Config, tris: np.ndarray, raw_normals: np.ndarray,
+                        progress=None) -> dict:
+    """:func:`model.worst_light.worst_light` over ``tris`` (free material) as the
+    ``worst_light`` part of :func:`measure`'s result: per ``diffuse``/``specular`` the
+    maximum and the worst triangle, point and light; plus the cost."""
+    from .worst_light import worst_light
+    # the extremes repeat one triangle under several lights: the normals are the same
+    _, first = np.unique(tris.reshape(len(tris), -1), axis=0, return_index=True)
+    first = np.sort(first)
+    r = worst_light(cfg, tris[first], raw_normals=raw_normals[first], progress=progress)
+    out = {"triangles": r["triangles"], "seconds": r["seconds"],
+           "ms_per_triangle": r["ms_per_triangle"], "note": r["note"], "h_rule": r["h_rule"],
+           "material": r["material"]}
+    for key in ("diffuse", "specular"):
+        e = dict(r[key])
+        e.pop("per_triangle", None)
+        if "triangle" in e:                       # index into ``tris``
+            e["triangle"] = dict(e["triangle"], index=int(first[e["triangle"]["index"]]))
+        out[key] = e
+    return out
+
+
 def measure(cfg: Config, n_triangles: int = 2000, seed: int = 1, engine: str = "fast",
-            with_bound: bool = True) -> dict:
+            with_bound: bool = True, worst_light_triangles: int = 0, progress=None) -> dict:
     """Run the model on the seeded test set and report the DESIGN §8 metrics (a JSON-able
-    dict; see the module docstring), the polynomial errors and the derived bound."""
+    dict; see the module docstring), the polynomial errors and the derived bound.
+    ``worst_light_triangles``: how many triangles of the set (:func:`worst_light_subset`)
+    to check under the worst light as well (0: none); ``progress(done, total)`` reports
+    that check."""
     tris, light = test_set(cfg, n_triangles, seed)
     validate_triangles(tris, cfg, strict=True)
     raw_in = quantise_inputs(tris, cfg, light)
@@ -113,6 +158,17 @@ def measure(cfg: Config, n_triangles: int = 2000, seed: int = 1, engine: str = "
     # processor that is the equal-angle reference itself)
     res["own"] = compare(cfg, tris, light, raw, own=True) if cfg.arch == "lerp" else \
         {k: res[k] for k in ("normals", "diffuse", "specular")}
+    if worst_light_triangles > 0:
+        n_ext = len(tris) - n_triangles
+        idx = worst_light_subset(len(tris), n_ext, worst_light_triangles)
+        wl = worst_light_metrics(cfg, tris[idx], raw.normals[idx], progress)
+        for key in ("diffuse", "specular"):
+            e = wl.pop(key)
+            res[key]["worst_light_max_lsb"] = e.pop("worst_light_max_lsb")
+            if "triangle" in e:                   # index into the whole test set
+                e["triangle"]["index"] = int(idx[e["triangle"]["index"]])
+            res[key]["worst_light"] = e
+        res["worst_light"] = wl
     res["poly"] = poly_report(cfg)
     res["model_seconds"] = dt
     if with_bound:
