@@ -31,11 +31,14 @@ Pipeline (each step a plain function, tested on its own):
 6. :func:`search` -- the minimal configuration (see its docstring for the cost metric and
    the order of the knobs) and the proof that every next-cheaper step fails.
 
-Accuracy metric (:func:`evaluate`): max |model - float reference| of diffuse and specular in
-output LSBs over the valid lattice points of every scene triangle under the scene light (and
-``probe_lights`` extra seeded lights), the float reference being ``model.reference``'s
-equal-angle block and exact shading, saturated at the top output code as in
-``model.errors.compare`` (the tests check that the two agree).
+Accuracy metric (:class:`Evaluator`): max |model - float reference| of diffuse and specular
+in output LSBs over the valid lattice points of every scene triangle, the float reference
+being ``model.reference``'s equal-angle block and exact shading, saturated at the top output
+code as in ``model.errors.compare`` (the tests check that the two agree).  Lights
+(``Evaluator(mode=...)``): ``worst`` (the default of ``chebyshade scene``) -- per lattice
+point the worst light direction found for the scene's material
+(:func:`model.worst_light.worst_light`), so the target holds for every light position;
+``scene`` -- the scene light and ``probe_lights`` extra seeded lights only.
 """
 from __future__ import annotations
 
@@ -723,11 +726,25 @@ class Evaluator:
     """
 
     def __init__(self, tris, lights: list, spec_exp: int, out_bits: int, target: Target,
-                 chunk: int = 1024):
+                 chunk: int = 1024, mode: str = "scene", material=None, progress=None):
+        if mode not in MODES:
+            raise ValueError(f"Evaluator mode must be one of {list(MODES)}, not {mode!r}")
         order = np.argsort(-spread_deg(tris), kind="stable")
         self.tris = np.asarray(tris)[order]
         self.lights = [_take_light(l, order, len(tris)) for l in lights]
         self.spec_exp, self.out_bits, self.target, self.chunk = spec_exp, out_bits, target, chunk
+        self.mode = mode
+        if mode == "worst":
+            if material is None:
+                l0 = lights[0]
+                material = tuple(float(np.asarray(getattr(l0, k)).reshape(-1)[0])
+                                 for k in ("I_l", "k_a", "k_d", "k_s"))
+            # the worst-light search is ~100x the cost of one light: smaller chunks, so
+            # that a failing configuration stops early
+            self.chunk = min(chunk, WORST_CHUNK)
+        self.material = material
+        self.progress = progress
+        self._exact = {}
         self._ref = {}
         self.cache = {}
         self.evaluations = 0
@@ -747,6 +764,59 @@ class Evaluator:
             self._ref[key] = (d, s)
         return self._ref[key]
 
+    def describe(self) -> dict:
+        """What the evaluator measures under (for reports)."""
+        if self.mode == "worst":
+            from .worst_light import WORST_LIGHT_NOTE
+            return {"mode": "worst", "material": dict(zip(("I_l", "k_a", "k_d", "k_s"),
+                                                          self.material)),
+                    "what": "the worst light direction found per lattice point for the scene's "
+                            "material (model.worst_light): " + WORST_LIGHT_NOTE}
+        return {"mode": "scene", "lights": len(self.lights),
+                "what": "the scene light and the seeded probe lights only"}
+
+    def exact(self, w: int, c: int):
+        key = (w, c)
+        if key not in self._exact:
+            from . import reference as ref
+            a, b = self._chunks()[c]
+            t = self.tris[a:b]
+            self._exact[key] = ref.normal_block(t[:, 0], t[:, 1], t[:, 2], w)
+        return self._exact[key]
+
+    def _worst(self, cfg: Config, early_exit: bool) -> dict:
+        from .worst_light import worst_light
+        dmax = smax = 0.0
+        done = 0
+        worst = {}
+        light0 = self.lights[0]
+        for c, (a, b) in enumerate(self._chunks()):
+            lt = _take_light(light0, np.arange(a, b), len(self.tris))
+            raw = run_raw(quantise_inputs(self.tris[a:b], cfg, lt), cfg)
+            r = worst_light(cfg, self.tris[a:b], raw_normals=raw.normals,
+                            exact=self.exact(cfg.w, c), material=self.material,
+                            seed=c)
+            best = {"diffuse": dmax, "specular": smax}
+            for key in ("diffuse", "specular"):
+                v = r[key]["worst_light_max_lsb"]
+                if key not in worst or v > best[key]:
+                    e = {k: r[key][k] for k in ("worst_light_max_lsb", "point", "light")
+                         if k in r[key]}
+                    if "triangle" in r[key]:          # index among the evaluator's triangles
+                        e["triangle"] = dict(r[key]["triangle"],
+                                             index=int(a + r[key]["triangle"]["index"]))
+                    worst[key] = e
+                    best[key] = max(best[key], v)
+            dmax, smax = best["diffuse"], best["specular"]
+            done = b
+            if self.progress:
+                self.progress(done, len(self.tris))
+            if early_exit and not self.target.met({"diffuse_lsb": dmax, "specular_lsb": smax}):
+                break
+        m = {"diffuse_lsb": dmax, "specular_lsb": smax, "triangles_checked": int(done),
+             "triangles": int(len(self.tris)), "lights": "worst", "worst_light": worst}
+        return m
+
     def __call__(self, cfg: Config, early_exit: bool = True) -> dict:
         key = (cfg.to_json(sort_keys=True), early_exit)
         if key in self.cache:
@@ -755,6 +825,10 @@ class Evaluator:
         if full in self.cache:
             return self.cache[full]
         t0 = time.perf_counter()
+        if self.mode == "worst":
+            m = self._worst(cfg, early_exit)
+            done = m["triangles_checked"]
+            return self._finish(key, m, done, t0)
         from .lattice import lattice_map
         valid = lattice_map(cfg.w)[3]
         scale = 2.0 ** self.out_bits
@@ -772,6 +846,9 @@ class Evaluator:
                 break
         m = {"diffuse_lsb": dmax, "specular_lsb": smax, "triangles_checked": int(done),
              "triangles": int(len(self.tris)), "lights": len(self.lights)}
+        return self._finish(key, m, done, t0)
+
+    def _finish(self, key, m: dict, done: int, t0: float) -> dict:
         m["meets_target"] = self.target.met(m) and done == len(self.tris)
         if done < len(self.tris):
             m["early_exit"] = True
@@ -779,6 +856,12 @@ class Evaluator:
         self.evaluations += 1
         self.seconds += time.perf_counter() - t0
         return m
+
+
+#: lighting criteria of :class:`Evaluator`
+MODES = ("worst", "scene")
+#: triangles per chunk of the worst-light evaluation (the early-exit granularity)
+WORST_CHUNK = 128
 
 
 def _take_light(light: Light, idx, n: int) -> Light:

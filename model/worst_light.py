@@ -73,7 +73,7 @@ ALPHA_COARSE = 48          # float scan of the angle between H and N over [0, al
 ALPHA_FINE = 16            # finer float scan around the best coarse angle
 BT_ALPHA = 8               # bit-true angles per sign around the best float angle
 BT_UNIFORM = 16            # bit-true angles per sign spread uniformly over [0, alpha_max]
-TABLE_WINDOW_DIFFUSE = 256
+TABLE_PEAKS = 4            # residue peaks of the diffuse table either side of the dot so far
 TABLE_WINDOW = 32          # dot values (ulp of normal) either side of the best dot so far
 TABLE_OFFSETS = (0.0, -0.45, 0.45, -0.9, 0.9)  # aims off the dot grid point (ulp of normal)
 TABLE_TOP = 12             # predicted-worst dot values evaluated bit-true per point
@@ -320,6 +320,32 @@ def dot_table(cfg: Config, I_l: float, k: tuple) -> tuple:
 
 
 _TABLES: dict = {}
+_PEAKS: dict = {}
+
+
+def _residue_peaks(cfg: Config, I_l: float, k: tuple) -> np.ndarray:
+    """Sorted dot values q where the diffuse table's residue ``tab[q] - 2^O I_l (k_a + k_d
+    q 2^-F)`` is the largest or the smallest within one period of the output rounding
+    (``2^(F-O) / (I_l k_d)`` dot values) around q: where the rounding lands on its worst
+    side."""
+    key = (cfg.to_json(sort_keys=True), float(I_l), tuple(float(x) for x in k))
+    got = _PEAKS.get(key)
+    if got is None:
+        fn = cfg.derived.formats["normal"]
+        td, _ = dot_table(cfg, I_l, k)
+        q = np.arange(len(td))
+        r = td - 2.0 ** cfg.out_bits * np.clip(I_l * (k[0] + k[1] * q * fn.ulp), 0, 1)
+        per = int(max(2, min(len(td) // 2, 2 ** (fn.frac_bits - cfg.out_bits) / max(I_l * k[1], 1e-3))))
+        half = per // 2
+        pad = np.pad(r, half, mode="edge")
+        win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)
+        hi = r >= win.max(axis=-1)
+        lo = r <= win.min(axis=-1)
+        got = np.flatnonzero(hi | lo)
+        if len(_PEAKS) > 64:
+            _PEAKS.clear()
+        _PEAKS[key] = got
+    return got
 
 
 def _circle_frame(N, Nh):
@@ -365,13 +391,17 @@ def _table_stage(cfg: Config, nraw, N, best: "_Best", which: str, I_l, k3, top=T
     tab = td if which == "diffuse" else ts
     V = best.L if which == "diffuse" else best.H
     q0 = np.rint(_dot(Nh, V) / fn.ulp).astype(np.int64)
+    q = np.clip(q0[..., None] + np.arange(-TABLE_WINDOW, TABLE_WINDOW + 1), 0, len(tab) - 1)
+    offsets = TABLE_OFFSETS
     if which == "diffuse":
-        # the output rounding repeats every 2^(F-O) / (I_l k_d) dot values: cover one period
-        window = int(min(TABLE_WINDOW_DIFFUSE, max(TABLE_WINDOW, 2 ** (fn.frac_bits - cfg.out_bits))))
-        offsets = TABLE_OFFSETS[:3]
-    else:
-        window, offsets = TABLE_WINDOW, TABLE_OFFSETS
-    q = np.clip(q0[..., None] + np.arange(-window, window + 1), 0, len(tab) - 1)  # (T, P, Q)
+        # the output rounding repeats every ~2^(F-O) / (I_l k_d) dot values, farther than
+        # the window: add the dot values nearest q0 where the residue of the table (output
+        # minus its ideal value) peaks, either sign (:func:`_residue_peaks`)
+        peaks = _residue_peaks(cfg, I_l, tuple(k3))
+        if len(peaks):
+            at = np.searchsorted(peaks, q0)
+            near = np.clip(at[..., None] + np.arange(-TABLE_PEAKS, TABLE_PEAKS), 0, len(peaks) - 1)
+            q = np.concatenate([q, peaks[near]], axis=-1)                # (T, P, Q)
     scale = 2.0 ** cfg.out_bits
     topc = 1.0 - 2.0 ** -cfg.out_bits
     hw = tab[q]
