@@ -12,9 +12,12 @@ For each mesh it
    smallest of ``--w-choices`` whose lattice spacing on screen is at most ``--max-texel``
    pixels for 95 % of the triangles);
 3. searches the cheapest degrees and widths meeting the accuracy target (max diffuse and
-   specular error in output LSBs against the float reference, on the scene's triangles
-   under the scene light and ``--probe-lights`` seeded moving lights), and shows that the
-   next-cheaper step along every knob fails (``model.scene.search``).  Cost metric:
+   specular error in output LSBs against the float reference, on the scene's triangles;
+   ``--lights worst``, the default: under the worst light direction found per lattice point
+   for the scene's material ``--I-l``/``--ka``/``--kd``/``--ks`` (``model.worst_light``),
+   so the target holds wherever the light is; ``--lights scene``: under the scene light
+   and ``--probe-lights`` seeded moving lights only), and shows that the next-cheaper step
+   along every knob fails under the same criterion (``model.scene.search``).  Cost metric:
    multipliers, then total multiplier operand bits (``model.cost.cost_summary``, processor);
 4. compares with the generic configuration (``--preset``/``--config``, default ``default``,
    at the scene's specular exponent and output width): multipliers saved, error of each;
@@ -66,9 +69,13 @@ def add_parser(sub) -> None:
     g.add_argument("--ka", type=float, default=0.1, help="ambient coefficient (0.1)")
     g.add_argument("--kd", type=float, default=0.7, help="diffuse coefficient (0.7)")
     g.add_argument("--ks", type=float, default=0.3, help="specular coefficient (0.3)")
+    g.add_argument("--lights", choices=["worst", "scene"], default="worst",
+                   help="lights the target must hold under: 'worst' (default) -- the worst "
+                        "light direction found per lattice point, for the scene's material; "
+                        "'scene' -- the scene light and --probe-lights seeded lights")
     g.add_argument("--probe-lights", type=nonneg_int, default=2, metavar="K",
-                   help="extra seeded lights the target must also hold under (default 2; "
-                        "0: the scene light only)")
+                   help="with --lights scene: extra seeded lights the target must also hold "
+                        "under (default 2; 0: the scene light only)")
     g = p.add_argument_group("camera and scene")
     g.add_argument("--size", type=positive_int, nargs="+", default=[DEFAULT_SIZE], metavar="PX",
                    help=f"image width [height] in pixels (default {DEFAULT_SIZE})")
@@ -178,11 +185,15 @@ def scene_one(spec: str, outdir: Path, args, baseline) -> tuple:
              f"{wch['chosen']['texel_px']:.2f} px > {args.max_texel} px on screen (95th "
              f"percentile): the lighting texture is magnified (bilinear)")
     light = sc.scene_light(cam, pos, args.light, args.I_l, args.ka, args.kd, args.ks)
-    lights = [light] + sc.probe_lights(nrm, light, args.probe_lights)
+    mode = getattr(args, "lights", "worst")
+    probes = args.probe_lights if mode == "scene" else 0
+    lights = [light] + sc.probe_lights(nrm, light, probes)
     target = sc.Target(args.target_diffuse, args.target_specular)
-    ev = sc.Evaluator(nrm, lights, args.spec_exp, args.out_bits, target)
+    ev = sc.Evaluator(nrm, lights, args.spec_exp, args.out_bits, target, mode=mode,
+                      material=(args.I_l, args.ka, args.kd, args.ks))
     _log(f"{prep.name}: searching (w = {w}, theta_max = {th} deg, {len(pos)} triangles x "
-         f"{len(lights)} lights)")
+         + (f"{len(lights)} lights)" if mode == "scene" else
+            "the worst light direction of every lattice point)"))
     res = sc.search(ev, w, th, args.spec_exp, args.out_bits, log=_log,
                     name=f"scene_{_safe(prep.name)}")
     cfg = res.cfg
@@ -229,7 +240,7 @@ def scene_one(spec: str, outdir: Path, args, baseline) -> tuple:
         "lights": {"scene": {"L": np.asarray(light.L)[0].tolist(), "I_l": args.I_l,
                              "k_a": args.ka, "k_d": args.kd, "k_s": args.ks,
                              "H": "per triangle, (L + V)/|L + V| with V towards the eye"},
-                   "probe_lights": args.probe_lights},
+                   "probe_lights": probes, "criterion": ev.describe()},
         "cost_metric": "(multipliers, operand bits) lexicographic, model.cost.cost_summary(cfg, "
                        "'processor'); operand bits = sum of (width_a + width_b)",
         "chosen": {"config": cfg.to_dict(), "metrics": res.metrics, "cost": _cost_brief(res.cost)},
@@ -426,6 +437,17 @@ def _check_rows(rep: dict) -> list:
     return rows
 
 
+def _lights_text(rep: dict) -> str:
+    crit = rep["lights"].get("criterion", {"mode": "scene"})
+    if crit["mode"] == "worst":
+        m = crit["material"]
+        return (f"under the worst light direction found for every lattice point (material I_l = "
+                f"{m['I_l']:g}, k_a = {m['k_a']:g}, k_d = {m['k_d']:g}, k_s = {m['k_s']:g}; "
+                f"`--lights worst`, model.worst_light)")
+    return (f"under the scene light and {rep['lights']['probe_lights']} seeded probe lights "
+            f"(`--lights scene`)")
+
+
 def summary_lines(rep: dict) -> list:
     ch, b, s = rep["chosen"], rep["baseline"], rep["savings"]
     r = rep["render"]["metrics"]
@@ -433,6 +455,7 @@ def summary_lines(rep: dict) -> list:
         f"{rep['mesh']['name']}: {rep['mesh']['triangles']} triangles (spread max "
         f"{rep['spread_deg']['max']} deg), theta_max {rep['split']['theta_max_deg']:g} deg: "
         f"split {rep['split']['split_input_triangles']} -> {rep['split']['triangles']} triangles",
+        f"  lights   {_lights_text(rep)}",
         f"  chosen   {_knobs(ch['config'])}",
         f"           {ch['cost']['multipliers']} multipliers, {ch['cost']['operand_bits']} "
         f"operand bits; {_err(ch['metrics'])}",
@@ -489,8 +512,7 @@ def report_markdown(rep: dict) -> str:
         f"{sc_.get('p50')} px, 95th percentile {sc_.get('p95')} px (after splitting).", "",
         f"**Target**: max error against the float reference <= {t['diffuse_lsb']} LSB diffuse, "
         f"<= {t['specular_lsb']} LSB specular ({t['out_bits']}-bit outputs, n = {t['spec_exp']}), "
-        f"on all {rep['split']['triangles']} scene triangles under the scene light and "
-        f"{rep['lights']['probe_lights']} seeded probe lights.", "",
+        f"on all {rep['split']['triangles']} scene triangles " + _lights_text(rep) + ".", "",
         f"**Cost metric**: {rep['cost_metric']}.", "",
         "## theta_max and splitting", "",
         _md_table(["theta_max (deg)", "input triangles split", "triangles after", "extra",
@@ -558,6 +580,7 @@ def _brief(rep: dict) -> dict:
             "chosen": {k: rep["chosen"]["config"][k] for k in
                        ("w", "theta_max_deg", "deg_cos", "deg_recip", "deg_dich", "normal_frac",
                         "coef_frac", "guard")},
+            "lights": rep["lights"].get("criterion", {}).get("mode", "scene"),
             "chosen_metrics": rep["chosen"]["metrics"], "savings": rep["savings"],
             "baseline_metrics": rep["baseline"]["metrics"],
             "render": rep["render"]["metrics"], "within_target": rep["render"]["within_target"],
