@@ -102,19 +102,21 @@ def poly_report(cfg: Config) -> dict:
     return out
 
 
-def worst_light_subset(n_total: int, n_extremes: int, k: int) -> np.ndarray:
-    """Indices of the test set checked under the worst light: every distinct extreme
-    triangle (the last ``n_extremes`` rows repeat each extreme once per extreme light, and
-    the light does not matter here) and evenly spaced random ones, ``k`` in all (fewer if
-    the set is smaller)."""
+def worst_light_subset(tris: np.ndarray, n_extremes: int, k: int) -> np.ndarray:
+    """Indices of the test set ``tris`` checked under the worst light, ``k`` in all (fewer if
+    the set is smaller): every distinct extreme triangle first (the last ``n_extremes`` rows
+    repeat each extreme once per extreme light, and the light does not matter here), then
+    evenly spaced random ones."""
     if k <= 0:
         return np.zeros(0, dtype=np.int64)
-    n_rand = n_total - n_extremes
-    ext = np.arange(n_rand, n_total)
-    m = max(0, k - len(ext))
-    rnd = np.unique(np.linspace(0, n_rand - 1, m).astype(np.int64)) if m and n_rand else \
-        np.zeros(0, dtype=np.int64)
-    return np.concatenate([rnd, ext])[:max(k, 0)]
+    n_rand = len(tris) - n_extremes
+    ext = tris[n_rand:].reshape(n_extremes, -1)
+    _, first = np.unique(ext, axis=0, return_index=True)
+    ext_idx = n_rand + np.sort(first)[:k]
+    m = k - len(ext_idx)
+    rnd = np.unique(np.linspace(0, n_rand - 1, min(m, n_rand)).astype(np.int64)) \
+        if m > 0 and n_rand > 0 else np.zeros(0, dtype=np.int64)
+    return np.concatenate([ext_idx, rnd])
 
 
 def worst_light_metrics(cfg: Config, tris: np.ndarray, raw_normals: np.ndarray,
@@ -160,7 +162,7 @@ def measure(cfg: Config, n_triangles: int = 2000, seed: int = 1, engine: str = "
         {k: res[k] for k in ("normals", "diffuse", "specular")}
     if worst_light_triangles > 0:
         n_ext = len(tris) - n_triangles
-        idx = worst_light_subset(len(tris), n_ext, worst_light_triangles)
+        idx = worst_light_subset(tris, n_ext, worst_light_triangles)
         wl = worst_light_metrics(cfg, tris[idx], raw.normals[idx], progress)
         for key in ("diffuse", "specular"):
             e = wl.pop(key)

@@ -10,7 +10,8 @@ from chebyshade.gen.cli import main
 
 def test_error_json_has_the_documented_keys(tmp_path, capsys):
     out = tmp_path / "e.json"
-    assert main(["error", "--preset", "paper", "-n", "200", "--json", str(out)]) == 0
+    assert main(["error", "--preset", "paper", "-n", "200", "--worst-light-triangles", "12",
+                 "--json", str(out)]) == 0
     r = json.loads(out.read_text())
     assert r["config"]["name"] == "paper" and r["triangles"] > 200
     for k in ("max_angle_deg", "rms_angle_deg", "max_len_err", "max_ulp"):
@@ -21,15 +22,24 @@ def test_error_json_has_the_documented_keys(tmp_path, capsys):
     assert r["poly"]["recip"]["printed_max_rel_err"] == pytest.approx(0.04, rel=1e-3)
     assert r["poly"]["cos_phi"]["printed_max_rel_err"] == pytest.approx(2.19e-4, rel=1e-2)
     assert r["normals"]["max_angle_deg"] <= r["bound"]["normals"]["max_angle_deg"]
+    # the worst light (issue 12): the documented keys, a triangle of the set, a valid point
+    assert r["worst_light"]["triangles"] >= 9 and r["worst_light"]["ms_per_triangle"] > 0
+    for key in ("diffuse", "specular"):
+        wl = r[key]["worst_light"]
+        assert r[key]["worst_light_max_lsb"] > 0
+        assert set(wl["triangle"]) == {"index", "A", "B", "C"} and len(wl["point"]) == 2
+        assert set(wl["light"]) == {"L", "H", "V", "I_l", "k_a", "k_d", "k_s"}
+        assert 0 <= wl["triangle"]["index"] < r["triangles"]
     text = capsys.readouterr().out
     assert "normal angle" in text and "printed coefficients" in text
+    assert "worst light      diffuse" in text and "worst specular triangle" in text
 
 
 def test_error_with_config_file_and_bad_inputs(tmp_path, capsys):
     from chebyshade.model import preset
     cfg = tmp_path / "c.json"
     cfg.write_text(preset("default").replace(name="mine", w=5).to_json())
-    assert main(["error", "--config", str(cfg), "-n", "50", "--no-bound"]) == 0
+    assert main(["error", "--config", str(cfg), "-n", "50", "--no-bound", "--worst-light-triangles", "0"]) == 0
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"w": 9, "normal_frac": 99}))
     assert main(["error", "--config", str(bad)]) == 2
@@ -87,7 +97,7 @@ def test_an_unwritable_output_fails_at_once_naming_it(tmp_path, blocked, monkeyp
 
 
 def test_json_dash_writes_json_alone_to_stdout(capsys):
-    assert main(["error", "--preset", "paper", "-n", "20", "--no-bound", "--json", "-"]) == 0
+    assert main(["error", "--preset", "paper", "-n", "20", "--no-bound", "--json", "-", "--worst-light-triangles", "0"]) == 0
     cap = capsys.readouterr()
     r = json.loads(cap.out)                               # nothing else on stdout
     assert r["config"]["name"] == "paper" and r["triangles"] > 20
@@ -169,8 +179,35 @@ def test_vacuous_configuration_is_warned_about_on_the_command_line(tmp_path, cap
     vac = tmp_path / "vacuous.json"
     vac.write_text(preset("default").replace(name="tiny", normal_frac=6, coef_frac=8,
                                              guard=0).to_json())
-    assert main(["error", "--config", str(vac), "-n", "20", "--no-bound"]) == 0
+    assert main(["error", "--config", str(vac), "-n", "20", "--no-bound", "--worst-light-triangles", "0"]) == 0
     err = capsys.readouterr().err
     assert err.count("warning: configuration 'tiny': the derived error bound is vacuous") == 1
-    assert main(["error", "--preset", "default", "-n", "20", "--no-bound"]) == 0
+    assert main(["error", "--preset", "default", "-n", "20", "--no-bound", "--worst-light-triangles", "0"]) == 0
     assert "vacuous" not in capsys.readouterr().err
+
+
+def test_error_worst_light_is_reproducible_and_reports_progress(tmp_path, capsys):
+    """The worst light of ``chebyshade error --json`` (issue 12), re-run through the API on
+    its triangle, gives the reported error at its point; progress goes to stderr."""
+    import numpy as np
+    from chebyshade import model
+    from chebyshade.model import reference as ref
+    out = tmp_path / "e.json"
+    assert main(["error", "--preset", "default", "-n", "16", "--no-bound",
+                 "--worst-light-triangles", "10", "--json", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "worst light 10/10 triangles" in err or "worst light" in err
+    r = json.loads(out.read_text())
+    cfg = model.preset("default")
+    for key in ("diffuse", "specular"):
+        wl = r[key]["worst_light"]
+        t = np.asarray([[wl["triangle"]["A"], wl["triangle"]["B"], wl["triangle"]["C"]]])
+        lt = model.Light(**{k: (tuple(v) if isinstance(v, list) else v)
+                            for k, v in wl["light"].items() if k != "V"})
+        res = model.shade_triangles(t, cfg, lt)
+        d, s = ref.shade_light(ref.normal_block(t[:, 0], t[:, 1], t[:, 2], cfg.w), lt,
+                               cfg.spec_exp, cfg.out_bits)
+        i, j = wl["point"]
+        raw = (res.diffuse_raw if key == "diffuse" else res.specular_raw)[0, j, i]
+        exact = (d if key == "diffuse" else s)[0, j, i] * 2 ** cfg.out_bits
+        assert abs(raw - exact) == pytest.approx(r[key]["worst_light_max_lsb"], abs=1e-9)

@@ -580,3 +580,107 @@ def test_scene_and_probe_lights():
     assert not np.allclose(probes[0].L, probes[1].L)
     with pytest.raises(sc.InputError, match="light direction"):
         sc.scene_light(cam, p.tri_pos, L=(0, 0, 0))
+
+
+# --- the worst-light criterion (issue 12) ------------------------------------------------------
+SCENE_MAT = (1.0, 0.1, 0.7, 0.3)
+
+
+def independent_lights(tri_nrm, k, seed):
+    """``k`` seeded random lights the search never saw: L and V each within 85 deg of the
+    triangle's mean normal (any light above the surface), H their half-way vector, the
+    scene's material."""
+    rng = np.random.default_rng(seed)
+    mean = tri_nrm.sum(axis=1)
+    mean /= np.linalg.norm(mean, axis=1, keepdims=True)
+    out = []
+    from chebyshade.model.triangles import random_unit, rotate_towards
+    for _ in range(k):
+        n = len(tri_nrm)
+        L = rotate_towards(mean, random_unit(rng, n), rng.uniform(0, math.radians(85), n))
+        V = rotate_towards(mean, random_unit(rng, n), rng.uniform(0, math.radians(85), n))
+        H = (L + V) / np.linalg.norm(L + V, axis=1, keepdims=True)
+        out.append(sc.Light(L=L, H=H, I_l=SCENE_MAT[0], k_a=SCENE_MAT[1], k_d=SCENE_MAT[2],
+                            k_s=SCENE_MAT[3]))
+    return out
+
+
+def independent_max(cfg, tri_nrm, lights):
+    """Max diffuse/specular error over ``lights`` by model.errors.compare (not the Evaluator)."""
+    d = s = 0.0
+    for lt in lights:
+        c = compare(cfg, tri_nrm, lt, run_raw(quantise_inputs(tri_nrm, cfg, lt), cfg))
+        d, s = max(d, c["diffuse"]["max_lsb"]), max(s, c["specular"]["max_lsb"])
+    return d, s
+
+
+def test_worst_evaluator_dominates_the_scene_lights_and_describes_itself():
+    p, cam, lights = small_scene(probes=2)
+    cfg = preset("default").replace(name="t", theta_max_deg=40.0, normal_frac=11, coef_frac=13)
+    worst = sc.Evaluator(p.tri_nrm, lights[:1], 16, 8, sc.Target(), mode="worst",
+                         material=SCENE_MAT)
+    scene = sc.Evaluator(p.tri_nrm, lights, 16, 8, sc.Target(), mode="scene")
+    mw, ms = worst(cfg, early_exit=False), scene(cfg, early_exit=False)
+    assert mw["triangles_checked"] == 80 and mw["lights"] == "worst"
+    assert mw["diffuse_lsb"] >= ms["diffuse_lsb"] and mw["specular_lsb"] >= ms["specular_lsb"]
+    d, s = independent_max(cfg, p.tri_nrm, independent_lights(p.tri_nrm, 3, seed=99))
+    assert mw["diffuse_lsb"] >= d and mw["specular_lsb"] >= s
+    assert worst.describe()["mode"] == "worst" and scene.describe()["mode"] == "scene"
+    assert worst.describe()["material"]["k_s"] == 0.3
+    # the worst light it reports reproduces through the API on that triangle
+    e = mw["worst_light"]["specular"]
+    t = worst.tris[e["triangle"]["index"]][None]
+    lt = sc.Light(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in e["light"].items()
+                     if k != "V"})
+    c = compare(cfg, t, lt, run_raw(quantise_inputs(t, cfg, lt), cfg))
+    assert c["specular"]["max_lsb"] >= e["worst_light_max_lsb"] - 1e-9
+    with pytest.raises(ValueError, match="mode"):
+        sc.Evaluator(p.tri_nrm, lights, 16, 8, sc.Target(), mode="probe")
+
+
+def test_search_under_the_worst_light_meets_the_target_under_unseen_lights():
+    """The configuration chosen under the worst light meets its target under seeded lights
+    the search never used, and every next-cheaper step fails under the same criterion
+    (w = 5, the 24 widest triangles of icosphere-1 and three knobs, to keep this fast; the
+    slow tier runs whole scenes)."""
+    p, cam, lights = small_scene(probes=0)
+    idx = np.argsort(-sc.spread_deg(p.tri_nrm), kind="stable")[:24]
+    tri = p.tri_nrm[idx]
+    lt = sc._take_light(lights[0], idx, len(p.tri_nrm))
+    ev = sc.Evaluator(tri, [lt], 16, 8, sc.Target(), mode="worst", material=SCENE_MAT)
+    r = sc.search(ev, 5, 45.0, 16, 8, knobs=("deg_cos", "normal_frac", "coef_frac"))
+    assert r.metrics["meets_target"] and r.metrics["lights"] == "worst"
+    d, s = independent_max(r.cfg, tri, independent_lights(tri, 4, seed=2024))
+    assert d <= 1.0 and s <= 2.0
+    assert d <= r.metrics["diffuse_lsb"] and s <= r.metrics["specular_lsb"]
+    for c in r.checks:
+        if "metrics" in c:
+            assert c["metrics"]["lights"] == "worst" and c["fails"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(sc.BUILTINS) + ["teapot", "spot", "suzanne"])
+def test_scene_choice_meets_the_target_under_unseen_lights(name, tmp_path):
+    """``chebyshade scene`` on a built-in or shared mesh (default --lights worst): the chosen
+    configuration meets the target on the split scene triangles under seeded lights the
+    search did not use."""
+    import json
+
+    from chebyshade.gen.cli import main
+    from chebyshade.model import Config
+    spec = name
+    extra = []
+    if name in ("teapot", "spot", "suzanne"):
+        spec = os.path.join(MESH_DIR, f"{name}.obj")
+        if not os.path.exists(spec):
+            pytest.skip(f"{spec} is absent")
+        extra = ["--allow-nonmanifold"] if name == "suzanne" else []
+    out = tmp_path / "o"
+    rc = main(["scene", spec, "-o", str(out), "--no-verilog", "--size", "128", *extra])
+    rep = json.loads((out / "scene_report.json").read_text())
+    assert rc == 0 and rep["lights"]["criterion"]["mode"] == "worst"
+    cfg = Config.load(out / "config.json")
+    prep = sc.prepare(sc.load_mesh(spec), allow_nonmanifold=bool(extra))
+    _, nrm, _, _ = sc.split_triangles(prep.tri_pos, prep.tri_nrm, cfg.theta_max_deg)
+    d, s = independent_max(cfg, nrm, independent_lights(nrm, 3, seed=77))
+    assert d <= 1.0 and s <= 2.0

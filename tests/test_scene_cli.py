@@ -10,7 +10,9 @@ from chebyshade.model import Config
 
 MESH_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..",
                         "shared", "meshes")
-FAST = ["--size", "96", "--probe-lights", "1"]
+# the plumbing tests size under the scene lights (fast); the worst-light default is the
+# slow tier's (tests/test_scene.py::test_scene_choice_meets_the_target_under_unseen_lights)
+FAST = ["--size", "96", "--lights", "scene", "--probe-lights", "1"]
 
 
 def run_scene(tmp_path, *extra, mesh="icosphere-1"):
@@ -29,6 +31,7 @@ def test_scene_writes_everything_and_shows_the_checks(tmp_path, capsys):
     cfg = Config.load(out / "config.json")
     assert cfg.to_dict() == rep["chosen"]["config"]
     assert rep["chosen"]["metrics"]["meets_target"]
+    assert rep["lights"]["criterion"]["mode"] == "scene" and rep["lights"]["probe_lights"] == 1
     assert rep["render"]["within_target"]
     assert rep["savings"]["operand_bits"]["saved"] > 0
     # every knob has its next-cheaper step shown, each failing or out of range
@@ -39,6 +42,7 @@ def test_scene_writes_everything_and_shows_the_checks(tmp_path, capsys):
         assert c.get("fails") or "outside" in c["result"]
     text = capsys.readouterr().out
     assert "next-cheaper steps" in text and "fails the target" in text
+    assert "`--lights scene`" in text
     md = (out / "scene_report.md").read_text()
     assert "Next-cheaper step along each knob" in md and "baseline `default`" in md
     from PIL import Image
