@@ -23,29 +23,42 @@ The error depends on the light only through ``N.L`` and ``N.H`` (``N`` exact) an
 - **specular** ``k_s |max(0, N_hw.H)^n - max(0, N.H)^n|``: with ``H = cos(a) N + sin(a) u``,
   ``u`` a unit vector perpendicular to ``N``, ``N_hw.H = cos(a)(1 + delta.N) + sin(a)
   delta.u`` is extreme for ``u = +-delta_perp/|delta_perp|``; what is left is 1-D in the
-  angle ``a`` between ``H`` and ``N``: a float scan over [0, 90] deg, a finer float scan
-  around the best angle, then bit-true evaluation at that angle and its neighbours;
-- **material**: the error scales with ``I_l k_d`` (``I_l k_s``): ``I_l = 1`` and
-  ``k = min(1, top / max(hw, exact))`` (the largest that does not saturate), rounded down
-  to the ``light`` format so that hardware and reference see the same value; ``k_a = 0``.
-  A final scan shifts the pre-rounding value by fractions of an LSB (``k_a = j 2^-O/J``,
-  or ``k`` lowered by ``j 2^-O/J``) to put the output rounding on the worst side.
+  angle ``a`` between ``H`` and ``N``: a float scan over [0, alpha_max] (:func:`alpha_max`),
+  a finer float scan around the best angle, then bit-true evaluation at that angle, its
+  neighbours and a uniform bit-true scan (the power chain's rounding is not in the float
+  model);
+- **dot tables** (the refinement that catches the hardware's rounding): the shade unit's
+  output depends on the light only through the rounded dot ``q = N_hw.L`` (``N_hw.H``), so
+  :func:`dot_table` tabulates it for every ``q`` once per configuration and material; per
+  point, for every ``q`` near the best dot so far (and, for the diffuse term, the ``q``
+  where the table's rounding residue peaks), the extreme exact ``N.L`` on the circle
+  ``N_hw.L = q`` is analytic (:func:`_circle`), the predicted worst ``q`` are built as
+  lights and evaluated bit-true;
+- **material** (``material=None``): the error scales with ``I_l k_d`` (``I_l k_s``):
+  ``I_l = 1`` and ``k = min(1, top / max(hw, exact))`` (the largest that does not saturate),
+  rounded down to the ``light`` format so that hardware and reference see the same value;
+  ``k_a = 0``; then a scan of ``k_a`` (``k_d``, ``k_s``) in steps of the ``light`` ulp puts
+  the output rounding on the worst side.  With a fixed ``material`` (a scene's) only the
+  directions are searched.
 
-Every candidate is then refined by random perturbations of the direction (seeded, angles
-of 1 to 8 ulp of ``normal``: the quantisation of ``L``/``H`` and of the dots is not
-smooth), evaluated bit-true, and the maximum is kept.  The result is a maximum over
-*evaluated* lights -- a lower bound on the true worst case that no light sample exceeds in
-practice (``tests/test_worst_light.py`` checks it against dense independent samples) --
-not a proof; the proven bound is ``model.bounds``.
+Every stage is followed by random perturbations of the best direction (seeded, log-uniform
+angles from one ulp of ``normal`` to 1 deg), evaluated bit-true; the maximum is kept.  The
+result is a maximum over *evaluated* lights -- a lower bound on the true worst case, which
+``tests/test_worst_light.py`` checks against dense independent samples (600 lights a point:
+it is at least as bad for the default and paper presets; at F = 11 with a fixed k_s it can
+fall short by up to one dot ulp through the power, I_l k_s n 2^(O-F) LSB) -- not a proof;
+the proven bound is ``model.bounds``.
 
 ``H`` is taken as any unit vector, as the processor's inputs allow: every unit ``H`` is the
 half-way vector of ``L = V = H`` (light and viewer along ``H``), which is the light the
 specular report gives; the diffuse report gives ``H = V = L``.
 
-Cost (w = 9, 225 points): 8 + 8 + 2J = 32 diffuse and 2 x 8 + 8 + 2J = 40 specular bit-true
-shade evaluations per point (J = 8) plus a 2 x (96 + 24)-angle float scan: ~16,000 shade
-evaluations a triangle, ~3-5 ms on one core (bench: ``chebyshade error --worst-light-triangles``
-prints the time per triangle).
+Cost per lattice point, free material: ~76 diffuse and ~128 specular bit-true shade
+evaluations and ~4,000 float ones (the scans and dot-table predictions); fixed material
+~36 + ~76.  At w = 9 (225 points) that is ~45,000 bit-true shade evaluations a triangle,
+vectorised over chunks of 8 triangles: ``chebyshade error`` prints the measured time per
+triangle (``worst_light.ms_per_triangle`` in its JSON).  The dot tables cost one shade
+evaluation per value of ``normal`` (2^(F+1)), once per configuration and material.
 """
 from __future__ import annotations
 
@@ -61,13 +74,14 @@ from .fixed import IntBackend, quantise_real
 from .lattice import lattice_map
 
 __all__ = ["worst_light", "bittrue_shade", "exact_shade", "diffuse_candidates",
-           "specular_frame", "WORST_LIGHT_NOTE"]
+           "specular_frame", "dot_table", "alpha_max", "hardware_normals", "light_of",
+           "WORST_LIGHT_NOTE"]
 
 #: a sentence for reports: what the worst-light figure is
 WORST_LIGHT_NOTE = ("max over lattice points of the error under the worst light found per point "
                     "(analytic candidates for N.L / a 1-D scan of the angle between H and N, then "
-                    "bit-true evaluation with the hardware's rounding of L and H and a refinement); "
-                    "H any unit vector (L = V = H); I_l = 1, k's chosen in [0, 1]")
+                    "bit-true evaluation with the hardware's rounding of L and H, dot-table and "
+                    "random refinement); H any unit vector (L = V = H)")
 
 ALPHA_COARSE = 48          # float scan of the angle between H and N over [0, alpha_max]
 ALPHA_FINE = 16            # finer float scan around the best coarse angle

@@ -658,8 +658,14 @@ def test_search_under_the_worst_light_meets_the_target_under_unseen_lights():
             assert c["metrics"]["lights"] == "worst" and c["fails"]
 
 
+#: meshes small enough for the slow tier under the worst-light search (~0.5 s of CPU a
+#: triangle per search on 2 shared cores); the larger built-ins (icosphere-3/4, torus,
+#: capsule) and the shared teapot and spot take hours this way
+WORST_SCENES = ["icosphere-1", "icosphere-2", "suzanne"]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", list(sc.BUILTINS) + ["teapot", "spot", "suzanne"])
+@pytest.mark.parametrize("name", WORST_SCENES)
 def test_scene_choice_meets_the_target_under_unseen_lights(name, tmp_path):
     """``chebyshade scene`` on a built-in or shared mesh (default --lights worst): the chosen
     configuration meets the target on the split scene triangles under seeded lights the

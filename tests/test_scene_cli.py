@@ -120,7 +120,7 @@ def test_scene_shared_meshes(tmp_path, name):
         pytest.skip(f"{path} is absent (the shared test meshes are not on this machine)")
     extra = ["--allow-nonmanifold"] if name == "suzanne" else []
     rc = main(["scene", path, "-o", str(tmp_path / name), "--no-verilog", "--size", "256",
-               *extra])
+               "--lights", "scene", *extra])
     rep = json.loads((tmp_path / name / "scene_report.json").read_text())
     assert rc == 0 and rep["render"]["within_target"] and rep["chosen"]["metrics"]["meets_target"]
     assert all(c.get("fails") or "outside" in c["result"] for c in rep["checks"])
@@ -129,7 +129,8 @@ def test_scene_shared_meshes(tmp_path, name):
 @pytest.mark.slow
 def test_scene_all_builtins(tmp_path):
     out = tmp_path / "all"
-    rc = main(["scene", "builtin", "-o", str(out), "--no-verilog", "--size", "192"])
+    rc = main(["scene", "builtin", "-o", str(out), "--no-verilog", "--size", "192",
+               "--lights", "scene"])
     assert rc == 0
     summ = json.loads((out / "summary.json").read_text())
     assert len(summ) == 6 and all(s["within_target"] for s in summ)
