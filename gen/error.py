@@ -35,7 +35,7 @@ def add_parser(sub):
     p.add_argument("--no-bound", action="store_true", help="skip the derived error bound")
     p.add_argument("--worst-light-triangles", type=nonneg_int, default=200, metavar="N",
                    help="triangles checked under the worst light of every lattice point "
-                        "(default 200; 0: skip; ~10-30 ms a triangle at w = 9)")
+                        "(default 200; 0: skip; ~0.1 s of CPU a triangle at w = 9)")
 
 
 def summary_lines(r: dict) -> list:
