@@ -41,7 +41,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from amaranth.hdl import Cat, ClockDomain, EnableInserter, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Cat, ClockDomain, Const, EnableInserter, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.fifo import SyncFIFO
 from amaranth.lib.wiring import In, Out
@@ -315,6 +315,28 @@ class StreamProcessor(wiring.Component):
         def at(t):
             return at0 if t % II == 0 else phase == (t % II)
 
+        phase_bits = max(1, (II - 1).bit_length())
+
+        def phase_mux(table):
+            """The value ``table[phase]`` (``len(table) == II``) as a binary tree of 2:1 muxes
+            on the phase bits, highest bit first, equal subtrees (the same objects) built
+            once: about half the LUTs of the ``Switch``'s parallel-case mux for the operand
+            and beat multiplexers of a folded core (a 25-way 54-bit mux on ECP5: 2,330 LUT4 +
+            871 PFUMX + 541 L6MUX21 against 3,723 + 1,758 + 1,076)."""
+            full = list(table) + [table[0]] * ((1 << phase_bits) - len(table))
+            memo = {}
+
+            def build(lo, size, bit):
+                key = tuple(id(v) for v in full[lo:lo + size])
+                if len(set(key)) == 1:
+                    return full[lo]
+                if key not in memo:
+                    half = size // 2
+                    memo[key] = Mux(phase[bit], build(lo + half, half, bit - 1),
+                                    build(lo, half, bit - 1))
+                return memo[key]
+            return build(0, len(full), phase_bits - 1)
+
         def store(value, written, reads, name, reset_less=True):
             """Capture ``value`` in clock ``written`` (mod II) into a chain of copies; return
             ``{read clock: the copy that holds it then}``."""
@@ -329,19 +351,21 @@ class StreamProcessor(wiring.Component):
 
         def mux(target, cases, name):
             """``target`` = the value of the case whose clock residue is now (the first case's
-            value in the other residues; with one case, that value always).  Each mux is its
-            own module: the simulator then re-evaluates only the muxes whose inputs changed."""
+            value in the other residues; with one case, that value always; of two cases of
+            one residue the first after ``cases[0]``).  Each mux is its own module: the
+            simulator then re-evaluates only the muxes whose inputs changed."""
             mm = Module()
             core.submodules[f"mux_{name}"] = mm
             if len(cases) == 1:
                 mm.d.comb += target.eq(cases[0][1])
                 return
-            with mm.Switch(phase):
-                for t, v in cases[1:]:
-                    with mm.Case(t % II):
-                        mm.d.comb += target.eq(v)
-                with mm.Default():
-                    mm.d.comb += target.eq(cases[0][1])
+            table = [cases[0][1]] * II
+            seen = set()
+            for t, v in cases[1:]:
+                if t % II not in seen:
+                    seen.add(t % II)
+                    table[t % II] = v
+            mm.d.comb += target.eq(phase_mux(table))
 
         # --- input: taken at clock 0 of a slot --------------------------------------------
         lay = in_layout(cfg)
@@ -522,22 +546,34 @@ class StreamProcessor(wiring.Component):
         push_now = Signal(name="push_now")
         bm = Module()
         core.submodules.beat = bm
-        with bm.Switch(phase):
-            for j in range(S):
-                t = s.push[j]
-                cnt, src = pts[j]
-                with bm.Case(t % II):
-                    bm.d.comb += push_now.eq(valid_rd[t])
-                    for i in range(S):
-                        if i < cnt:
-                            r, tt = src[i]
-                            bm.d.comb += [beat.normals[i].as_value().eq(rows[r][t][tt * VW:(tt + 1) * VW]),
-                                            beat.diffuse[i].eq(dif[i]), beat.specular[i].eq(spc[i])]
-                    mask = sum(1 << i for i in range(S) if valid[j, i])
-                    bm.d.comb += [beat.valid.eq(mask), beat.row.eq(j), beat.first.eq(j == 0),
-                                    beat.last.eq(j == S - 1), beat.flag.eq(flag_rd[t])]
-            with bm.Default():                        # no beat in this clock
-                bm.d.comb += push_now.eq(0)
+        # every field a phase_mux over the clock residues: the beat of row j at residue
+        # push[j] % II, 0 in the clocks without a beat (and at the points i >= cnt of a row)
+        zero = Const(0, 1)
+        tabs = {"push": [zero] * II, "flag": [zero] * II, "valid": [zero] * II,
+                "row": [zero] * II, "first": [zero] * II, "last": [zero] * II}
+        tabs.update({(k, i): [zero] * II for k in ("n", "d", "s") for i in range(S)})
+        for j in range(S):
+            t = s.push[j]
+            cnt, src = pts[j]
+            r0 = t % II
+            tabs["push"][r0] = valid_rd[t]
+            for i in range(cnt):
+                r, tt = src[i]
+                tabs[("n", i)][r0] = rows[r][t][tt * VW:(tt + 1) * VW]
+                tabs[("d", i)][r0] = dif[i]
+                tabs[("s", i)][r0] = spc[i]
+            tabs["valid"][r0] = Const(sum(1 << i for i in range(S) if valid[j, i]), S)
+            tabs["row"][r0] = Const(j, len(beat.row))
+            tabs["first"][r0] = Const(int(j == 0), 1)
+            tabs["last"][r0] = Const(int(j == S - 1), 1)
+            tabs["flag"][r0] = flag_rd[t]
+        bm.d.comb += [push_now.eq(phase_mux(tabs["push"])), beat.flag.eq(phase_mux(tabs["flag"])),
+                      beat.valid.eq(phase_mux(tabs["valid"])), beat.row.eq(phase_mux(tabs["row"])),
+                      beat.first.eq(phase_mux(tabs["first"])), beat.last.eq(phase_mux(tabs["last"]))]
+        for i in range(S):
+            bm.d.comb += [beat.normals[i].as_value().eq(phase_mux(tabs[("n", i)])),
+                          beat.diffuse[i].eq(phase_mux(tabs[("d", i)])),
+                          beat.specular[i].eq(phase_mux(tabs[("s", i)]))]
         m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(en & push_now),
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
