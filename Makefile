@@ -78,12 +78,13 @@ sweep-synth: $(STAMP)
 	  --set form=paper,orthogonal,recurrence --set var=s --set deg_cos=2,3,4 \
 	  --set deg_recip=2,3,4 --set deg_dich=2,3,4 --set coef_frac=16,18,20 --set guard=1,2,3 --synth
 
-# scene-sized processors: built-in examples, then the shared meshes where present
+# scene-sized processors: built-in examples, then the shared meshes where present (under the
+# scene's own and probe lights: the worst-light default takes hours on the larger meshes)
 scene: $(STAMP)
-	$(PY) -m chebyshade scene builtin -o $(OUT)/scene
+	$(PY) -m chebyshade scene builtin -o $(OUT)/scene --lights scene
 	@for m in teapot spot suzanne; do \
 	  if [ -f $(MESHES)/$$m.obj ]; then \
-	    $(PY) -m chebyshade scene $(MESHES)/$$m.obj -o $(OUT)/scene/$$m --allow-nonmanifold || exit $$?; \
+	    $(PY) -m chebyshade scene $(MESHES)/$$m.obj -o $(OUT)/scene/$$m --allow-nonmanifold --lights scene || exit $$?; \
 	  else echo "scene: $(MESHES)/$$m.obj absent, skipped"; fi; \
 	done
 
