@@ -57,6 +57,16 @@ DSP_LEVEL = 4
 _CARRY_BITS = contextvars.ContextVar("chebyshade_carry_bits", default=None)
 
 
+def _extend(v: Value, n: int) -> Value:
+    """``v`` extended to at least ``n`` bits by its own signedness (the same number)."""
+    v = Value.cast(v)
+    if len(v) >= n:
+        return v
+    pad = v[-1].replicate(n - len(v)) if v.shape().signed else Const(0, n - len(v))
+    r = Cat(v, pad)
+    return r.as_signed() if v.shape().signed else r.as_unsigned()
+
+
 @contextlib.contextmanager
 def carry_split(bits: int | None):
     """Within the block, backends built without an explicit ``carry_bits`` split every
@@ -501,7 +511,7 @@ class AmaranthBackend(Backend):
             terms += self._products(_tight(lo), y, lat)
         return terms
 
-    def _add_node(self, x: list, y: list, name: str, idx) -> list:
+    def _add_node(self, x: list, y: list, name: str, idx) -> list:  # noqa: C901
         """One registered adder: nodes ``[lat, value, shift, negate, lo, hi]`` (``lo``/``hi``
         the range of ``value``); the result node is one cycle after the later operand."""
         lat = max(x[0], y[0]) + 1
@@ -530,9 +540,12 @@ class AmaranthBackend(Backend):
         rs = _shape_for(lo, hi)
         base = self._name(f"{name}_add", idx)
         k = self.carry_bits
-        if k and rs.width - (d if low is not None else 0) > k + 1 and min(len(p), len(q)) > k:
+        if k and rs.width - (d if low is not None else 0) > k + 1 and max(len(p), len(q)) > k:
             # a wide adder in two stages: the low k bits and their carry, then the high
-            # parts (registered alongside) with that carry
+            # parts (registered alongside) with that carry; an operand narrower than k + 1
+            # bits is first extended by its sign (its high part is then its sign, and the
+            # carry chain of the high stage is no longer than the wider operand's high part)
+            p, q = _extend(p, k + 1), _extend(q, k + 1)
             c1 = Signal(k + 1, name=f"{base}_lo", reset_less=True)
             ph = Signal(p.shift_right(k).shape(), name=f"{base}_ph", reset_less=True)
             qh = Signal(q.shift_right(k).shape(), name=f"{base}_qh", reset_less=True)

@@ -19,6 +19,8 @@ SIX = {
     "default": preset("default"), "paper": preset("paper"), "narrow": NARROW, "wide": WIDE,
     "w5": preset("default").replace(name="w5", w=5),
     "lerp": preset("default").replace(name="lerp", arch="lerp"),
+    "floor": preset("default").replace(name="floor", rounding="floor"),
+    "w17t30": preset("default").replace(name="w17", w=17, theta_max_deg=30.0),
 }
 KEYS = ("angle_deg", "length", "normal_ulp", "diffuse_lsb", "specular_lsb")
 #: measure()'s metric of each bound key
