@@ -15,7 +15,7 @@ from chebyshade.model import tight_bound as tb
 
 from configs import NARROW, WIDE
 
-SIX = {
+SIX = {                      # the six of issue 12, and two more within 3x
     "default": preset("default"), "paper": preset("paper"), "narrow": NARROW, "wide": WIDE,
     "w5": preset("default").replace(name="w5", w=5),
     "lerp": preset("default").replace(name="lerp", arch="lerp"),
