@@ -296,11 +296,7 @@ class ErrorBackend(Backend):
 
     def vnorm(self, coefs):
         """Upper bound of ``|sum coefs[i] basis_i|`` (2-norm)."""
-        x = Af(0.0)
-        y = Af(0.0)
-        for c, (bx, by) in zip(coefs, self.coords):
-            x = x + c * bx
-            y = y + c * by
+        x, y = self.vcoord(coefs)
         return _norm2_up(x.mag(), y.mag())
 
     def vcoord(self, coefs):

@@ -457,6 +457,13 @@ def _free_ks(cfg: Config) -> tuple:
     return (1.0, math.floor((1.0 - 2.0 ** -cfg.out_bits) / ulp - 1) * ulp)
 
 
+def _evaluate(cfg, nraw, N, best, which, V, k):
+    """Bit-true errors of the candidate lights ``V`` (L = H = V) with the k's ``k``; keep the
+    worst per point in ``best`` for ``which`` (``diffuse`` or ``specular``)."""
+    ed, es = _errors(cfg, nraw, N, V, V, k)
+    best.update(ed if which == "diffuse" else es, V, V, k)
+
+
 def _search_chunk(cfg: Config, nraw, N, rng, material=None):
     """Per point (T, P) worst diffuse and specular errors and their lights (``_Best``).
     ``material``: None (I_l = 1 and the k's chosen per point) or a fixed
@@ -473,23 +480,19 @@ def _search_chunk(cfg: Config, nraw, N, rng, material=None):
     de = np.maximum(0, _dot(N[..., None, :], Lc))
     kd = _kmax(cfg, dh, de)
     k = np.stack([np.zeros_like(kd), kd, np.zeros_like(kd)], axis=-1)
-    ed, _ = _errors(cfg, nraw, N, Lc, Lc, k)
-    bd.update(ed, Lc, Lc, k)
+    _evaluate(cfg, nraw, N, bd, "diffuse", Lc, k)
     Lp = _perturb(rng, bd.L, fn.ulp, REFINE)
     kp = np.broadcast_to(bd.k[..., None, :], Lp.shape).copy()
     kp[..., 1] = _kmax(cfg, np.maximum(0, _dot(Nh[..., None, :], Lp)),
                        np.maximum(0, _dot(N[..., None, :], Lp)))
-    ed, _ = _errors(cfg, nraw, N, Lp, Lp, kp)
-    bd.update(ed, Lp, Lp, kp)
+    _evaluate(cfg, nraw, N, bd, "diffuse", Lp, kp)
     ka = _align_ks(cfg, bd.k, "diffuse", 2 * ALIGN)
     Lb = np.broadcast_to(bd.L[..., None, :], ka.shape)
-    ed, _ = _errors(cfg, nraw, N, Lb, Lb, ka)
-    bd.update(ed, Lb, Lb, ka)
+    _evaluate(cfg, nraw, N, bd, "diffuse", Lb, ka)
     _table_stage(cfg, nraw, N, bd, "diffuse", 1.0, (0.0, 1.0, 0.0))
     Lp = _perturb(rng, bd.L, fn.ulp, 2 * REFINE)                    # at the aligned k's
     kp = np.broadcast_to(bd.k[..., None, :], Lp.shape)
-    ed, _ = _errors(cfg, nraw, N, Lp, Lp, kp)
-    bd.update(ed, Lp, Lp, kp)
+    _evaluate(cfg, nraw, N, bd, "diffuse", Lp, kp)
     # --- specular: 1-D in the angle a between H and N, per sign of the lean
     bs = _Best(N.shape[:-1])
     Hc = _specular_candidates(cfg, N, Nh)
@@ -501,22 +504,18 @@ def _search_chunk(cfg: Config, nraw, N, rng, material=None):
         return np.stack([np.zeros_like(ks), np.zeros_like(ks), ks], axis=-1)
 
     kc = spec_k(Hc)
-    _, es = _errors(cfg, nraw, N, Hc, Hc, kc)
-    bs.update(es, Hc, Hc, kc)
+    _evaluate(cfg, nraw, N, bs, "specular", Hc, kc)
     Hp = _perturb(rng, bs.H, fn.ulp, REFINE)
     kp = spec_k(Hp)
-    _, es = _errors(cfg, nraw, N, Hp, Hp, kp)
-    bs.update(es, Hp, Hp, kp)
+    _evaluate(cfg, nraw, N, bs, "specular", Hp, kp)
     ka = _align_ks(cfg, bs.k, "specular", 2 * ALIGN)
     Hb = np.broadcast_to(bs.H[..., None, :], ka.shape)
-    _, es = _errors(cfg, nraw, N, Hb, Hb, ka)
-    bs.update(es, Hb, Hb, ka)
+    _evaluate(cfg, nraw, N, bs, "specular", Hb, ka)
     for kv in _free_ks(cfg):
         _table_stage(cfg, nraw, N, bs, "specular", 1.0, (0.0, 0.0, kv))
     Hp = _perturb(rng, bs.H, fn.ulp, 2 * REFINE)
     kp = np.broadcast_to(bs.k[..., None, :], Hp.shape)
-    _, es = _errors(cfg, nraw, N, Hp, Hp, kp)
-    bs.update(es, Hp, Hp, kp)
+    _evaluate(cfg, nraw, N, bs, "specular", Hp, kp)
     return bd, bs
 
 
@@ -534,22 +533,20 @@ def _search_fixed(cfg: Config, nraw, N, rng, material):
         e = _errors(cfg, nraw, N, L, H, kk, I_l)
         return e[0] if which == "diffuse" else e[1], kk
 
-    bd = _Best(N.shape[:-1])
-    Lc = diffuse_candidates(N, Nh)
-    e, kk = err(Lc, Lc, "diffuse")
-    bd.update(e, Lc, Lc, kk)
-    _table_stage(cfg, nraw, N, bd, "diffuse", I_l, k3)
-    Lp = _perturb(rng, bd.L, fn.ulp, 2 * REFINE, 16 * fn.ulp)
-    e, kk = err(Lp, Lp, "diffuse")
-    bd.update(e, Lp, Lp, kk)
-    bs = _Best(N.shape[:-1])
-    Hc = _specular_candidates(cfg, N, Nh, I_l * k3[2])
-    e, kk = err(Hc, Hc, "specular")
-    bs.update(e, Hc, Hc, kk)
-    _table_stage(cfg, nraw, N, bs, "specular", I_l, k3)
-    Hp = _perturb(rng, bs.H, fn.ulp, 2 * REFINE, 16 * fn.ulp)
-    e, kk = err(Hp, Hp, "specular")
-    bs.update(e, Hp, Hp, kk)
+    def stages(which, cand):
+        """Candidates, the table stage, then a perturbation around the best: one kind."""
+        best = _Best(N.shape[:-1])
+        e, kk = err(cand, cand, which)
+        best.update(e, cand, cand, kk)
+        _table_stage(cfg, nraw, N, best, which, I_l, k3)
+        V = _perturb(rng, best.L if which == "diffuse" else best.H, fn.ulp, 2 * REFINE,
+                     16 * fn.ulp)
+        e, kk = err(V, V, which)
+        best.update(e, V, V, kk)
+        return best
+
+    bd = stages("diffuse", diffuse_candidates(N, Nh))
+    bs = stages("specular", _specular_candidates(cfg, N, Nh, I_l * k3[2]))
     return bd, bs
 
 
