@@ -126,8 +126,11 @@ def test_dot_scale_any_where_stack(pipeline):
 def test_latency_alignment(pipeline):
     """Operands of different latency are delayed to the later one: back-to-back items never
     mix.  Registers appear exactly at the levels <= cfg.pipeline; at level 4 the multiply
-    takes the DSP's 3 cycles, the half-up rounding add 1, the saturation 1 and the final
-    add 1 (2 + 3 + 1 + 1 + 1 = 8)."""
+    takes the DSP primitive's cycles (rtl.dsp.LATENCY: input, pipeline and output register
+    in the DSP, one fabric register = 4), the half-up rounding add 1, the saturation 1 and
+    the final add 1 (2 + 4 + 1 + 1 + 1 = 9)."""
+    from chebyshade.rtl.dsp import LATENCY
+    assert LATENCY == 4
     cfg = preset("default").replace(pipeline=pipeline)
     f = Fmt(True, 3, 2)
 
@@ -137,7 +140,7 @@ def test_latency_alignment(pipeline):
         s = be.add(q, i_b)                                 # i_b must be delayed to match
         return {"o_s": s, "o_b": i_b, "o_flag": be.less(i_a, 0)}
     dut = Op(cfg=cfg, ins=[("i_a", f, ()), ("i_b", f, ())], fn=fn)
-    assert dut.latency == {0: 0, 1: 1, 2: 2, 3: 3, 4: 8}[pipeline]
+    assert dut.latency == {0: 0, 1: 1, 2: 2, 3: 3, 4: 9}[pipeline]
     rng = np.random.default_rng(pipeline)
     ins = {k: rng.integers(f.min_raw, f.max_raw, 300, endpoint=True) for k in ("i_a", "i_b")}
     _check(dut, ins)
