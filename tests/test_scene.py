@@ -665,7 +665,8 @@ WORST_SCENES = ["icosphere-1", "icosphere-2", "suzanne"]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", WORST_SCENES)
+@pytest.mark.parametrize("name", [n if n == "icosphere-1" else pytest.param(n, marks=pytest.mark.soak)
+                                  for n in WORST_SCENES])   # icosphere-2 ~8 min, suzanne longer
 def test_scene_choice_meets_the_target_under_unseen_lights(name, tmp_path):
     """``chebyshade scene`` on a built-in or shared mesh (default --lights worst): the chosen
     configuration meets the target on the split scene triangles under seeded lights the
