@@ -25,7 +25,8 @@ verilog: $(STAMP)
 verilog-parallel: $(STAMP)
 	$(PY) -m chebyshade verilog --preset default --block processor -o $(OUT)/verilog_parallel --lint
 
-# the main job's processor synthesised, placed and routed whole on an LFE5U-85F (about an hour)
+# the main job's processor synthesised, placed and routed whole on an LFE5U-85F (synthesis about
+# 40 min here; place and route of the whole processor not yet measured: expect hours)
 synth: $(STAMP)
 	$(PY) -m chebyshade synth --preset fpga --block stream_processor --timeout 9000 --json $(OUT)/synth_stream_processor.json
 
