@@ -15,8 +15,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $(STAMP)
 
-# main job: the buildable processor (preset fpga: streaming, R = 1, DSP speed with
-# instantiated MULT18X18D, cheap shading; fits an LFE5U-85F) -> Verilog, JSON sidecar, lint
+# main job: the streaming processor sized for an LFE5U-85F (preset fpga: R = 1, DSP speed with
+# instantiated MULT18X18D, cheap shading; 121 of its 156 DSPs) -> Verilog, JSON sidecar, lint
 # waivers, FuseSoC core, MULT18X18D simulation model; linted
 verilog: $(STAMP)
 	$(PY) -m chebyshade verilog --preset fpga --block stream_processor -o $(OUT)/verilog --lint
