@@ -234,7 +234,7 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     log = log or (lambda s: None)
     tgt = get_target(target)
     dev = tgt.device(device)
-    if getattr(cfg, "dsp", "generic") != "generic" and cfg.dsp != tgt.name:
+    if cfg.dsp != "generic" and cfg.dsp != tgt.name:
         from ..model import ConfigError
         raise ConfigError(f"configuration {cfg.name!r} has dsp={cfg.dsp!r} (instantiated "
                           f"{cfg.dsp} DSP cells), which target {tgt.name!r} ({tgt.family}) does "

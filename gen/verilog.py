@@ -103,7 +103,7 @@ def block_class(block: str):
 
 def _dsp_style(cfg) -> str:
     """The :mod:`rtl.dsp` style that ``cfg.dsp`` asks of the netlist."""
-    return "ecp5" if getattr(cfg, "dsp", "generic") == "ecp5" else "behavioural"
+    return "ecp5" if cfg.dsp == "ecp5" else "behavioural"
 
 
 def elaborate(cfg, block: str):
@@ -145,7 +145,7 @@ def cells_file(top: str) -> str:
 def cell_entry(cfg, top: str, text: str):
     """The sidecar's ``cells`` entry (or None for a netlist of generic cells only): family,
     cell, its instance count in ``text``, the simulation model's file name."""
-    info = _CELL_INFO.get(getattr(cfg, "dsp", "generic"))
+    info = _CELL_INFO.get(cfg.dsp)
     if info is None:
         return None
     count = len(re.findall(rf"^\s*{info['cell']}\s", text, re.M))

@@ -48,7 +48,7 @@ import contextvars
 
 from amaranth.hdl import Cat, ClockSignal, Const, Instance, Module, Signal, Value, signed, unsigned
 
-__all__ = ["LATENCY", "STYLES", "dsp_style", "current_style", "dsp_enable", "current_enable",
+__all__ = ["LATENCY", "STYLES", "dsp_style", "current_style", "dsp_enable", "current_enable", "extend",
            "fits", "product_shape", "dsp_mul", "ecp5_sim_model"]
 
 #: cycles from the operands to the product (input, pipeline and output register in the DSP,
@@ -121,13 +121,19 @@ def product_shape(a_shape, b_shape):
     return signed(w) if (a_shape.signed or b_shape.signed) else unsigned(w)
 
 
+def extend(v: Value, n: int) -> Value:
+    """``v`` extended to at least ``n`` bits by its own signedness (the same number)."""
+    v = Value.cast(v)
+    if len(v) >= n:
+        return v
+    pad = v[-1].replicate(n - len(v)) if v.shape().signed else Const(0, n - len(v))
+    r = Cat(v, pad)
+    return r.as_signed() if v.shape().signed else r.as_unsigned()
+
+
 def _ext18(v: Value) -> Value:
     """``v`` extended to 18 bits by its own signedness (as the DSP port sees it)."""
-    n = len(v)
-    if n == 18:
-        return v.as_unsigned()
-    pad = v[n - 1].replicate(18 - n) if v.shape().signed else Const(0, 18 - n)
-    return Cat(v.as_unsigned(), pad)
+    return extend(v, 18).as_unsigned()
 
 
 def dsp_mul(m: Module, a: Value, b: Value, *, style: str | None = None,

@@ -57,16 +57,6 @@ DSP_LEVEL = 4
 _CARRY_BITS = contextvars.ContextVar("chebyshade_carry_bits", default=None)
 
 
-def _extend(v: Value, n: int) -> Value:
-    """``v`` extended to at least ``n`` bits by its own signedness (the same number)."""
-    v = Value.cast(v)
-    if len(v) >= n:
-        return v
-    pad = v[-1].replicate(n - len(v)) if v.shape().signed else Const(0, n - len(v))
-    r = Cat(v, pad)
-    return r.as_signed() if v.shape().signed else r.as_unsigned()
-
-
 @contextlib.contextmanager
 def carry_split(bits: int | None):
     """Within the block, backends built without an explicit ``carry_bits`` split every
@@ -195,7 +185,7 @@ class AmaranthBackend(Backend):
         #: at the DSP-speed level, an adder wider than ``carry_bits + 1`` bits takes two
         #: stages (low ``carry_bits`` bits and their carry, then the rest); None: one stage
         self.carry_bits = carry_bits if carry_bits is not None else \
-            (_CARRY_BITS.get() or getattr(cfg, "carry_bits", 0) or None)
+            (_CARRY_BITS.get() or cfg.carry_bits or None)
         if self.carry_bits is not None and (not isinstance(self.carry_bits, int) or self.carry_bits < 1):
             raise ValueError(f"carry_bits must be a positive integer or None, not {self.carry_bits!r}")
         self.dsp_count = 0
@@ -545,7 +535,7 @@ class AmaranthBackend(Backend):
             # parts (registered alongside) with that carry; an operand narrower than k + 1
             # bits is first extended by its sign (its high part is then its sign, and the
             # carry chain of the high stage is no longer than the wider operand's high part)
-            p, q = _extend(p, k + 1), _extend(q, k + 1)
+            p, q = _dsp.extend(p, k + 1), _dsp.extend(q, k + 1)
             c1 = Signal(k + 1, name=f"{base}_lo", reset_less=True)
             ph = Signal(p.shift_right(k).shape(), name=f"{base}_ph", reset_less=True)
             qh = Signal(q.shift_right(k).shape(), name=f"{base}_qh", reset_less=True)

@@ -320,9 +320,9 @@ class StreamProcessor(wiring.Component):
         def phase_mux(table):
             """The value ``table[phase]`` (``len(table) == II``) as a binary tree of 2:1 muxes
             on the phase bits, highest bit first, equal subtrees (the same objects) built
-            once: about half the LUTs of the ``Switch``'s parallel-case mux for the operand
-            and beat multiplexers of a folded core (a 25-way 54-bit mux on ECP5: 2,330 LUT4 +
-            871 PFUMX + 541 L6MUX21 against 3,723 + 1,758 + 1,076)."""
+            once: fewer cells than the ``Switch``'s parallel-case mux (a 25-way 54-bit mux,
+            yosys synth_ecp5: 2,330 LUT4 + 871 PFUMX + 541 L6MUX21 against 3,723 + 1,758 +
+            1,076, i.e. -37 % LUT4 and about -50 % of the wide-mux cells)."""
             full = list(table) + [table[0]] * ((1 << phase_bits) - len(table))
             memo = {}
 
