@@ -42,7 +42,7 @@ from pathlib import Path
 
 from ..model.target import TARGETS, target as get_target
 from ..rtl.blocks import BLOCKS
-from .tools import _bin, nextpnr_exe, yosys_exe
+from .tools import _bin, nextpnr_exe, yosys_exe, yosys_version
 
 __all__ = ["TARGETS", "wrapper_verilog", "yosys_exe", "nextpnr_exe", "pnr_exe", "synth_block",
            "processor_block_sum", "add_parser", "run", "AREA_KEYS"]
@@ -254,7 +254,8 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     # relative to the tool's working directory: yowasp-runtime mounts its own temporary
     # directory over /tmp inside the wasm sandbox, so absolute /tmp/... paths are invisible
     vfile = Path(os.path.relpath(vdir.resolve() / (top + ".v"), d))
-    log(f"yosys {tgt.synth_command} {top} ...")
+    res["yosys"] = yosys_version()
+    log(f"{res['yosys']}: {tgt.synth_command} {top} ...")
     err, dt = _yosys(d, vfile, tgt, "synth.json", "stat.json", synth_timeout)
     res["synth_seconds"] = round(dt, 1)
     if err:

@@ -44,6 +44,7 @@ import numpy as np
 from amaranth.hdl import Cat, ClockDomain, Const, EnableInserter, Module, Mux, Signal, signed, unsigned
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.fifo import SyncFIFO
+from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
 from ..model import schedule as ms
@@ -337,6 +338,40 @@ class StreamProcessor(wiring.Component):
                 return memo[key]
             return build(0, len(full), phase_bits - 1)
 
+        def select(table):
+            """``table[phase]`` as a mux over the table's *distinct* values (by identity) on the
+            bits of an index that is itself a :func:`phase_mux` of constants: ``D - 1`` 2:1
+            muxes per bit for ``D`` distinct values instead of up to ``II - 1``."""
+            distinct, where = [], {}
+            for v in table:
+                if id(v) not in where:
+                    where[id(v)] = len(distinct)
+                    distinct.append(v)
+            if len(distinct) == 1:
+                return distinct[0]
+            if 2 * len(distinct) > len(table):
+                return phase_mux(table)
+            nb = (len(distinct) - 1).bit_length()
+            consts = [Const(k, nb) for k in range(len(distinct))]
+            idx = Signal(nb, name=f"sel{len(sel_index)}")
+            sel_index.append(idx)
+            core.d.comb += idx.eq(phase_mux([consts[where[id(v)]] for v in table]))
+            full = distinct + [distinct[-1]] * ((1 << nb) - len(distinct))
+            memo = {}
+
+            def build(lo, size, bit):
+                key = tuple(id(v) for v in full[lo:lo + size])
+                if len(set(key)) == 1:
+                    return full[lo]
+                if key not in memo:
+                    half = size // 2
+                    memo[key] = Mux(idx[bit], build(lo + half, half, bit - 1),
+                                    build(lo, half, bit - 1))
+                return memo[key]
+            return build(0, len(full), nb - 1)
+
+        sel_index = []
+
         def store(value, written, reads, name, reset_less=True):
             """Capture ``value`` in clock ``written`` (mod II) into a chain of copies; return
             ``{read clock: the copy that holds it then}``."""
@@ -365,7 +400,7 @@ class StreamProcessor(wiring.Component):
                 if t % II not in seen:
                     seen.add(t % II)
                     table[t % II] = v
-            mm.d.comb += target.eq(phase_mux(table))
+            mm.d.comb += target.eq(select(table))
 
         # --- input: taken at clock 0 of a slot --------------------------------------------
         lay = in_layout(cfg)
@@ -448,19 +483,14 @@ class StreamProcessor(wiring.Component):
             cols[c] = store(bunits[o.unit].o_normals, wt, sorted(set(row_reads.get(c, []))),
                             f"col{c}")
             flag_bits.append(store(bunits[o.unit].o_flag, wt, [s.flag_time], f"flag_col{c}")[s.flag_time])
-        chunk_reads = {}                        # row eval -> read clocks (shading and beats)
-        for c in s.chunks:
-            for i in range(c.lo, c.hi):
-                chunk_reads.setdefault(pts[c.j][1][i][0], []).append(c.issue)
-        for j, (cnt, src) in enumerate(pts):
-            for r, _ in src:
-                chunk_reads.setdefault(r, []).append(s.push[j])
-        rows = {}
+        rows_done = {}                          # row eval -> (unit, clock of its capture)
         for r in range(len(row_src)):
             o = writer[("row", r)]
             wt = o.issue + Lb
-            rows[r] = store(bunits[o.unit].o_normals, wt, sorted(set(chunk_reads[r])), f"row{r}")
+            rows_done[r] = (o.unit, wt)
             flag_bits.append(store(bunits[o.unit].o_flag, wt, [s.flag_time], f"flag_row{r}")[s.flag_time])
+        nbuf = self._normal_buffers(core, bunits, rows_done, at, select, W)
+
         for u, b in enumerate(bunits):
             ops = sorted([o for o in s.cols + s.rows if o.unit == u], key=lambda o: o.issue % II)
             a_cases, b_cases = [], []
@@ -511,11 +541,9 @@ class StreamProcessor(wiring.Component):
                     if port in shade_in:
                         cases.append((c.issue, shade_in[port][c.issue]))
                     elif port == "i_n":
-                        i = c.lo + p
-                        if i >= c.hi:
+                        if c.lo + p >= c.hi:
                             continue
-                        r, t = pts[c.j][1][i]
-                        cases.append((c.issue, rows[r][c.issue][t * VW:(t + 1) * VW]))
+                        cases.append((c.issue, nbuf.shade_read(c, p)))
                     elif port in light_port:
                         cases.append((c.issue, tri_field(c.issue, light_port[port])))
                     else:
@@ -526,6 +554,8 @@ class StreamProcessor(wiring.Component):
         fo = cfg.derived.formats["out"].width
         dif = [Signal(fo, name=f"dif{i}", reset_less=True) for i in range(S)]
         spc = [Signal(fo, name=f"spc{i}", reset_less=True) for i in range(S)]
+        # the beat's normals: read from the normal buffers with the shade results' capture
+        nrm = [Signal(VW, name=f"nrm{i}", reset_less=True) for i in range(S)]
         with core.Switch(phase):
             by_res = {}
             for c in s.chunks:
@@ -535,7 +565,8 @@ class StreamProcessor(wiring.Component):
                     for c in cs:
                         for i in range(c.lo, c.hi):
                             core.d.sync += [dif[i].eq(shades[i - c.lo].o_diffuse),
-                                            spc[i].eq(shades[i - c.lo].o_specular)]
+                                            spc[i].eq(shades[i - c.lo].o_specular),
+                                            nrm[i].eq(nbuf.beat_read(c, i - c.lo))]
             with core.Default():                      # hold (a complete case for lint)
                 core.d.sync += dif[0].eq(dif[0])
 
@@ -558,8 +589,7 @@ class StreamProcessor(wiring.Component):
             r0 = t % II
             tabs["push"][r0] = valid_rd[t]
             for i in range(cnt):
-                r, tt = src[i]
-                tabs[("n", i)][r0] = rows[r][t][tt * VW:(tt + 1) * VW]
+                tabs[("n", i)][r0] = nrm[i]
                 tabs[("d", i)][r0] = dif[i]
                 tabs[("s", i)][r0] = spc[i]
             tabs["valid"][r0] = Const(sum(1 << i for i in range(S) if valid[j, i]), S)
@@ -578,6 +608,110 @@ class StreamProcessor(wiring.Component):
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
 
+
+    def _normal_buffers(self, core, bunits, rows_done, at, select, W):
+        """The row evaluations' lattice normals on their way to the shade bank and the beats:
+        small memories per (shade unit ``p``, basic-block unit ``u``) holding the normal of
+        every chunk point that unit ``p`` shades and unit ``u`` computed (a second, third ...
+        memory ``k`` of the pair where one evaluation writes two such points: small ``w``),
+        instead of registers
+        per row evaluation and an ``II``-way multiplexer per shade input and beat point (which
+        cost ~63,000 LUT4 of the 78,000 of the R = 1 processor).
+
+        Entry ``e`` of a buffer is written in the clock its row evaluation's result is
+        captured (``issue + L_b``; one write per clock residue, by construction of the
+        schedule: checked here) and read combinationally (asynchronous read port, so LUT RAM
+        on ECP5) in the chunk's issue clock (the shade unit's ``i_n``) and in the clock its
+        shade results are captured (``issue + L_s``: the beat's normal, registered with the
+        diffuse and specular values).  A value read up to ``K * II`` clocks after its write
+        sits in bank ``(slot count - write clock // II) mod K`` of ``K`` (a power of two) banks
+        (the slot count advances once per ``II``), the memory equivalent of :func:`store`'s
+        chain of copies.  A buffer of one entry and one bank is a register."""
+        s, cfg = self._sched, self._cfg
+        II, Ls = s.II, self._lat["shade"]
+        pts = ms.row_points(cfg.w)
+        VW = 3 * W
+        ents = {}                               # (p, u, k) -> {(write clock, t): [chunks]}
+        home = {}                               # (chunk, p) -> (p, u, k)
+        for c in s.chunks:
+            for i in range(c.lo, c.hi):
+                r, t = pts[c.j][1][i]
+                u, wt = rows_done[r]
+                k = 0               # the first buffer of (p, u) holding the source or free then
+                while True:
+                    key = (i - c.lo, u, k)
+                    es = ents.setdefault(key, {})      # one entry per distinct source
+                    if (wt, t) in es or all(w0 % II != wt % II for w0, _ in es):
+                        break
+                    k += 1
+                es.setdefault((wt, t), []).append(c)
+                home[(c, i - c.lo)] = key
+        K = max(1, max(-(-(c.issue + Ls - wt) // II) for es in ents.values()
+                       for (wt, _), cs in es.items() for c in cs))
+        kb = (K - 1).bit_length()
+        count = Signal(kb, name="slot_count")
+        if kb:
+            with core.If(at(II - 1)):
+                core.d.sync += count.eq(count + 1)
+        banks = {}
+
+        def bank(clock):
+            off = (clock // II) % (1 << kb)
+            if off not in banks:
+                banks[off] = (count - off)[:kb]
+            return banks[off]
+
+        slices = {}
+        one, zero = Const(1, 1), Const(0, 1)
+        reads = {}
+        for (p, u, k), es in ents.items():
+            eb = (len(es) - 1).bit_length()
+            addrs = {}
+
+            def addr(e, clock):
+                if (e, clock // II % (1 << kb)) not in addrs:
+                    a = Const(e, eb) if eb else Const(0, 0)
+                    addrs[(e, clock // II % (1 << kb))] = Cat(a, bank(clock)) if kb else a
+                return addrs[(e, clock // II % (1 << kb))]
+
+            wen, wdata, waddr, r1, r2 = [zero] * II, [None] * II, [None] * II, [None] * II, [None] * II
+            for e, ((wt, t), cs) in enumerate(es.items()):
+                if wen[wt % II] is one:
+                    raise AssertionError(f"normal buffer {(p, u, k)} written twice in residue "
+                                         f"{wt % II}")
+                if (u, t) not in slices:
+                    slices[(u, t)] = bunits[u].o_normals[t * VW:(t + 1) * VW]
+                wen[wt % II], wdata[wt % II], waddr[wt % II] = one, slices[(u, t)], addr(e, wt)
+                for c in cs:
+                    r1[c.issue % II] = addr(e, c.issue)
+                    r2[(c.issue + Ls) % II] = addr(e, c.issue + Ls)
+            for tab in (wdata, waddr, r1, r2):
+                first = next(v for v in tab if v is not None)
+                tab[:] = [first if v is None else v for v in tab]
+            if eb + kb == 0:
+                reg = Signal(VW, name=f"nbuf{p}_{u}_{k}", reset_less=True)
+                with core.If(select(wen)):
+                    core.d.sync += reg.eq(select(wdata))
+                reads[(p, u, k)] = (reg, reg)
+                continue
+            mem = Memory(shape=unsigned(VW), depth=1 << (eb + kb), init=[])
+            core.submodules[f"nbuf{p}_{u}_{k}"] = mem
+            wp = mem.write_port()
+            rp1, rp2 = mem.read_port(domain="comb"), mem.read_port(domain="comb")
+            core.d.comb += [wp.en.eq(select(wen)), wp.data.eq(select(wdata)),
+                            wp.addr.eq(select(waddr)), rp1.addr.eq(select(r1)),
+                            rp2.addr.eq(select(r2))]
+            reads[(p, u, k)] = (rp1.data, rp2.data)
+
+        class _Buffers:
+            def shade_read(self, c, p):
+                """The normal of chunk ``c``'s point ``c.lo + p`` in clock ``c.issue``."""
+                return reads[home[(c, p)]][0]
+
+            def beat_read(self, c, p):
+                """The same normal in clock ``c.issue + L_s``."""
+                return reads[home[(c, p)]][1]
+        return _Buffers()
 
 #: the streaming blocks (CLI name -> class); ``gen.verilog`` emits them next to
 #: :data:`rtl.blocks.BLOCKS` (which holds the one-item-per-clock ``_Block`` components)
