@@ -585,7 +585,7 @@ class StreamProcessor(wiring.Component):
         tabs.update({(k, i): [zero] * II for k in ("n", "d", "s") for i in range(S)})
         for j in range(S):
             t = s.push[j]
-            cnt, src = pts[j]
+            cnt = pts[j][0]
             r0 = t % II
             tabs["push"][r0] = valid_rd[t]
             for i in range(cnt):
@@ -608,19 +608,17 @@ class StreamProcessor(wiring.Component):
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
 
-
     def _normal_buffers(self, core, bunits, rows_done, at, select, W):
         """The row evaluations' lattice normals on their way to the shade bank and the beats:
         small memories per (shade unit ``p``, basic-block unit ``u``) holding the normal of
         every chunk point that unit ``p`` shades and unit ``u`` computed (a second, third ...
         memory ``k`` of the pair where one evaluation writes two such points: small ``w``),
-        instead of registers
-        per row evaluation and an ``II``-way multiplexer per shade input and beat point (which
-        cost ~63,000 LUT4 of the 78,000 of the R = 1 processor).
+        instead of registers per row evaluation and an ``II``-way multiplexer per shade input
+        and beat point (which cost ~63,000 LUT4 of the 78,000 of the R = 1 processor).
 
         Entry ``e`` of a buffer is written in the clock its row evaluation's result is
-        captured (``issue + L_b``; one write per clock residue, by construction of the
-        schedule: checked here) and read combinationally (asynchronous read port, so LUT RAM
+        captured (``issue + L_b``; at most one write per clock residue and memory, by the
+        choice of ``k``) and read combinationally (asynchronous read port, so LUT RAM
         on ECP5) in the chunk's issue clock (the shade unit's ``i_n``) and in the clock its
         shade results are captured (``issue + L_s``: the beat's normal, registered with the
         diffuse and specular values).  A value read up to ``K * II`` clocks after its write
