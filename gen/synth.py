@@ -102,12 +102,29 @@ def _run(cmd, cwd, timeout, log_name):
     return p, time.perf_counter() - t0
 
 
+#: written beside a finished synthesis: the yosys version and script that made it
+DONE = "synth.done.json"
+
+
 def _yosys(d: Path, vfile: Path, tgt, out_json: str, stat_json: str, timeout):
-    """The target's synthesis of the wrapped block; returns ``(error or None, seconds)``."""
+    """The target's synthesis of the wrapped block; returns ``(error or None, seconds)``.
+    A synthesis that finished before in ``d`` (same yosys, same script: :data:`DONE`; the
+    directory's name already carries the configuration and source hashes) is reused:
+    ``seconds`` is then the original run's."""
     synth = " ".join((tgt.synth_command, "-noflatten", *tgt.synth_options))
     script = (f"read_verilog {vfile}; read_verilog wrapper.v; "
               f"{synth} -top {WRAPPER}; tee -q -o {stat_json} stat -json; "
               f"flatten; opt_clean; write_json {out_json}")
+    stamp = {"yosys": yosys_version(), "script": script}
+    done = d / DONE
+    if done.exists() and (d / out_json).exists() and (d / stat_json).exists():
+        try:
+            old = json.loads(done.read_text())
+        except ValueError:
+            old = {}
+        if {k: old.get(k) for k in stamp} == stamp:
+            return None, float(old.get("seconds", 0.0))
+    done.unlink(missing_ok=True)
     p, dt = _run([yosys_exe(), "-q", "-p", script], d, timeout, "yosys.log")
     if p is None:
         return f"synthesis did not finish within {timeout:.0f} s", dt
@@ -117,7 +134,21 @@ def _yosys(d: Path, vfile: Path, tgt, out_json: str, stat_json: str, timeout):
                if "ERROR" in ln or "wasm trap" in ln or re.search(r"yosys\.wasm!.*Pass::execute", ln)]
         return (f"yosys failed after {dt:.0f} s" + (": " + " | ".join(key[:3]) if key else "") +
                 f" (log {d / 'yosys.log'})"), dt
+    done.write_text(json.dumps({**stamp, "seconds": dt}, indent=1))
     return None, dt
+
+
+def read_stat(path: Path) -> dict:
+    """yosys ``stat -json`` output.  Yosys before 0.3x (Debian's 0.23) also prints the design
+    hierarchy as indented text lines (``  top.sub      1``) inside the JSON; those lines
+    are dropped before parsing."""
+    text = Path(path).read_text()
+    try:
+        return json.loads(text)
+    except ValueError:
+        keep = [ln for ln in text.splitlines()
+                if not re.fullmatch(r"\s*[^\s\"{}\[\],:]+\s+\d+\s*", ln)]
+        return json.loads("\n".join(keep))
 
 
 _PREP = "read_verilog {v}; read_verilog wrapper.v; hierarchy -check -top {w}; proc; flatten; " \
@@ -167,7 +198,7 @@ def _fit_dsps(d: Path, vfile: Path, tgt, limit, timeout, log) -> dict:
             return {"error": "yosys (DSP-fitted synthesis) failed: " +
                     ("timeout" if p is None else (p.stdout + p.stderr)[-800:]),
                     "seconds": time.perf_counter() - t0}
-        area = tgt.area(_cells(json.loads((d / "stat_fit.json").read_text()), WRAPPER))
+        area = tgt.area(_cells(read_stat(d / "stat_fit.json"), WRAPPER))
         if area["dsp"] <= limit:
             return {"area": area, "lut_multipliers": len(soft), "multipliers": len(muls),
                     "seconds": time.perf_counter() - t0}
@@ -261,7 +292,7 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     if err:
         res["error"] = err
         return res
-    stat = json.loads((d / "stat.json").read_text())
+    stat = read_stat(d / "stat.json")
     res["area"] = tgt.area(_cells(stat, top))
     res["area"]["doc"] = (f"the block alone ({tgt.synth_command} -noflatten; wrapper registers "
                           f"excluded); dsp in {tgt.dsp_shape[0]}x{tgt.dsp_shape[1]} multiplier units")

@@ -7,6 +7,7 @@ import re
 import shutil
 import subprocess
 import sys
+from functools import lru_cache
 from pathlib import Path
 
 __all__ = ["verilator_root", "tool_env", "run_tool", "verilator_version", "make_fixes",
@@ -109,8 +110,14 @@ def yosys_exe() -> str:
 
 
 def yosys_version() -> str:
-    """The first line of ``yosys -V`` of :func:`yosys_exe`."""
-    p = subprocess.run([yosys_exe(), "-V"], capture_output=True, text=True, timeout=120)
+    """The first line of ``yosys -V`` of :func:`yosys_exe` (asked once per executable and
+    process: a yowasp tool's start-up costs seconds)."""
+    return _version(yosys_exe())
+
+
+@lru_cache(maxsize=None)
+def _version(exe: str) -> str:
+    p = subprocess.run([exe, "-V"], capture_output=True, text=True, timeout=300)
     return (p.stdout or p.stderr).strip().splitlines()[0] if (p.stdout or p.stderr) else "unknown"
 
 

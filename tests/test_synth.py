@@ -174,6 +174,61 @@ def test_synth_unit_block_with_fmax(tmp_path):
     _check_placed(r, TARGETS["ecp5"])
 
 
+def test_read_stat_drops_the_hierarchy_lines_of_old_yosys(tmp_path):
+    """yosys 0.23 (Debian) prints the design hierarchy as text inside ``stat -json``."""
+    f = tmp_path / "stat.json"
+    f.write_text('{\n   "modules": {\n      "\\\\top": {\n         "num_cells":  2,\n'
+                 '         "num_cells_by_type": {\n            "LUT4": 2\n         }\n      }\n'
+                 '   },\n       top      1\n         top.core      1\n'
+                 '         top.core.beat$533      1\n   "design": {\n      "num_cells": 2\n   }\n}\n')
+    with pytest.raises(ValueError):
+        json.loads(f.read_text())
+    assert synth.read_stat(f) == {"modules": {"\\top": {"num_cells": 2,
+                                                          "num_cells_by_type": {"LUT4": 2}}},
+                                  "design": {"num_cells": 2}}
+
+
+def test_finished_synthesis_is_reused(tmp_path, monkeypatch):
+    """A second synthesis in the same directory (same yosys, same script) reuses the netlist
+    and reports the first run's time; a marker of another yosys version, a missing netlist
+    or a failed run re-synthesise.  (yosys itself is replaced by a recorder here: what is
+    tested is when it is called.)"""
+    calls = []
+
+    def fake_run(cmd, cwd, timeout, log_name):
+        calls.append(cmd)
+        ok = "fail" not in (Path(cwd) / "mode").read_text()
+        if ok:
+            (Path(cwd) / "synth.json").write_text(f'{{"run": {len(calls)}}}')
+            (Path(cwd) / "stat.json").write_text('{"design": {}}')
+        return subprocess.CompletedProcess(cmd, 0 if ok else 1, "", "" if ok else "ERROR: x"), 7.25
+
+    monkeypatch.setattr(synth, "_run", fake_run)
+    monkeypatch.setattr(synth, "yosys_version", lambda: "Yosys 9.9 (test)")
+    (tmp_path / "mode").write_text("ok")
+    tgt = get_target("ecp5")
+
+    def run():
+        return synth._yosys(tmp_path, Path("x.v"), tgt, "synth.json", "stat.json", 60)
+
+    assert run() == (None, 7.25) and len(calls) == 1
+    done = json.loads((tmp_path / synth.DONE).read_text())
+    assert done["yosys"] == "Yosys 9.9 (test)" and done["seconds"] == 7.25
+    assert "synth_ecp5 -noflatten" in done["script"] and done["script"] in calls[0][-1]
+    assert run() == (None, 7.25) and len(calls) == 1                  # reused
+    (tmp_path / synth.DONE).write_text(json.dumps({**done, "yosys": "Yosys 0.0 (another)"}))
+    assert run() == (None, 7.25) and len(calls) == 2                  # another yosys
+    assert json.loads((tmp_path / "synth.json").read_text()) == {"run": 2}
+    (tmp_path / "synth.json").unlink()
+    assert run() == (None, 7.25) and len(calls) == 3                  # netlist gone
+    (tmp_path / "mode").write_text("fail")
+    (tmp_path / synth.DONE).write_text("{not json")
+    err, _ = run()
+    assert err.startswith("yosys failed") and len(calls) == 4
+    assert not (tmp_path / synth.DONE).exists()                       # no marker after a failure
+    assert run()[0].startswith("yosys failed") and len(calls) == 5
+
+
 @needs_nexus
 @pytest.mark.slow
 def test_synth_unit_block_on_nexus(tmp_path):
