@@ -662,6 +662,9 @@ class StreamProcessor(wiring.Component):
         slices = {}
         one, zero = Const(1, 1), Const(0, 1)
         reads = {}
+        #: after elaboration: one dict per buffer (shade unit, row unit, k, entries, banks,
+        #: depth, width) — what the netlist holds, for tests and reports
+        self.normal_buffers = []
         for (p, u, k), es in ents.items():
             eb = (len(es) - 1).bit_length()
             addrs = {}
@@ -686,6 +689,8 @@ class StreamProcessor(wiring.Component):
             for tab in (wdata, waddr, r1, r2):
                 first = next(v for v in tab if v is not None)
                 tab[:] = [first if v is None else v for v in tab]
+            self.normal_buffers.append({"shade_unit": p, "row_unit": u, "k": k, "entries": len(es),
+                                        "banks": 1 << kb, "depth": 1 << (eb + kb), "width": VW})
             if eb + kb == 0:
                 reg = Signal(VW, name=f"nbuf{p}_{u}_{k}", reset_less=True)
                 with core.If(select(wen)):

@@ -19,6 +19,7 @@ import pytest
 from chebyshade.model import preset
 from chebyshade.model import schedule as ms
 from chebyshade.model.api import quantise_inputs
+from chebyshade.model.lattice import lattice_map
 from chebyshade.model.triangles import extreme_lights, extreme_triangles, random_lights, random_triangles
 from chebyshade.rtl.stream import StreamProcessor, expected_beats, simulate, unpack_beat
 
@@ -275,3 +276,19 @@ def test_shade_inputs_unit_is_in_the_core_and_the_schedule(kw):
     assert plain.protocol()["units"]["shade_input_units"] == 0
     if kw is SHADING["cheap"]:
         assert "core.shade_in" not in rtlil.convert(plain, name="sp", emit_src=False)
+
+
+@pytest.mark.slow
+def test_normal_buffers_hold_every_lattice_point_once():
+    """At w = 9, R = 1 the row evaluations' normals sit in one 32-entry LUT-RAM per shade
+    unit (no register chain per row evaluation): together they hold each lattice point inside
+    the triangle (``model.lattice``'s valid mask: 225) once."""
+    from amaranth.hdl import Fragment
+    cfg = _D.replace(row_units=1, pipeline=1)
+    dut = StreamProcessor(cfg=cfg)
+    Fragment.get(dut, None)
+    bufs = dut.normal_buffers
+    assert sum(b["entries"] for b in bufs) == int(lattice_map(cfg.w)[3].sum()) == 225
+    assert sorted(b["shade_unit"] for b in bufs) == list(range(9))
+    assert {(b["row_unit"], b["k"], b["banks"], b["depth"]) for b in bufs} == {(0, 0, 1, 32)}
+    assert all(b["width"] == 3 * cfg.derived.formats["normal"].width for b in bufs)
