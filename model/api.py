@@ -35,6 +35,7 @@ import numpy as np
 from .blocks import lattice_map, processor
 from .config import Config
 from .fixed import IntBackend, quantise_real
+from .tape import NotCompilable, TapeBackend, compile as compile_tape
 
 __all__ = ["Light", "InputError", "Result", "RawResult", "quantise_inputs", "validate_triangles",
            "run_raw", "shade_triangles", "shade_stream", "ENGINES", "edge_angles",
@@ -372,6 +373,21 @@ def _valid_runs(w: int) -> tuple:
     return tuple(runs)
 
 
+@functools.lru_cache(maxsize=16)
+def _program(cfg: Config, c: int):
+    """The compact processor for chunks of ``c`` triangles compiled into a
+    :class:`model.tape.Program` (buffers allocated once, reused per chunk), or None where it
+    needs Python integers (then :class:`IntBackend` runs it)."""
+    be = TapeBackend(cfg.rounding, cfg.overflow)
+    fm = cfg.derived.formats
+    args = [be.input(k, (c, 3) if k in VECTOR_INPUTS else (c,),
+                     fm["normal"] if k in VECTOR_INPUTS else fm["light"]) for k in INPUT_ORDER]
+    try:
+        return compile_tape(be, processor(be, cfg, *args, compact=True))
+    except NotCompilable:
+        return None
+
+
 def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: str):
     """Compute triangles ``i0 .. i0 + len(inputs['na'])`` into the preallocated ``out``.
 
@@ -382,21 +398,26 @@ def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: st
     sl = slice(i0, i0 + c)
     if engine == "fast":
         S = cfg.S
-        nrm, dif, spc, flag = _process(be, cfg, inputs, compact=True)
+        prog = _program(cfg, c)
+        if prog is not None:
+            rn, rd, rs, rf = prog.run(inputs)
+        else:
+            nrm, dif, spc, flag = _process(be, cfg, inputs, compact=True)
+            rn, rd, rs, rf = be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc), be.raw_of(flag)
         on = out.normals[sl].reshape(c, S * S, 3)
         od = out.diffuse[sl].reshape(c, S * S)
         os_ = out.specular[sl].reshape(c, S * S)
-        rn, rd, rs = be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc)
         for a, b, p in _valid_runs(cfg.w):               # slices: ~15x faster than fancy indexing
             on[:, a:b] = rn[:, p:p + b - a]
             od[:, a:b] = rd[:, p:p + b - a]
             os_[:, a:b] = rs[:, p:p + b - a]
+        out.flag[sl] = rf != 0
     else:
         nrm, dif, spc, flag = _process(be, cfg, inputs, compact=False)
         out.normals[sl] = be.raw_of(nrm)
         out.diffuse[sl] = be.raw_of(dif)
         out.specular[sl] = be.raw_of(spc)
-    out.flag[sl] = be.raw_of(flag) != 0
+        out.flag[sl] = be.raw_of(flag) != 0
 
 
 def run_raw(inputs: dict, cfg: Config, engine: str = "fast", trace: bool = False,
