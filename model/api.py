@@ -407,10 +407,20 @@ def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: st
         on = out.normals[sl].reshape(c, S * S, 3)
         od = out.diffuse[sl].reshape(c, S * S)
         os_ = out.specular[sl].reshape(c, S * S)
-        for a, b, p in _valid_runs(cfg.w):               # slices: ~15x faster than fancy indexing
-            on[:, a:b] = rn[:, p:p + b - a]
-            od[:, a:b] = rd[:, p:p + b - a]
-            os_[:, a:b] = rs[:, p:p + b - a]
+        if rn.flags.c_contiguous or rn.ndim != 3:
+            for a, b, p in _valid_runs(cfg.w):           # slices: ~15x faster than fancy indexing
+                on[:, a:b] = rn[:, p:p + b - a]
+                od[:, a:b] = rd[:, p:p + b - a]
+                os_[:, a:b] = rs[:, p:p + b - a]
+        else:
+            # the program's buffers hold the triangles innermost (model.tape): one 2-D
+            # transpose per component and run is 2x faster than a 3-D transposing copy
+            pn = rn.swapaxes(0, -1)                      # (3, P, c), contiguous
+            for a, b, p in _valid_runs(cfg.w):
+                for k in range(3):
+                    on[:, a:b, k] = pn[k, p:p + b - a].T
+                od[:, a:b] = rd[:, p:p + b - a]
+                os_[:, a:b] = rs[:, p:p + b - a]
         out.flag[sl] = rf != 0
     else:
         nrm, dif, spc, flag = _process(be, cfg, inputs, compact=False)

@@ -40,7 +40,7 @@ class _Node:
     """One array of the tape: produced by ``op`` (``input``, ``const``, ``view``, ``ufunc``,
     ``stack``, ``take``, ``select``, ``generic``) from ``args`` (nodes or Python ints)."""
 
-    __slots__ = ("id", "op", "args", "shape", "kw", "uses", "last", "buf", "arr", "redirect")
+    __slots__ = ("id", "op", "args", "shape", "kw", "uses", "last", "buf", "arr", "redirect", "full")
 
     def __init__(self, nid, op, args, shape, kw=None):
         self.id = nid
@@ -53,6 +53,7 @@ class _Node:
         self.buf = None          # owning buffer (index into Program buffers) or None
         self.arr = None          # the array at run time (a buffer, a view of one, a constant)
         self.redirect = None     # (stack node, component index): written into its slot
+        self.full = False        # ``arr`` is the whole of buffer ``buf`` (may be written in place)
 
 
 class _T:
@@ -460,6 +461,41 @@ def _optimise(nodes, outs):
 
 
 
+def _batch_last(flat, shape):
+    """A view of shape ``shape`` on the buffer ``flat`` stored with the first and the last
+    axes swapped: the batch (triangles) innermost and the vector components outermost, so a
+    component ``v[..., k]`` and every scalar signal are contiguous blocks and every
+    elementwise loop runs over the batch (a batch-first layout has inner loops of 3
+    components and stride-0 operands, several times slower in numpy)."""
+    if len(shape) < 2:
+        return flat.reshape(shape)
+    phys = (shape[-1],) + tuple(shape[1:-1]) + (shape[0],)
+    return flat.reshape(phys).swapaxes(0, -1)
+
+
+def _phys(a):
+    """The array in memory order (the inverse view of :func:`_batch_last`)."""
+    return a if a.ndim < 2 else a.swapaxes(0, -1)
+
+
+def _pv(a, nd):
+    """``a`` broadcast-ready for an ``nd``-axis result (leading unit axes), in the memory
+    order of :func:`_batch_last` buffers: a ufunc on these views iterates over the batch
+    innermost (numpy's own choice of loop order for mixed broadcast strides can pick the
+    strided axis: 2.5x slower)."""
+    if a.ndim < nd:
+        a = a.reshape((1,) * (nd - a.ndim) + a.shape)
+    return a if nd < 2 else a.swapaxes(0, -1)
+
+
+def _phys_axis(ax, nd):
+    return ax if nd < 2 else (nd - 1 if ax == 0 else (0 if ax == nd - 1 else ax))
+
+
+def _take_copy(out, src, index, axis):
+    np.copyto(out, np.take(src, index, axis=axis))
+
+
 def _generic_step(out, fn, srcs):
     np.copyto(out, fn(*srcs))
 
@@ -482,21 +518,31 @@ def compile(be: TapeBackend, outputs) -> Program:
                 if c.op == "ufunc" and len(c.uses) == 1 and n.args.count(c) == 1 and c.shape == \
                         tuple(np.delete(n.shape, n.kw["axis"])) and c not in outs:
                     c.redirect = (n, k)
-    free: dict = {}
+    free: set = set()
     bufs: list = []
     alive: list = []                                    # per buffer: alive nodes using it
     steps: list = []
     inputs: dict = {}
 
-    def alloc(shape):
-        lst = free.get(shape)
-        if lst:
-            b = lst.pop()
+    def alloc(n):
+        """A free buffer for ``n`` (the smallest that holds it, or a new one): best fit keeps
+        the working set small, so a chunk's buffers stay in cache."""
+        size = max(1, int(np.prod(n.shape)))
+        best = None
+        for b in free:
+            if bufs[b].size >= size and (best is None or bufs[b].size < bufs[best].size):
+                best = b
+        if best is not None and bufs[best].size <= 4 * size:
+            free.remove(best)
         else:
-            bufs.append(np.empty(shape, dtype=np.int64))
+            bufs.append(np.empty(size, dtype=np.int64))
             alive.append(0)
-            b = len(bufs) - 1
-        return b
+            best = len(bufs) - 1
+        n.buf = best
+        alive[best] += 1
+        n.full = True
+        n.arr = _batch_last(bufs[best][:int(np.prod(n.shape))], n.shape)
+        return n.arr
 
     def own(n, b):
         n.buf = b
@@ -506,14 +552,12 @@ def compile(be: TapeBackend, outputs) -> Program:
         if n.buf is not None:
             alive[n.buf] -= 1
             if alive[n.buf] == 0:
-                free.setdefault(bufs[n.buf].shape, []).append(n.buf)
+                free.add(n.buf)
 
     def stack_slot(n):
         s, k = n.redirect
         if s.arr is None:
-            b = alloc(s.shape)
-            own(s, b)
-            s.arr = bufs[b]
+            alloc(s)
         # the stack buffer stays alive while the component is (it is its slot)
         own(n, s.buf)
         key = (slice(None),) * s.kw["axis"] + (k,)
@@ -524,15 +568,14 @@ def compile(be: TapeBackend, outputs) -> Program:
             return stack_slot(n)
         for a in operands:
             if isinstance(a, _Node) and a.last == n.id and a.buf is not None and alive[a.buf] == 1 \
-                    and a.arr is bufs[a.buf] and a.shape == n.shape and a.redirect is None:
+                    and a.full and a.shape == n.shape and a.redirect is None:
                 alive[a.buf] -= 1                       # handed over to n
                 b = a.buf
                 a.buf = None
                 own(n, b)
-                return bufs[b]
-        b = alloc(n.shape)
-        own(n, b)
-        return bufs[b]
+                n.full = True
+                return a.arr
+        return alloc(n)
 
     def arg(a):
         return a.arr if isinstance(a, _Node) else a
@@ -540,7 +583,7 @@ def compile(be: TapeBackend, outputs) -> Program:
     for n in nodes:
         op = n.op
         if op == "input":
-            n.arr = np.empty(n.shape, dtype=np.int64)
+            n.arr = _batch_last(np.empty(int(np.prod(n.shape)), dtype=np.int64), n.shape)
             inputs[n.kw["name"]] = n.arr
         elif op == "const":
             n.arr = n.kw["value"]
@@ -563,27 +606,35 @@ def compile(be: TapeBackend, outputs) -> Program:
         elif op == "ufunc":
             fn = n.args[0]
             operands = n.args[1:]
-            vals = tuple(arg(a) for a in operands)
+            # Python-int operands as 0-d int64 arrays: the same int64 arithmetic, and half the
+            # per-call cost of converting a Python scalar
+            # and every array in memory order (:func:`_pv`): elementwise, so the same integers
+            nd = len(n.shape)
+            vals = tuple(_pv(a.arr, nd) if isinstance(a, _Node) else np.array(a, dtype=np.int64)
+                         for a in operands)
             out = out_for(n, operands)
-            steps.append(_Call(fn, *vals, out=out))
+            steps.append(_Call(fn, *vals, out=(_pv(out, nd),)))
             n.arr = out
         elif op == "stack":
             if n.arr is None:
-                b = alloc(n.shape)
-                own(n, b)
-                n.arr = bufs[b]
+                alloc(n)
             ax = n.kw["axis"]
             for k, c in enumerate(n.args):
                 if c.redirect is not None and c.redirect[0] is n:
                     continue                            # already written in place
                 key = (slice(None),) * ax + (k,)
-                steps.append(_Call(np.copyto, n.arr[key], c.arr))
+                dst = n.arr[key]
+                steps.append(_Call(np.copyto, _pv(dst, dst.ndim), _pv(c.arr, dst.ndim)))
         elif op == "take":
             out = out_for(n, ())
-            if "rom" in n.kw:
-                steps.append(_Call(n.kw["rom"].take, n.args[0].arr, out=out, mode="clip"))
+            src = n.args[0].arr
+            if "rom" in n.kw:                           # elementwise: in the buffers' memory order
+                steps.append(_Call(n.kw["rom"].take, _phys(src), out=_phys(out), mode="clip"))
+            elif n.kw["index"].ndim == 1 and src.ndim == len(n.shape):   # in memory order
+                steps.append(_Call(_phys(src).take, n.kw["index"], axis=_phys_axis(n.kw["axis"], src.ndim),
+                                   out=_phys(out), mode="clip"))
             else:
-                steps.append(_Call(n.args[0].arr.take, n.kw["index"], axis=n.kw["axis"], out=out, mode="clip"))
+                steps.append(_Call(_take_copy, out, src, n.kw["index"], n.kw["axis"]))
             n.arr = out
         elif op == "select":
             out = out_for(n, ())
