@@ -6,6 +6,11 @@ memory of the streaming call for many triangles.
     .venv/bin/python bench/bench_model.py [--preset default] [--triangles 1000] [--repeats 3]
         [--chunk 512] [--chunks 128,256,512,1024] [--stream 1000000] [--json FILE]
 
+Engines: ``fast`` (the compiled tape of ``model.tape``, the default path of ``run_raw``),
+``eager`` (the same fast engine run operation by operation on ``model.fixed.IntBackend``,
+the path before the tape: ``api.COMPILE_MIN`` raised so no chunk is compiled) and
+``fxpmath``; the three run interleaved on the same inputs and must give the same bits.
+
 Counts: only the VALID lattice normals (those inside the triangle: 225 of 289 at w = 9), so
 the figure cannot grow by computing less.  Each repeat times both engines back to back on
 the same raw inputs, and their outputs are checked equal bit for bit.  Times are wall
@@ -30,14 +35,35 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+import contextlib  # noqa: E402
+
 import numpy as np  # noqa: E402
 
 from chebyshade.model import Config, Light, preset  # noqa: E402
+from chebyshade.model import api  # noqa: E402
 from chebyshade.model.api import DEFAULT_CHUNK, quantise_inputs, run_raw, shade_stream  # noqa: E402
 from chebyshade.model.lattice import lattice_map  # noqa: E402
 from chebyshade.model.triangles import random_lights, random_triangles  # noqa: E402
 
 FIELDS = ("normals", "diffuse", "specular", "flag")
+
+
+@contextlib.contextmanager
+def _eager():
+    """The fast engine without compiled programs (every chunk on ``IntBackend``)."""
+    old = api.COMPILE_MIN
+    api.COMPILE_MIN = 1 << 62
+    try:
+        yield
+    finally:
+        api.COMPILE_MIN = old
+
+
+def _run(raw, cfg, eng, chunk):
+    if eng == "eager":
+        with _eager():
+            return run_raw(raw, cfg, "fast", chunk=chunk)
+    return run_raw(raw, cfg, eng, chunk=chunk)
 
 
 def _rss_mb() -> float:
@@ -85,7 +111,14 @@ def bench_stream(cfg, n: int, chunk: int, valid: int) -> dict:
 
 
 def memory_per_triangle(cfg, raw: dict, chunk: int) -> dict:
+    """Peak of one ``run_raw`` call (its programs compiled and cached before: their buffers
+    are a fixed cost, reported as ``program_buffer_mb``, not a per-triangle one)."""
     n = len(raw["na"])
+    run_raw(raw, cfg, "fast", chunk=chunk)
+    progs = {api._program_size(min(chunk, api.PROGRAM_CHUNK, n - i))
+             for i in range(0, n, min(chunk, api.PROGRAM_CHUNK))}
+    pbytes = sum(api._program(cfg, p).nbytes for p in progs
+                 if p >= api.COMPILE_MIN and api._program(cfg, p) is not None)
     tracemalloc.start()
     out = run_raw(raw, cfg, "fast", chunk=chunk)
     _, peak = tracemalloc.get_traced_memory()
@@ -93,7 +126,8 @@ def memory_per_triangle(cfg, raw: dict, chunk: int) -> dict:
     res_bytes = sum(getattr(out, f).nbytes for f in FIELDS)
     return {"triangles": n, "chunk": chunk, "peak_bytes_per_triangle": peak / n,
             "output_bytes_per_triangle": res_bytes / n,
-            "working_set_bytes_per_chunk_triangle": (peak - res_bytes) / min(n, chunk)}
+            "working_set_bytes_per_chunk_triangle": (peak - res_bytes) / min(n, chunk),
+            "program_buffer_mb": pbytes / 2 ** 20}
 
 
 def main():
@@ -105,6 +139,7 @@ def main():
     ap.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help="fast engine chunk (triangles)")
     ap.add_argument("--chunks", default="", help="also time the fast engine at these chunk sizes")
     ap.add_argument("--stream", type=int, default=0, help="triangles for the streaming call (0: skip)")
+    ap.add_argument("--no-fxpmath", action="store_true", help="time only the fast engine (compiled and eager)")
     ap.add_argument("--json")
     a = ap.parse_args()
     if hasattr(os, "sched_setaffinity"):
@@ -123,20 +158,23 @@ def main():
     tris = random_triangles(a.triangles, cfg.theta_max_deg, seed=42)
     raw = quantise_inputs(tris, cfg, random_lights(tris, 42))
     normals = a.triangles * valid
-    run_raw(raw, cfg, "fast", chunk=a.chunk)                   # warm-up (imports, caches)
-    wall = {"fast": [], "fxpmath": []}
-    cpu = {"fast": [], "fxpmath": []}
+    engines = ("fast", "eager") + (("fxpmath",) if not a.no_fxpmath else ())
+    for eng in engines[:2]:
+        _run(raw, cfg, eng, a.chunk)                           # warm-up (imports, programs)
+    wall = {e: [] for e in engines}
+    cpu = {e: [] for e in engines}
     for r in range(a.repeats):
         outs = {}
-        for eng in ("fast", "fxpmath"):           # interleaved: same machine load for both
-            kw = {"chunk": a.chunk} if eng == "fast" else {"chunk": max(a.triangles, 1)}
-            outs[eng], tw, tc = _timed(lambda: run_raw(raw, cfg, eng, **kw))
+        for eng in engines:                       # interleaved: same machine load for all
+            chunk = max(a.triangles, 1) if eng == "fxpmath" else a.chunk
+            outs[eng], tw, tc = _timed(lambda: _run(raw, cfg, eng, chunk))
             wall[eng].append(tw)
             cpu[eng].append(tc)
             print(f"repeat {r + 1}/{a.repeats} {eng:8s} {tw:.3f} s wall {tc:.3f} s CPU", file=sys.stderr)
-        for f in FIELDS:
-            if not np.array_equal(getattr(outs["fast"], f), getattr(outs["fxpmath"], f)):
-                raise SystemExit(f"engines disagree on {f}")
+        for eng in engines[1:]:
+            for f in FIELDS:
+                if not np.array_equal(getattr(outs["fast"], f), getattr(outs[eng], f)):
+                    raise SystemExit(f"engines fast and {eng} disagree on {f}")
     mw = {k: statistics.median(v) for k, v in wall.items()}
     mc = {k: statistics.median(v) for k, v in cpu.items()}
     res.update({"triangles": a.triangles, "repeats": a.repeats, "chunk": a.chunk,
@@ -144,28 +182,35 @@ def main():
                 "median_wall_seconds": mw, "median_cpu_seconds": mc,
                 "valid_normals_per_second_wall": {k: normals / v for k, v in mw.items()},
                 "valid_normals_per_second_cpu": {k: normals / v for k, v in mc.items()},
-                "ratio_fast_over_fxpmath_wall": mw["fxpmath"] / mw["fast"],
-                "ratio_fast_over_fxpmath_cpu": mc["fxpmath"] / mc["fast"]})
+                "ratio_fast_over_eager_wall": mw["eager"] / mw["fast"],
+                "ratio_fast_over_eager_cpu": mc["eager"] / mc["fast"]})
+    if "fxpmath" in engines:
+        res.update({"ratio_fast_over_fxpmath_wall": mw["fxpmath"] / mw["fast"],
+                    "ratio_fast_over_fxpmath_cpu": mc["fxpmath"] / mc["fast"]})
     if a.chunks:
         sweep = {}
         for c in (int(x) for x in a.chunks.split(",")):
-            ts = [_timed(lambda: run_raw(raw, cfg, "fast", chunk=c))[2] for _ in range(a.repeats)]
+            ts = [_timed(lambda: run_raw(raw, cfg, "fast", chunk=c))[2] for _ in range(a.repeats + 1)][1:]
             sweep[c] = normals / statistics.median(ts)
         res["chunk_sweep_valid_normals_per_second_cpu"] = sweep
     res["memory"] = memory_per_triangle(cfg, raw, a.chunk)
     print(f"{cfg.name}: {a.triangles} triangles x {valid} valid lattice points (of {cfg.S}x{cfg.S}), "
           f"one core, median of {a.repeats}, fast chunk {a.chunk}")
-    for k in ("fast", "fxpmath"):
+    for k in engines:
         print(f"  {k:8s} {mw[k]:8.3f} s wall {res['valid_normals_per_second_wall'][k]:>13,.0f} valid normals/s"
               f" | {mc[k]:8.3f} s CPU {res['valid_normals_per_second_cpu'][k]:>13,.0f} /s")
-    print(f"  ratio    {res['ratio_fast_over_fxpmath_wall']:.1f}x wall, "
-          f"{res['ratio_fast_over_fxpmath_cpu']:.1f}x CPU")
+    print(f"  fast/eager   {res['ratio_fast_over_eager_wall']:.2f}x wall, "
+          f"{res['ratio_fast_over_eager_cpu']:.2f}x CPU")
+    if "fxpmath" in engines:
+        print(f"  fast/fxpmath {res['ratio_fast_over_fxpmath_wall']:.1f}x wall, "
+              f"{res['ratio_fast_over_fxpmath_cpu']:.1f}x CPU")
     for c, v in res.get("chunk_sweep_valid_normals_per_second_cpu", {}).items():
         print(f"  chunk {c:5d}: {v:,.0f} valid normals/s (CPU)")
     m = res["memory"]
     print(f"  memory   {m['peak_bytes_per_triangle'] / 1024:.1f} KB/triangle peak incl. "
           f"{m['output_bytes_per_triangle'] / 1024:.1f} KB outputs; working set "
-          f"{m['working_set_bytes_per_chunk_triangle'] / 1024:.1f} KB per triangle of a chunk")
+          f"{m['working_set_bytes_per_chunk_triangle'] / 1024:.1f} KB per triangle of a chunk; "
+          f"compiled program buffers {m['program_buffer_mb']:.1f} MB (allocated once)")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=2)

@@ -373,7 +373,22 @@ def _valid_runs(w: int) -> tuple:
     return tuple(runs)
 
 
-@functools.lru_cache(maxsize=16)
+#: Largest chunk of a compiled program (triangles): larger chunks run as several (the
+#: integers do not depend on the chunking); bench/bench_model.py --chunks measured 256-512
+#: fastest (buffers ~20 KB a triangle; smaller chunks pay numpy's per-call cost).
+PROGRAM_CHUNK = 512
+#: Chunks below this many triangles run on :class:`IntBackend` directly: compiling a
+#: program (~30 ms) costs more than it saves there.
+COMPILE_MIN = 32
+
+
+def _program_size(c: int) -> int:
+    """Programs exist for powers of two up to :data:`PROGRAM_CHUNK` (a chunk of ``c`` runs
+    in the next one up, padded), so a few programs serve every batch size."""
+    return min(PROGRAM_CHUNK, 1 << max(0, (c - 1).bit_length()))
+
+
+@functools.lru_cache(maxsize=8)
 def _program(cfg: Config, c: int):
     """The compact processor for chunks of ``c`` triangles compiled into a
     :class:`model.tape.Program` (buffers allocated once, reused per chunk), or None where it
@@ -398,9 +413,9 @@ def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: st
     sl = slice(i0, i0 + c)
     if engine == "fast":
         S = cfg.S
-        prog = _program(cfg, c)
+        prog = _program(cfg, _program_size(c)) if c >= COMPILE_MIN else None
         if prog is not None:
-            rn, rd, rs, rf = prog.run(inputs)
+            rn, rd, rs, rf = (r[:c] for r in prog.run(inputs))
         else:
             nrm, dif, spc, flag = _process(be, cfg, inputs, compact=True)
             rn, rd, rs, rf = be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc), be.raw_of(flag)
@@ -457,6 +472,8 @@ def run_raw(inputs: dict, cfg: Config, engine: str = "fast", trace: bool = False
         return RawResult(be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc),
                          be.raw_of(flag).astype(bool), be.trace)
     out = _empty(cfg, n)
+    if engine == "fast":
+        chunk = min(chunk, PROGRAM_CHUNK)
     for i in range(0, n, chunk):
         _run_into(out, i, be, cfg, {k: v[i:i + chunk] for k, v in ins.items()}, engine)
     return out

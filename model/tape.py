@@ -310,8 +310,12 @@ class Program:
         self.nbytes = nbytes
 
     def run(self, inputs: dict):
+        """Outputs for ``inputs`` (raw int64 arrays of at most the program's batch size ``c``
+        rows; with fewer, the rows past them compute on the last run's words and are to be
+        ignored: the outputs' first rows are the results)."""
         for k, buf in self.inputs.items():
-            np.copyto(buf, inputs[k])
+            v = inputs[k]
+            np.copyto(buf[:len(v)], v)
         for s in self.steps:
             s()
         return self.outputs
@@ -583,7 +587,7 @@ def compile(be: TapeBackend, outputs) -> Program:
     for n in nodes:
         op = n.op
         if op == "input":
-            n.arr = _batch_last(np.empty(int(np.prod(n.shape)), dtype=np.int64), n.shape)
+            n.arr = _batch_last(np.zeros(int(np.prod(n.shape)), dtype=np.int64), n.shape)
             inputs[n.kw["name"]] = n.arr
         elif op == "const":
             n.arr = n.kw["value"]
