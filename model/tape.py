@@ -334,7 +334,6 @@ class _Rewriter:
     - ``max(clip(x, lo, hi), 0)`` -> ``clip(x, max(lo, 0), hi)``;
     - ``(x + k1) + k2`` -> ``x + (k1 + k2)`` (constants, or a smaller broadcast operand);
     - ``(p << a) +- (q << b)`` -> ``((p << (a - m)) +- (q << (b - m))) << m``, m = min(a, b);
-    - ``((p << a) - m) - (q << a)`` -> ``((p - q) << a) - m``;
     - ``(z << b) + h`` -> ``(z + (h >> b)) << b`` where 2^b divides h;
     - ``(z << b) >> s`` -> ``z >> (s - b)`` (s >= b) or ``z << (b - s)``.
     Each applies only where the inner value has no other use."""
@@ -433,14 +432,6 @@ class _Rewriter:
                 if m > 0:
                     inner = self.new(fn, self.shl(x.args[1], a - m), self.shl(y.args[1], b - m))
                     self.set(n, np.left_shift, inner, m)
-                    return True
-            if fn is np.subtract and _is(y, np.left_shift) and _is(x, np.subtract) and self.single(x) \
-                    and self.single(y):
-                lx, m_ = x.args[1], x.args[2]
-                if _is(lx, np.left_shift) and self.single(lx) and lx.args[2] == y.args[2] and \
-                        isinstance(m_, _Node):
-                    d = self.new(np.subtract, lx.args[1], y.args[1])
-                    self.set(n, np.subtract, self.new(np.left_shift, d, y.args[2]), m_)
                     return True
         return False
 

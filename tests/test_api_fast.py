@@ -1,13 +1,17 @@
 """The fast path of the API (compact lattice, preallocated chunked outputs, streaming) gives
 the integers of the fxpmath engine's full S x S datapath, the independent reference, at every
-chunk size and for narrow, wide and baseline configurations; and its memory stays bounded."""
+chunk size and for narrow, wide and baseline configurations, both compiled (``model.tape``
+programs, padded tails) and operation by operation (``IntBackend``), also on raw words over
+the whole range of every input format (every saturation and wrap path); and its memory stays
+bounded."""
 import tracemalloc
 
 import numpy as np
 import pytest
 
 from chebyshade.model import Light, preset, shade_triangles
-from chebyshade.model.api import quantise_inputs, run_raw, shade_stream
+from chebyshade.model import api
+from chebyshade.model.api import INPUT_ORDER, VECTOR_INPUTS, quantise_inputs, run_raw, shade_stream
 from chebyshade.model.lattice import lattice_map
 from chebyshade.model.triangles import extreme_lights, extreme_triangles, random_lights, random_triangles
 
@@ -41,13 +45,57 @@ def _same(a, b):
         assert x.shape == y.shape and x.dtype == y.dtype and np.array_equal(x, y), f
 
 
+@pytest.fixture(params=["compiled", "eager"])
+def mode(request, monkeypatch):
+    """Every chunk compiled into a program (``COMPILE_MIN = 1``), or none."""
+    monkeypatch.setattr(api, "COMPILE_MIN", 1 if request.param == "compiled" else 1 << 62)
+    return request.param
+
+
 @pytest.mark.parametrize("name", list(CASES))
-def test_compact_chunked_path_equals_fxpmath(name):
+def test_compact_chunked_path_equals_fxpmath(name, mode):
     cfg = CASES[name]
     raw = _inputs(cfg, 12, seed=11)
     ref = run_raw(raw, cfg, "fxpmath", chunk=len(raw["na"]))
     for chunk in (1, 7, 10_000):                 # chunk boundaries inside and beyond the batch
         _same(run_raw(raw, cfg, "fast", chunk=chunk), ref)
+    if mode == "compiled":                       # programs of 1, 8 (one padded row) and 32
+        assert all(api._program(cfg, c) is not None for c in (1, 8, api._program_size(len(raw["na"]))))
+
+
+def _full_range(cfg, n, seed):
+    """Raw words drawn over the whole range of each input's format (vectors far from unit,
+    every sign), the first rows at the format's minimum, maximum and zero."""
+    rng = np.random.default_rng(seed)
+    fm = cfg.derived.formats
+    raw = {}
+    for k in INPUT_ORDER:
+        f = fm["normal"] if k in VECTOR_INPUTS else fm["light"]
+        v = rng.integers(f.min_raw, f.max_raw + 1, (n, 3) if k in VECTOR_INPUTS else (n,))
+        v[:3], v[3:6], v[6:8] = f.min_raw, f.max_raw, 0
+        raw[k] = v
+    return raw
+
+
+FULL_RANGE = {**CASES, "default": D, "paper": preset("paper"), "fpga": preset("fpga"),
+              "default_wrap": D.replace(overflow="wrap"), "default_table": D.replace(spec_table=6),
+              "default_shade_triangle": D.replace(shade_frac=12, shade_products="triangle")}
+
+
+@pytest.mark.parametrize("name", list(FULL_RANGE))
+def test_compiled_programs_on_full_range_words_equal_fxpmath(name, monkeypatch):
+    """The compiled tape (in-place chains, stack slots, the exact rewrites of shifts, clips
+    and constants) on words that saturate or wrap at every stage; chunks of 6 run in
+    programs of 8 with padded rows."""
+    monkeypatch.setattr(api, "COMPILE_MIN", 1)
+    cfg = FULL_RANGE[name]
+    raw = _full_range(cfg, 20, seed=len(name))
+    ref = run_raw(raw, cfg, "fxpmath", chunk=20)
+    got = run_raw(raw, cfg, "fast", chunk=6)
+    _same(got, ref)
+    assert api._program(cfg, 8) is not None and api._program(cfg, 2) is not None
+    top = cfg.derived.formats["out"].max_raw
+    assert (got.diffuse == top).any() and (got.specular == top).any()     # saturation reached
 
 
 def test_compact_path_equals_full_path_on_wide_words():
@@ -56,6 +104,7 @@ def test_compact_path_equals_full_path_on_wide_words():
     cfg = D.replace(normal_frac=24, coef_frac=28, guard=4)
     raw = _inputs(cfg, 6, seed=3)
     _same(run_raw(raw, cfg, "fast", chunk=4), run_raw(raw, cfg, "fast", trace=True))
+    assert api._program(cfg, 4) is None          # Python integers: not compiled, IntBackend runs it
 
 
 def test_points_outside_the_triangle_stay_zero():

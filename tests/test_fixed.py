@@ -136,3 +136,64 @@ def test_int_backend_checks_its_inputs_and_shares_no_buffer_it_writes():
     assert be.raw_of(d).tolist() == (keep * keep).sum(axis=-1).tolist()
     # exact: (a/16)^2 = a^2/256 at 2 fraction bits, half-up = floor(a^2/64 + 1/2), in s(3,2)
     assert be.raw_of(q).tolist() == [[min(15, (v * v + 32) // 64) for v in row] for row in keep.tolist()]
+
+
+def _random_datapath(be, a, b, seed, steps=14):
+    """A random chain of the engine's operations on ``a`` (n, 5) and ``b`` (n, 1), its
+    choices drawn from ``seed`` and the formats only (so every engine builds the same one):
+    shifts, sums and differences (aligned and constant operands), products, rounding into
+    narrower, wider and shifted formats, max(0, .), reinterpretation.  Returns every value."""
+    rng = np.random.default_rng(seed)
+    vals = [a, b]
+    for _ in range(steps):
+        u, v = vals[rng.integers(len(vals))], vals[rng.integers(len(vals))]
+        op = rng.choice(["shl", "add", "sub", "mul", "quant", "quant", "max0", "const"])
+        fu = u.fmt
+        if op == "shl" and fu.width < 50:
+            r = be.shl(u, int(rng.integers(1, 6)))
+        elif op in ("add", "sub") and max(fu.width, v.fmt.width) + abs(fu.frac_bits - v.fmt.frac_bits) < 58:
+            r = (be.add if op == "add" else be.sub)(u, v)
+        elif op == "mul" and fu.width + v.fmt.width < 60:
+            r = be.mul(u, v)
+        elif op == "const" and fu.width < 56:
+            c = Fmt(True, 2, int(rng.integers(0, 12)))
+            k = be.const(int(rng.integers(c.min_raw, c.max_raw + 1)), c)
+            r = be.add(u, k) if rng.integers(2) else be.sub(k, u)
+        elif op == "max0":
+            r = be.max0(u)
+        else:
+            ib = int(rng.integers(-2, 5))
+            dst = Fmt(bool(rng.integers(2)) or ib < 1, ib, int(rng.integers(max(1 - ib, 0), 18)))
+            mode = be.overflow
+            be.overflow = rng.choice(["saturate", "wrap"])
+            r = be.quant(u, dst, "q")
+            be.overflow = mode
+        vals.append(r)
+    return vals
+
+
+@pytest.mark.parametrize("rounding", ["floor", "half_up"])
+@pytest.mark.parametrize("seed", range(40))
+def test_compiled_tape_equals_int_backend_on_random_datapaths(seed, rounding):
+    """model.tape (buffers reused in place, batch-innermost layout, the exact rewrites of
+    shifts, constants and clips) gives IntBackend's integers (checked above against exact
+    arithmetic) on random operation chains, at every format's extremes and random words."""
+    from chebyshade.model.fixed import IntBackend
+    from chebyshade.model.tape import TapeBackend, compile as compile_tape
+    fa, fb = Fmt(True, 3, 14), Fmt(False, 2, 9)
+    rng = np.random.default_rng(100 + seed)
+    n = 9
+    ra = rng.integers(fa.min_raw, fa.max_raw + 1, (n, 5))
+    rb = rng.integers(fb.min_raw, fb.max_raw + 1, (n, 1))
+    ra[0], ra[1], rb[0], rb[1] = fa.min_raw, fa.max_raw, fb.max_raw, fb.min_raw
+    eager = IntBackend(rounding, "saturate")
+    ref = _random_datapath(eager, eager.value(ra, fa), eager.value(rb, fb), seed)
+    tb = TapeBackend(rounding, "saturate")
+    vals = _random_datapath(tb, tb.input("a", (n, 5), fa), tb.input("b", (n, 1), fb), seed)
+    # only the last values are outputs: the others may be rewritten, fused or dropped
+    keep = [(i, v) for i, v in enumerate(vals) if v.node is not None][-3:]
+    prog = compile_tape(tb, [v for _, v in keep])
+    got = prog.run({"a": ra, "b": rb})
+    for (i, v), g in zip(keep, got):
+        assert v.fmt == ref[i].fmt
+        assert np.array_equal(g, np.broadcast_to(ref[i].raw, g.shape)), (i, v.fmt)
