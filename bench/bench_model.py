@@ -28,6 +28,7 @@ import os
 import resource
 import statistics
 import sys
+import threading
 import time
 import tracemalloc
 
@@ -117,8 +118,8 @@ def memory_per_triangle(cfg, raw: dict, chunk: int) -> dict:
     run_raw(raw, cfg, "fast", chunk=chunk)
     progs = {api._program_size(min(chunk, api.PROGRAM_CHUNK, n - i))
              for i in range(0, n, min(chunk, api.PROGRAM_CHUNK))}
-    pbytes = sum(api._program(cfg, p).nbytes for p in progs
-                 if p >= api.COMPILE_MIN and api._program(cfg, p) is not None)
+    pbytes = sum(api._program(cfg, p, threading.get_ident()).nbytes for p in progs
+                 if p >= api.COMPILE_MIN and api._program(cfg, p, threading.get_ident()) is not None)
     tracemalloc.start()
     out = run_raw(raw, cfg, "fast", chunk=chunk)
     _, peak = tracemalloc.get_traced_memory()

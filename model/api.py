@@ -16,7 +16,9 @@ triangle (``~res.valid``) are 0.
 
 Large batches: :func:`run_raw` and :func:`shade_triangles` work in chunks of ``chunk``
 triangles written into outputs allocated once (peak memory = the outputs + one chunk's
-working set); :func:`shade_stream` yields one :class:`Result` per chunk for any number of
+working set); the fast engine runs chunks of at most :data:`PROGRAM_CHUNK` triangles as
+compiled programs (:mod:`model.tape`, cached per configuration and power-of-two size, their
+buffers allocated once) and chunks under :data:`COMPILE_MIN` on ``IntBackend`` directly; :func:`shade_stream` yields one :class:`Result` per chunk for any number of
 triangles (an array or an iterable of arrays) in memory bounded by the chunk size.
 
 Bad input raises :class:`InputError` naming the field, the triangle and the value: wrong
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -43,8 +46,8 @@ __all__ = ["Light", "InputError", "Result", "RawResult", "quantise_inputs", "val
 
 ENGINES = ("fast", "fxpmath")
 UNIT_TOL = 1e-3
-#: Triangles per chunk of the fast engine: its working set (~30 KB a triangle at w = 9)
-#: then stays in the second-level cache (measured by bench/bench_model.py --chunks).
+#: Triangles per chunk of the fast engine (measured by bench/bench_model.py --chunks; a
+#: compiled program's buffers take ~20 KB a triangle at w = 9).
 DEFAULT_CHUNK = 512
 
 
@@ -388,11 +391,12 @@ def _program_size(c: int) -> int:
     return min(PROGRAM_CHUNK, 1 << max(0, (c - 1).bit_length()))
 
 
-@functools.lru_cache(maxsize=8)
-def _program(cfg: Config, c: int):
+@functools.lru_cache(maxsize=32)
+def _program(cfg: Config, c: int, thread: int = 0):
     """The compact processor for chunks of ``c`` triangles compiled into a
     :class:`model.tape.Program` (buffers allocated once, reused per chunk), or None where it
-    needs Python integers (then :class:`IntBackend` runs it)."""
+    needs Python integers (then :class:`IntBackend` runs it).  One per ``thread`` (callers
+    pass ``threading.get_ident()``): a program's buffers serve one run at a time."""
     be = TapeBackend(cfg.rounding, cfg.overflow)
     fm = cfg.derived.formats
     args = [be.input(k, (c, 3) if k in VECTOR_INPUTS else (c,),
@@ -407,13 +411,14 @@ def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: st
     """Compute triangles ``i0 .. i0 + len(inputs['na'])`` into the preallocated ``out``.
 
     The fast engine computes only the lattice points inside the triangle
-    (``processor(compact=True)``) and scatters them into place (``out`` starts at zero); the
+    (``processor(compact=True)``, as a compiled :func:`_program` from :data:`COMPILE_MIN`
+    triangles on, else on ``be``) and scatters them into place (``out`` starts at zero); the
     fxpmath engine runs the full ``S x S`` datapath, which the equivalence tests compare."""
     c = len(inputs["na"])
     sl = slice(i0, i0 + c)
     if engine == "fast":
         S = cfg.S
-        prog = _program(cfg, _program_size(c)) if c >= COMPILE_MIN else None
+        prog = _program(cfg, _program_size(c), threading.get_ident()) if c >= COMPILE_MIN else None
         if prog is not None:
             rn, rd, rs, rf = (r[:c] for r in prog.run(inputs))
         else:

@@ -6,18 +6,30 @@ size into a flat tape of numpy calls on buffers allocated once, then replayed pe
 ``_quant_plan``), but records each integer operation instead of doing it.  :func:`compile`
 turns the record into a :class:`Program`:
 
-- every result gets a preallocated int64 buffer, reused once the value is dead (liveness of
-  the whole tape is known), so a chunk's working set is a few buffers that stay in cache;
-- an operation writes in place into an operand that dies at it (the rounding chain
-  ``+ half``, ``>> shift``, ``clip`` of :meth:`quant` works on one buffer), and a value
-  whose only use is a ``stack`` is written straight into its slot of the stacked buffer;
-- views (component, reshape, unit axes) are taken once, at compile time.
+- exact rewrites (:class:`_Rewriter`: chained shifts, alignment shifts factored out of sums
+  and folded into the rounding shift, constants folded, ``max(0, .)`` into the preceding
+  clip) and dead-value removal;
+- every result gets a preallocated int64 buffer, reused (best fit) once the value is dead,
+  so a chunk's working set is a few buffers; an operation writes in place into an operand
+  that dies at it (the rounding chain ``+ half``, ``>> shift``, ``clip`` works on one
+  buffer), and a value whose only use is a ``stack`` is written straight into its slot;
+- buffers hold the batch (triangles) innermost and vector components outermost
+  (:func:`_batch_last`), and every ufunc is called on memory-order views (:func:`_pv`), so
+  each loop runs over contiguous triangles (numpy is several times slower on the
+  3-component inner loops of the batch-first layout);
+- views (components, reshapes, unit axes) are taken once, at compile time, and a step is a
+  ``functools.partial`` with every array bound.
 
-The integers are those of :class:`IntBackend` (the same numpy operations on the same int64
-values, in the same order per element); tests/test_api_fast.py compares the two engines and
-the fxpmath engine.  Configurations with an exact intermediate wider than ``MAX_WORD`` bits
+The integers are those of :class:`IntBackend` (the same int64 operations per element, up to
+exact integer identities; every value is an exact integer below 2^62, so no rewrite can
+overflow where the original did not); tests/test_api_fast.py compares both with the fxpmath
+engine, also on words over the whole range of every input, and tests/test_fixed.py random
+operation chains.  Configurations with an exact intermediate wider than ``MAX_WORD`` bits
 (Python-integer arithmetic) are not compiled: :func:`compile` raises :class:`NotCompilable`
 and the caller uses :class:`IntBackend`.  Not traced: a program records no signals.
+
+Latency: compiling takes ~30 ms (default preset); ``model.api`` caches programs per
+configuration and power-of-two chunk size.
 """
 from __future__ import annotations
 

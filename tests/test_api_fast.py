@@ -4,7 +4,9 @@ chunk size and for narrow, wide and baseline configurations, both compiled (``mo
 programs, padded tails) and operation by operation (``IntBackend``), also on raw words over
 the whole range of every input format (every saturation and wrap path); and its memory stays
 bounded."""
+import threading
 import tracemalloc
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -60,7 +62,7 @@ def test_compact_chunked_path_equals_fxpmath(name, mode):
     for chunk in (1, 7, 10_000):                 # chunk boundaries inside and beyond the batch
         _same(run_raw(raw, cfg, "fast", chunk=chunk), ref)
     if mode == "compiled":                       # programs of 1, 8 (one padded row) and 32
-        assert all(api._program(cfg, c) is not None for c in (1, 8, api._program_size(len(raw["na"]))))
+        assert all(api._program(cfg, c, threading.get_ident()) is not None for c in (1, 8, api._program_size(len(raw["na"]))))
 
 
 def _full_range(cfg, n, seed):
@@ -93,7 +95,7 @@ def test_compiled_programs_on_full_range_words_equal_fxpmath(name, monkeypatch):
     ref = run_raw(raw, cfg, "fxpmath", chunk=20)
     got = run_raw(raw, cfg, "fast", chunk=6)
     _same(got, ref)
-    assert api._program(cfg, 8) is not None and api._program(cfg, 2) is not None
+    assert all(api._program(cfg, c, threading.get_ident()) is not None for c in (8, 2))
     top = cfg.derived.formats["out"].max_raw
     assert (got.diffuse == top).any() and (got.specular == top).any()     # saturation reached
 
@@ -104,7 +106,7 @@ def test_compact_path_equals_full_path_on_wide_words():
     cfg = D.replace(normal_frac=24, coef_frac=28, guard=4)
     raw = _inputs(cfg, 6, seed=3)
     _same(run_raw(raw, cfg, "fast", chunk=4), run_raw(raw, cfg, "fast", trace=True))
-    assert api._program(cfg, 4) is None          # Python integers: not compiled, IntBackend runs it
+    assert api._program(cfg, 4, threading.get_ident()) is None          # Python integers: not compiled, IntBackend runs it
 
 
 def test_points_outside_the_triangle_stay_zero():
@@ -181,3 +183,15 @@ def test_run_raw_allocates_outputs_once():
         nbytes["out"] = sum(getattr(out, f).nbytes for f in FIELDS)
     peak = _peak(run)
     assert nbytes["out"] <= peak < 1.35 * nbytes["out"], (peak, nbytes["out"])
+
+
+def test_threads_running_the_same_configuration_get_their_own_programs():
+    """A compiled program's buffers serve one run at a time: concurrent threads (a Dask
+    worker's thread pool) each get theirs, and every result equals the sequential one."""
+    cfg = NARROW
+    batches = [_full_range(cfg, 70, seed=s) for s in range(6)]
+    want = [run_raw(b, cfg, "fast", chunk=64) for b in batches]
+    with ThreadPoolExecutor(3) as pool:
+        for _ in range(3):
+            for got, ref in zip(pool.map(lambda b: run_raw(b, cfg, "fast", chunk=64), batches), want):
+                _same(got, ref)
