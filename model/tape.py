@@ -41,9 +41,6 @@ from .fixed import MAX_WORD, Fmt, FormatError, IntBackend, _clip, _quant_plan
 
 __all__ = ["TapeBackend", "Program", "NotCompilable", "compile"]
 
-_I64MAX = np.iinfo(np.int64).max
-
-
 class NotCompilable(Exception):
     """The configuration needs Python integers somewhere (a word over ``MAX_WORD`` bits)."""
 
@@ -83,7 +80,7 @@ class _T:
         return () if self.node is None else self.node.shape
 
     @property
-    def raw(self):                                     # for block code that reads shapes
+    def raw(self):                                     # IntBackend code reading raw words
         raise TypeError("a traced value has no raw integers until the program runs")
 
 
@@ -300,14 +297,12 @@ class TapeBackend(IntBackend):
                 r = self._ufunc(np.subtract, (r, lo), fmt).node
             else:
                 r = self._ufunc(np.bitwise_and, (r, hi), fmt).node
-        if r is a.node:                                # nothing changes: the same integers
-            return _T(r, fmt)
-        return _T(r, fmt)
+        return _T(r, fmt)                              # r is a.node where nothing changes
 
     def lookup(self, idx, table, name: str):
         if idx.fmt.signed or idx.fmt.width != table.k:
             raise FormatError(f"table index {name} must be unsigned {table.k} bits, not {idx.fmt}")
-        rom = np.asarray(table.raw, dtype=np.int64)
+        rom = np.array(table.raw, dtype=np.int64)
         return _T(self._node("take", (idx.node,), idx.shape, {"rom": rom}), table.fmt)
 
 
