@@ -391,12 +391,13 @@ def _program_size(c: int) -> int:
     return min(PROGRAM_CHUNK, 1 << max(0, (c - 1).bit_length()))
 
 
-@functools.lru_cache(maxsize=32)
+@functools.lru_cache(maxsize=8)
 def _program(cfg: Config, c: int, thread: int = 0):
     """The compact processor for chunks of ``c`` triangles compiled into a
     :class:`model.tape.Program` (buffers allocated once, reused per chunk), or None where it
     needs Python integers (then :class:`IntBackend` runs it).  One per ``thread`` (callers
-    pass ``threading.get_ident()``): a program's buffers serve one run at a time."""
+    pass ``threading.get_ident()``): a program's buffers serve one run at a time.  At most 8
+    are kept (~10 MB each at 512 triangles, w = 9), the least recently used dropped."""
     be = TapeBackend(cfg.rounding, cfg.overflow)
     fm = cfg.derived.formats
     args = [be.input(k, (c, 3) if k in VECTOR_INPUTS else (c,),
