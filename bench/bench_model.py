@@ -140,7 +140,8 @@ def main():
     ap.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help="fast engine chunk (triangles)")
     ap.add_argument("--chunks", default="", help="also time the fast engine at these chunk sizes")
     ap.add_argument("--stream", type=int, default=0, help="triangles for the streaming call (0: skip)")
-    ap.add_argument("--no-fxpmath", action="store_true", help="time only the fast engine (compiled and eager)")
+    ap.add_argument("--no-fxpmath", action="store_true",
+                    help="time only the fast engine (compiled and eager)")
     ap.add_argument("--json")
     a = ap.parse_args()
     if hasattr(os, "sched_setaffinity"):
@@ -198,8 +199,8 @@ def main():
     print(f"{cfg.name}: {a.triangles} triangles x {valid} valid lattice points (of {cfg.S}x{cfg.S}), "
           f"one core, median of {a.repeats}, fast chunk {a.chunk}")
     for k in engines:
-        print(f"  {k:8s} {mw[k]:8.3f} s wall {res['valid_normals_per_second_wall'][k]:>13,.0f} valid normals/s"
-              f" | {mc[k]:8.3f} s CPU {res['valid_normals_per_second_cpu'][k]:>13,.0f} /s")
+        print(f"  {k:8s} {mw[k]:8.3f} s wall {res['valid_normals_per_second_wall'][k]:>13,.0f} "
+              f"valid normals/s | {mc[k]:8.3f} s CPU {res['valid_normals_per_second_cpu'][k]:>13,.0f} /s")
     print(f"  fast/eager   {res['ratio_fast_over_eager_wall']:.2f}x wall, "
           f"{res['ratio_fast_over_eager_cpu']:.2f}x CPU")
     if "fxpmath" in engines:

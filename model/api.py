@@ -18,8 +18,9 @@ Large batches: :func:`run_raw` and :func:`shade_triangles` work in chunks of ``c
 triangles written into outputs allocated once (peak memory = the outputs + one chunk's
 working set); the fast engine runs chunks of at most :data:`PROGRAM_CHUNK` triangles as
 compiled programs (:mod:`model.tape`, cached per configuration and power-of-two size, their
-buffers allocated once) and chunks under :data:`COMPILE_MIN` on ``IntBackend`` directly; :func:`shade_stream` yields one :class:`Result` per chunk for any number of
-triangles (an array or an iterable of arrays) in memory bounded by the chunk size.
+buffers allocated once) and chunks under :data:`COMPILE_MIN` on ``IntBackend`` directly;
+:func:`shade_stream` yields one :class:`Result` per chunk for any number of triangles (an
+array or an iterable of arrays) in memory bounded by the chunk size.
 
 Bad input raises :class:`InputError` naming the field, the triangle and the value: wrong
 shapes or types, ragged lists, strings, complex numbers (refused, never truncated),

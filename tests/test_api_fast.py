@@ -62,7 +62,8 @@ def test_compact_chunked_path_equals_fxpmath(name, mode):
     for chunk in (1, 7, 10_000):                 # chunk boundaries inside and beyond the batch
         _same(run_raw(raw, cfg, "fast", chunk=chunk), ref)
     if mode == "compiled":                       # programs of 1, 8 (one padded row) and 32
-        assert all(api._program(cfg, c, threading.get_ident()) is not None for c in (1, 8, api._program_size(len(raw["na"]))))
+        sizes = (1, 8, api._program_size(len(raw["na"])))
+        assert all(api._program(cfg, c, threading.get_ident()) is not None for c in sizes)
 
 
 def _full_range(cfg, n, seed):
@@ -106,7 +107,8 @@ def test_compact_path_equals_full_path_on_wide_words():
     cfg = D.replace(normal_frac=24, coef_frac=28, guard=4)
     raw = _inputs(cfg, 6, seed=3)
     _same(run_raw(raw, cfg, "fast", chunk=4), run_raw(raw, cfg, "fast", trace=True))
-    assert api._program(cfg, 4, threading.get_ident()) is None          # Python integers: not compiled, IntBackend runs it
+    # Python integers: not compiled, IntBackend runs it
+    assert api._program(cfg, 4, threading.get_ident()) is None
 
 
 def test_points_outside_the_triangle_stay_zero():

@@ -151,7 +151,8 @@ def _random_datapath(be, a, b, seed, steps=14):
         fu = u.fmt
         if op == "shl" and fu.width < 50:
             r = be.shl(u, int(rng.integers(1, 6)))
-        elif op in ("add", "sub") and max(fu.width, v.fmt.width) + abs(fu.frac_bits - v.fmt.frac_bits) < 58:
+        elif op in ("add", "sub") and \
+                max(fu.width, v.fmt.width) + abs(fu.frac_bits - v.fmt.frac_bits) < 58:
             r = (be.add if op == "add" else be.sub)(u, v)
         elif op == "mul" and fu.width + v.fmt.width < 60:
             r = be.mul(u, v)
