@@ -16,8 +16,11 @@ triangle (``~res.valid``) are 0.
 
 Large batches: :func:`run_raw` and :func:`shade_triangles` work in chunks of ``chunk``
 triangles written into outputs allocated once (peak memory = the outputs + one chunk's
-working set); :func:`shade_stream` yields one :class:`Result` per chunk for any number of
-triangles (an array or an iterable of arrays) in memory bounded by the chunk size.
+working set); the fast engine runs chunks of at most :data:`PROGRAM_CHUNK` triangles as
+compiled programs (:mod:`model.tape`, cached per configuration and power-of-two size, their
+buffers allocated once) and chunks under :data:`COMPILE_MIN` on ``IntBackend`` directly;
+:func:`shade_stream` yields one :class:`Result` per chunk for any number of triangles (an
+array or an iterable of arrays) in memory bounded by the chunk size.
 
 Bad input raises :class:`InputError` naming the field, the triangle and the value: wrong
 shapes or types, ragged lists, strings, complex numbers (refused, never truncated),
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -35,6 +39,7 @@ import numpy as np
 from .blocks import lattice_map, processor
 from .config import Config
 from .fixed import IntBackend, quantise_real
+from .tape import NotCompilable, TapeBackend, compile as compile_tape
 
 __all__ = ["Light", "InputError", "Result", "RawResult", "quantise_inputs", "validate_triangles",
            "run_raw", "shade_triangles", "shade_stream", "ENGINES", "edge_angles",
@@ -42,8 +47,8 @@ __all__ = ["Light", "InputError", "Result", "RawResult", "quantise_inputs", "val
 
 ENGINES = ("fast", "fxpmath")
 UNIT_TOL = 1e-3
-#: Triangles per chunk of the fast engine: its working set (~30 KB a triangle at w = 9)
-#: then stays in the second-level cache (measured by bench/bench_model.py --chunks).
+#: Triangles per chunk of the fast engine (measured by bench/bench_model.py --chunks; a
+#: compiled program's buffers take ~20 KB a triangle at w = 9).
 DEFAULT_CHUNK = 512
 
 
@@ -372,31 +377,79 @@ def _valid_runs(w: int) -> tuple:
     return tuple(runs)
 
 
+#: Largest chunk of a compiled program (triangles): larger chunks run as several (the
+#: integers do not depend on the chunking); bench/bench_model.py --chunks measured 256-512
+#: fastest (buffers ~20 KB a triangle; smaller chunks pay numpy's per-call cost).
+PROGRAM_CHUNK = 512
+#: Chunks below this many triangles run on :class:`IntBackend` directly: compiling a
+#: program (~30 ms) costs more than it saves there.
+COMPILE_MIN = 32
+
+
+def _program_size(c: int) -> int:
+    """Programs exist for powers of two up to :data:`PROGRAM_CHUNK` (a chunk of ``c`` runs
+    in the next one up, padded), so a few programs serve every batch size."""
+    return min(PROGRAM_CHUNK, 1 << max(0, (c - 1).bit_length()))
+
+
+@functools.lru_cache(maxsize=8)
+def _program(cfg: Config, c: int, thread: int = 0):
+    """The compact processor for chunks of ``c`` triangles compiled into a
+    :class:`model.tape.Program` (buffers allocated once, reused per chunk), or None where it
+    needs Python integers (then :class:`IntBackend` runs it).  One per ``thread`` (callers
+    pass ``threading.get_ident()``): a program's buffers serve one run at a time.  At most 8
+    are kept (~10 MB each at 512 triangles, w = 9), the least recently used dropped."""
+    be = TapeBackend(cfg.rounding, cfg.overflow)
+    fm = cfg.derived.formats
+    args = [be.input(k, (c, 3) if k in VECTOR_INPUTS else (c,),
+                     fm["normal"] if k in VECTOR_INPUTS else fm["light"]) for k in INPUT_ORDER]
+    try:
+        return compile_tape(be, processor(be, cfg, *args, compact=True))
+    except NotCompilable:
+        return None
+
+
 def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: str):
     """Compute triangles ``i0 .. i0 + len(inputs['na'])`` into the preallocated ``out``.
 
     The fast engine computes only the lattice points inside the triangle
-    (``processor(compact=True)``) and scatters them into place (``out`` starts at zero); the
+    (``processor(compact=True)``, as a compiled :func:`_program` from :data:`COMPILE_MIN`
+    triangles on, else on ``be``) and scatters them into place (``out`` starts at zero); the
     fxpmath engine runs the full ``S x S`` datapath, which the equivalence tests compare."""
     c = len(inputs["na"])
     sl = slice(i0, i0 + c)
     if engine == "fast":
         S = cfg.S
-        nrm, dif, spc, flag = _process(be, cfg, inputs, compact=True)
+        prog = _program(cfg, _program_size(c), threading.get_ident()) if c >= COMPILE_MIN else None
+        if prog is not None:
+            rn, rd, rs, rf = (r[:c] for r in prog.run(inputs))
+        else:
+            nrm, dif, spc, flag = _process(be, cfg, inputs, compact=True)
+            rn, rd, rs, rf = be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc), be.raw_of(flag)
         on = out.normals[sl].reshape(c, S * S, 3)
         od = out.diffuse[sl].reshape(c, S * S)
         os_ = out.specular[sl].reshape(c, S * S)
-        rn, rd, rs = be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc)
-        for a, b, p in _valid_runs(cfg.w):               # slices: ~15x faster than fancy indexing
-            on[:, a:b] = rn[:, p:p + b - a]
-            od[:, a:b] = rd[:, p:p + b - a]
-            os_[:, a:b] = rs[:, p:p + b - a]
+        if rn.flags.c_contiguous or rn.ndim != 3:
+            for a, b, p in _valid_runs(cfg.w):           # slices: ~15x faster than fancy indexing
+                on[:, a:b] = rn[:, p:p + b - a]
+                od[:, a:b] = rd[:, p:p + b - a]
+                os_[:, a:b] = rs[:, p:p + b - a]
+        else:
+            # the program's buffers hold the triangles innermost (model.tape): one 2-D
+            # transpose per component and run is 2x faster than a 3-D transposing copy
+            pn = rn.swapaxes(0, -1)                      # (3, P, c), contiguous
+            for a, b, p in _valid_runs(cfg.w):
+                for k in range(3):
+                    on[:, a:b, k] = pn[k, p:p + b - a].T
+                od[:, a:b] = rd[:, p:p + b - a]
+                os_[:, a:b] = rs[:, p:p + b - a]
+        out.flag[sl] = rf != 0
     else:
         nrm, dif, spc, flag = _process(be, cfg, inputs, compact=False)
         out.normals[sl] = be.raw_of(nrm)
         out.diffuse[sl] = be.raw_of(dif)
         out.specular[sl] = be.raw_of(spc)
-    out.flag[sl] = be.raw_of(flag) != 0
+        out.flag[sl] = be.raw_of(flag) != 0
 
 
 def run_raw(inputs: dict, cfg: Config, engine: str = "fast", trace: bool = False,
@@ -426,6 +479,8 @@ def run_raw(inputs: dict, cfg: Config, engine: str = "fast", trace: bool = False
         return RawResult(be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc),
                          be.raw_of(flag).astype(bool), be.trace)
     out = _empty(cfg, n)
+    if engine == "fast":
+        chunk = min(chunk, PROGRAM_CHUNK)
     for i in range(0, n, chunk):
         _run_into(out, i, be, cfg, {k: v[i:i + chunk] for k, v in ins.items()}, engine)
     return out
