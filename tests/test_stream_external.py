@@ -19,13 +19,13 @@ import pytest
 
 from chebyshade import model
 from chebyshade.gen import tools
-from chebyshade.gen import verilog as gv
 from chebyshade.model.api import quantise_inputs, run_raw
 from chebyshade.model.lattice import lattice_map
 from chebyshade.model.triangles import extreme_triangles, random_lights, random_triangles
 
+from conftest import locked_dir, netlist_dir
+
 HERE = Path(__file__).resolve().parent
-BUILD = HERE.parent / "build"
 TB = HERE / "stream_tb.py"
 TOP = "chebyshade_stream_processor"
 
@@ -82,14 +82,19 @@ _SMALL = model.preset("default").replace(name="d3", w=3, row_units=2, pipeline=1
 
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
-    d = gv.generate(_SMALL, "stream_processor", BUILD)
+    """The w = 3 core (the session's netlist), 300 triangles' vectors, and the name of the
+    testbench's work directory: one Verilator build for the module, kept under build/work/
+    (the testbench caches its build there by a hash of its sources) and locked while a test
+    runs in it (parallel runs)."""
+    d = netlist_dir(_SMALL, "stream_processor")
     vec = _vectors(_SMALL, 300, 11, tmp_path_factory.mktemp("vec") / "v.json")
-    return d, vec, tmp_path_factory.mktemp("work")     # one Verilator build for the module
+    return d, vec, f"stream_tb-{d.name}"
 
 
 def test_external_stream_testbench(small):
     d, vec, work = small
-    p = _run(d, vec, work)
+    with locked_dir(work) as w:
+        p = _run(d, vec, w)
     assert p.returncode == 0, p.stdout + p.stderr
     assert p.stdout.startswith("PASS 300 triangles"), p.stdout
 
@@ -120,7 +125,11 @@ def test_external_stream_testbench_catches_a_wrong_sidecar(small, tmp_path, what
             proto["beat_offsets"][-1] += 1
         else:
             proto["latency"] += 1
-    p = _run(d, vec, tmp_path / "w" if what == "offset" else work, _edited(d, tmp_path, edit))
+    if what == "offset":
+        p = _run(d, vec, tmp_path / "w", _edited(d, tmp_path, edit))
+    else:
+        with locked_dir(work) as w:
+            p = _run(d, vec, w, _edited(d, tmp_path, edit))
     assert p.returncode == 1, p.stdout
     needle = {"offset": "field=diffuse", "ii": "FAIL II", "latency": "FAIL latency",
               "beat_offset": "FAIL beat"}[what]
@@ -139,7 +148,7 @@ W9 = [("default", R) for R in (1, 2, 4, 31)] + [("paper", 2)]
                          ids=[f"{n}-R{r}" for n, r in W9])
 def test_external_stream_testbench_w9(tmp_path, R, name):
     cfg = model.preset(name).replace(row_units=R, pipeline=1)
-    d = gv.generate(cfg, "stream_processor", BUILD)
+    d = netlist_dir(cfg, "stream_processor")
     vec = _vectors(cfg, 10_000, 21 + R, tmp_path / "v.json")
     p = _run(d, vec, tmp_path / "w", seed=R)
     assert p.returncode == 0, p.stdout + p.stderr
@@ -153,7 +162,7 @@ def test_external_stream_testbench_fpga_preset(tmp_path):
     testbench with the sidecar's cell model: 10,000 triangles with random input bubbles and
     output backpressure, every beat bit-exact with the fast model."""
     cfg = model.preset("fpga")
-    d = gv.generate(cfg, "stream_processor", BUILD)
+    d = netlist_dir(cfg, "stream_processor")
     from chebyshade.model.cost import cost_summary, shade_cost
     sc = json.loads((d / f"{TOP}.json").read_text())
     u = sc["protocol"]["units"]
