@@ -31,10 +31,11 @@ def _same(a, b):
 
 
 @pytest.mark.parametrize("name", ["paper", "default", "narrow", "wide"])
-def test_fast_equals_fxpmath_2000_triangles(name):
+def test_fast_equals_fxpmath_500_triangles(name):
+    """(The slow tier runs 10,000 triangles of another seed per configuration.)"""
     cfg = CONFIGS[name]
-    raw = _batch(cfg, 2000, seed=100)
-    _same(run_raw(raw, cfg, "fast"), run_raw(raw, cfg, "fxpmath", chunk=2000))
+    raw = _batch(cfg, 500, seed=100)
+    _same(run_raw(raw, cfg, "fast"), run_raw(raw, cfg, "fxpmath", chunk=500))
 
 
 @pytest.mark.slow

@@ -47,6 +47,11 @@ TABLE = {
                                    pipeline=2),
 }
 IDS = list(TABLE)
+#: the w = 9 presets at pipeline 0 are the slowest to simulate (deep combinational logic: a
+#: processor ~1 min, a matrix block ~0.5 min); their processor, matrix and normal blocks run
+#: in the slow tier, the pipeline-3 twins and every w = 5 entry in the default tier
+HEAVY = {"paper-p0", "default-p0"}
+IDS_LIGHT = [pytest.param(n, marks=pytest.mark.slow) if n in HEAVY else n for n in IDS]
 
 
 
@@ -139,7 +144,7 @@ def test_basic_block(name):
     assert (tail == fn.max_raw).any() and (tail == fn.min_raw).any()     # saturation reached
 
 
-@pytest.mark.parametrize("name", IDS)
+@pytest.mark.parametrize("name", IDS_LIGHT)
 def test_matrix_block(name):
     cfg = TABLE[name]
     dut = MatrixBlock(cfg=cfg)
@@ -171,7 +176,7 @@ def _processor_inputs(cfg, seed, lights=True):
     return {f"i_{k}": v for k, v in ex.items()}, names
 
 
-@pytest.mark.parametrize("name", IDS)
+@pytest.mark.parametrize("name", IDS_LIGHT)
 def test_processor(name):
     cfg = TABLE[name]
     dut = Processor(cfg=cfg)
@@ -222,7 +227,7 @@ def test_units(name):
         _check(dut, ins)
 
 
-@pytest.mark.parametrize("name", IDS)
+@pytest.mark.parametrize("name", IDS_LIGHT)
 def test_normal_block(name):
     cfg = TABLE[name]
     dut = NormalBlock(cfg=cfg)
