@@ -87,6 +87,22 @@ def out_layout(cfg: Config) -> data.StructLayout:
         "first": unsigned(1), "last": unsigned(1), "flag": unsigned(1)})
 
 
+def _mux_tree(values: list, sel):
+    """``values[sel]`` (``len(values) == 2 ** len(sel)``) as a binary tree of 2:1 muxes on the
+    bits of ``sel``, highest bit first; equal subtrees (the same objects, by identity) are
+    built once, and a subtree of one value is that value."""
+    memo = {}
+
+    def build(lo, size, bit):
+        key = tuple(id(v) for v in values[lo:lo + size])
+        if len(set(key)) == 1:
+            return values[lo]
+        if key not in memo:
+            half = size // 2
+            memo[key] = Mux(sel[bit], build(lo + half, half, bit - 1), build(lo, half, bit - 1))
+        return memo[key]
+    return build(0, len(values), len(sel) - 1)
+
 class StreamProcessor(wiring.Component):
     """The folded processor with stream ports; ``cfg.row_units`` basic-block units.
 
@@ -325,18 +341,7 @@ class StreamProcessor(wiring.Component):
             yosys synth_ecp5: 2,330 LUT4 + 871 PFUMX + 541 L6MUX21 against 3,723 + 1,758 +
             1,076, i.e. -37 % LUT4 and about -50 % of the wide-mux cells)."""
             full = list(table) + [table[0]] * ((1 << phase_bits) - len(table))
-            memo = {}
-
-            def build(lo, size, bit):
-                key = tuple(id(v) for v in full[lo:lo + size])
-                if len(set(key)) == 1:
-                    return full[lo]
-                if key not in memo:
-                    half = size // 2
-                    memo[key] = Mux(phase[bit], build(lo + half, half, bit - 1),
-                                    build(lo, half, bit - 1))
-                return memo[key]
-            return build(0, len(full), phase_bits - 1)
+            return _mux_tree(full, phase[:phase_bits])
 
         def select(table):
             """``table[phase]`` as a mux over the table's *distinct* values (by identity) on the
@@ -357,18 +362,7 @@ class StreamProcessor(wiring.Component):
             sel_index.append(idx)
             core.d.comb += idx.eq(phase_mux([consts[where[id(v)]] for v in table]))
             full = distinct + [distinct[-1]] * ((1 << nb) - len(distinct))
-            memo = {}
-
-            def build(lo, size, bit):
-                key = tuple(id(v) for v in full[lo:lo + size])
-                if len(set(key)) == 1:
-                    return full[lo]
-                if key not in memo:
-                    half = size // 2
-                    memo[key] = Mux(idx[bit], build(lo + half, half, bit - 1),
-                                    build(lo, half, bit - 1))
-                return memo[key]
-            return build(0, len(full), nb - 1)
+            return _mux_tree(full, idx)
 
         sel_index = []
 
