@@ -51,13 +51,14 @@ error: $(STAMP)
 
 # the README's test command: everything but the slow tier (`make test-slow`), on TEST_JOBS
 # processes (pytest-xdist; shared netlists and Verilator builds are generated once, under a
-# file lock: tests/conftest.py). TEST_JOBS=0 runs them in this process.
+# file lock: tests/conftest.py; tests sharing a build directory without one run in one
+# process: xdist_group + --dist loadgroup). TEST_JOBS=0 runs them in this process.
 TEST_JOBS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(TEST_JOBS) -m "not slow and not soak"
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup -m "not slow and not soak"
 
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -n $(TEST_JOBS) -m "slow and not soak"
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadgroup -m "slow and not soak"
 
 # the longest runs, not in CI (about an hour and a half on this machine)
 test-soak: $(STAMP)

@@ -15,6 +15,9 @@ from chebyshade.gen.cli import main
 from chebyshade.model.target import TARGETS, target as get_target
 
 BUILD = Path(__file__).resolve().parent.parent / "build"
+#: several tests synthesise the same block into the shared build directory: one process
+#: (pytest-xdist --dist loadgroup) runs them all, one after another
+pytestmark = pytest.mark.xdist_group("synth_build_dir")
 
 
 def _have_tools(*targets):
