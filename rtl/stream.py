@@ -346,7 +346,8 @@ class StreamProcessor(wiring.Component):
         def select(table):
             """``table[phase]`` as a mux over the table's *distinct* values (by identity) on the
             bits of an index that is itself a :func:`phase_mux` of constants: ``D - 1`` 2:1
-            muxes per bit for ``D`` distinct values instead of up to ``II - 1``."""
+            muxes per bit for ``D`` distinct values instead of up to ``II - 1``; a table of
+            more than ``II / 2`` distinct values is a :func:`phase_mux` (no index to gain)."""
             distinct, where = [], {}
             for v in table:
                 if id(v) not in where:
