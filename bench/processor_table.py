@@ -12,7 +12,8 @@ dot products, ``I_l k`` per triangle, 2^12-entry specular table), ``full`` = the
 preset's (16-bit, per point, square-and-multiply).  The MULT18X18D count is counted, not
 estimated: the instances in the emitted netlist of each unit (``chebyshade verilog --block
 basic_block`` ... at that configuration) times the schedule's unit counts (R' basic blocks
-used, 1 dichotomy, P shade units, 1 shade-inputs unit when the shading has one).  EBR: P x the
+used, 1 dichotomy, P shade units, 1 shade-inputs unit when the shading has one: the
+sidecar's ``protocol.units``).  EBR: P x the
 shade unit's table EBRs (model.cost).  Synthesis: ``chebyshade synth --block
 stream_processor`` (gen.synth.synth_block); a block over the LFE5U-85F's DSPs is synthesised
 but not placed.  A benchmark: numbers are quoted in the README, never asserted.  Results are
@@ -63,8 +64,9 @@ def row(R: int, shading: str, args) -> dict:
     dut._MustUse__silence = True
     s = dut.schedule
     cells = unit_cells(cfg, args.out)
-    n = {"basic_block": s.units, "dichotomy": ms.DICH_UNITS, "shade": s.shade_units,
-         "shade_inputs": 1}
+    units = dut.protocol()["units"]             # the sidecar's unit counts
+    n = {"basic_block": units["basic_block_units"], "dichotomy": units["dichotomy_units"],
+         "shade": units["shade_units"], "shade_inputs": units["shade_input_units"]}
     dsp = sum(cells[b] * n[b] for b in cells)
     ebr = s.shade_units * shade_cost(cfg)["table_ebr"]
     ecp5 = get_target("ecp5")

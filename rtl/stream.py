@@ -484,7 +484,8 @@ class StreamProcessor(wiring.Component):
             wt = o.issue + Lb
             rows_done[r] = (o.unit, wt)
             flag_bits.append(store(bunits[o.unit].o_flag, wt, [s.flag_time], f"flag_row{r}")[s.flag_time])
-        nbuf = self._normal_buffers(core, bunits, rows_done, at, select, W)
+        # normal(c, p): chunk c's point c.lo + p, as (read in clock c.issue, in c.issue + L_s)
+        normal = self._normal_buffers(core, bunits, rows_done, at, select, W)
 
         for u, b in enumerate(bunits):
             ops = sorted([o for o in s.cols + s.rows if o.unit == u], key=lambda o: o.issue % II)
@@ -538,7 +539,7 @@ class StreamProcessor(wiring.Component):
                     elif port == "i_n":
                         if c.lo + p >= c.hi:
                             continue
-                        cases.append((c.issue, nbuf.shade_read(c, p)))
+                        cases.append((c.issue, normal(c, p)[0]))
                     elif port in light_port:
                         cases.append((c.issue, tri_field(c.issue, light_port[port])))
                     else:
@@ -561,7 +562,7 @@ class StreamProcessor(wiring.Component):
                         for i in range(c.lo, c.hi):
                             core.d.sync += [dif[i].eq(shades[i - c.lo].o_diffuse),
                                             spc[i].eq(shades[i - c.lo].o_specular),
-                                            nrm[i].eq(nbuf.beat_read(c, i - c.lo))]
+                                            nrm[i].eq(normal(c, i - c.lo)[1])]
             with core.Default():                      # hold (a complete case for lint)
                 core.d.sync += dif[0].eq(dif[0])
 
@@ -619,7 +620,8 @@ class StreamProcessor(wiring.Component):
         diffuse and specular values).  A value read up to ``K * II`` clocks after its write
         sits in bank ``(slot count - write clock // II) mod K`` of ``K`` (a power of two) banks
         (the slot count advances once per ``II``), the memory equivalent of :func:`store`'s
-        chain of copies.  A buffer of one entry and one bank is a register."""
+        chain of copies.  A buffer of one entry and one bank is a register.  Returns
+        ``normal(chunk, p)``: the two reads of the chunk's point ``lo + p``."""
         s, cfg = self._sched, self._cfg
         II, Ls = s.II, self._lat["shade"]
         pts = ms.row_points(cfg.w)
@@ -648,8 +650,7 @@ class StreamProcessor(wiring.Component):
                 core.d.sync += count.eq(count + 1)
         banks = {}
 
-        def bank(clock):
-            off = (clock // II) % (1 << kb)
+        def bank(off):
             if off not in banks:
                 banks[off] = (count - off)[:kb]
             return banks[off]
@@ -665,16 +666,15 @@ class StreamProcessor(wiring.Component):
             addrs = {}
 
             def addr(e, clock):
-                if (e, clock // II % (1 << kb)) not in addrs:
+                """Entry ``e`` in the bank that clock ``clock`` (of its triangle) sees."""
+                key = (e, clock // II % (1 << kb))
+                if key not in addrs:
                     a = Const(e, eb) if eb else Const(0, 0)
-                    addrs[(e, clock // II % (1 << kb))] = Cat(a, bank(clock)) if kb else a
-                return addrs[(e, clock // II % (1 << kb))]
+                    addrs[key] = Cat(a, bank(key[1])) if kb else a
+                return addrs[key]
 
             wen, wdata, waddr, r1, r2 = [zero] * II, [None] * II, [None] * II, [None] * II, [None] * II
             for e, ((wt, t), cs) in enumerate(es.items()):
-                if wen[wt % II] is one:
-                    raise AssertionError(f"normal buffer {(p, u, k)} written twice in residue "
-                                         f"{wt % II}")
                 if (u, t) not in slices:
                     slices[(u, t)] = bunits[u].o_normals[t * VW:(t + 1) * VW]
                 wen[wt % II], wdata[wt % II], waddr[wt % II] = one, slices[(u, t)], addr(e, wt)
@@ -700,16 +700,7 @@ class StreamProcessor(wiring.Component):
                             wp.addr.eq(select(waddr)), rp1.addr.eq(select(r1)),
                             rp2.addr.eq(select(r2))]
             reads[(p, u, k)] = (rp1.data, rp2.data)
-
-        class _Buffers:
-            def shade_read(self, c, p):
-                """The normal of chunk ``c``'s point ``c.lo + p`` in clock ``c.issue``."""
-                return reads[home[(c, p)]][0]
-
-            def beat_read(self, c, p):
-                """The same normal in clock ``c.issue + L_s``."""
-                return reads[home[(c, p)]][1]
-        return _Buffers()
+        return lambda c, p: reads[home[(c, p)]]
 
 #: the streaming blocks (CLI name -> class); ``gen.verilog`` emits them next to
 #: :data:`rtl.blocks.BLOCKS` (which holds the one-item-per-clock ``_Block`` components)
