@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shlex
 import subprocess
 import sys
 import time
@@ -258,9 +259,12 @@ def fmax_of_report(rep: dict, clock: str = "clk"):
 def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str | None = None,
                 pnr: bool = True, freq_mhz: float = 250.0, seed: int = 1, threads: int = 1,
                 synth_timeout: float = 3600, pnr_timeout: float = 3600, dsp_fit: bool = False,
-                log=None) -> dict:
+                pnr_args: tuple[str, ...] = (), log=None) -> dict:
     """Synthesise (and by default place and route on ``device`` of ``target``, default the
-    family's :attr:`Target.default_device`) ``block`` of ``cfg``; JSON-able dict."""
+    family's :attr:`Target.default_device`) ``block`` of ``cfg``; JSON-able dict.
+
+    ``pnr_args`` are appended to the place-and-route command line (e.g. ``("--router",
+    "router2")``) and recorded in the result as ``pnr_args``."""
     from .verilog import config_hash, generate, top_name
     log = log or (lambda s: None)
     tgt = get_target(target)
@@ -341,7 +345,10 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     log(f"{tgt.pnr_exe} {' '.join(dev.pnr_args + tgt.pnr_args)} {top} ...")
     cmd = [pnr_exe(tgt), *dev.pnr_args, *tgt.pnr_args, "--json", netlist,
            "--report", "report.json", "--freq", str(freq_mhz), "--timing-allow-fail",
-           "--seed", str(seed), "--threads", str(threads), "-q", "-l", "nextpnr.log.txt"]
+           "--seed", str(seed), "--threads", str(threads), "-q", "-l", "nextpnr.log.txt",
+           *pnr_args]
+    if pnr_args:
+        res["pnr_args"] = list(pnr_args)
     (d / "report.json").unlink(missing_ok=True)
     freed = _free_constant_carry_ins(d / netlist, tgt)
     if freed:
@@ -420,6 +427,9 @@ def add_parser(sub) -> None:
     p.add_argument("--freq", type=positive_float, default=250.0, metavar="MHZ",
                    help="nextpnr target frequency (default 250; Fmax is what it achieves)")
     p.add_argument("--threads", type=positive_int, default=1)
+    p.add_argument("--pnr-args", default="", metavar="ARGS",
+                   help="extra place-and-route options, one shell-quoted string appended to "
+                        "the nextpnr command (e.g. '--router router2' for large designs)")
     p.add_argument("--sum-blocks", action="store_true",
                    help="with --block processor: area as a sum over its unit blocks")
     p.add_argument("--dsp-fit", dest="dsp_fit", action="store_true",
@@ -476,7 +486,7 @@ def _run_cli(args) -> int:
     log = lambda s: print(f"chebyshade synth: {s}", file=sys.stderr, flush=True)  # noqa: E731
     kw = dict(build_dir=args.build_dir, target=args.target, device=args.device, freq_mhz=args.freq,
               threads=args.threads, synth_timeout=args.timeout, pnr_timeout=args.timeout,
-              dsp_fit=args.dsp_fit, log=log)
+              dsp_fit=args.dsp_fit, pnr_args=tuple(shlex.split(args.pnr_args)), log=log)
     out = {"config": cfg.to_dict(), "target": args.target, "device": tgt.device(args.device).name,
            "results": []}
     if args.block == "processor" and args.sum_blocks:
