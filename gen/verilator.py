@@ -6,20 +6,26 @@ Flow (:func:`run_verilator`): :func:`gen.verilog.generate` (cached netlist + sid
 widths, clock/reset) -> :func:`build` (``verilator --cc --exe --build``, cached under
 ``build/verilator/`` by a hash of the netlist, the harness, the optimisation level and the
 tool version) -> :func:`vector_chunks` (seeded stimulus and the fast model's expected outputs,
-``chunk`` items at a time, as arrays with named axes) -> :func:`pack_records` (packed by the
-sidecar's layout alone: element ``k``, row-major over the sidecar's dims, at bits
-``[k*W, (k+1)*W)``) -> streamed through a pipe into the harness, which drives one item per
-clock back to back, checks ``o_valid`` on every cycle and every output bit of every item
-``latency`` cycles later (a ``memcmp`` of the packed words; elements are decoded only on a
-mismatch), and reports the first mismatches (item, port, element index
-``[j=..][i=..][xyz=..]``, expected and actual raw values).  Memory stays bounded: only a few
-chunks exist at a time, in Python and in the harness.
+``chunk`` items at a time, as arrays with named axes) -> :func:`pack_records` (by the
+sidecar's layout alone: inputs packed, element ``k`` row-major over the sidecar's dims at
+bits ``[k*W, (k+1)*W)``; expected outputs as plain little-endian integers) -> streamed
+through a pipe into the harness, which drives one item per clock back to back, checks
+``o_valid`` on every cycle and, ``latency`` cycles later, decodes every element of every
+output port of the DUT and compares it with the expected value, and reports the first
+mismatches (item, port, element index ``[j=..][i=..][xyz=..]``, expected and actual raw
+values).  Memory stays bounded: only a few chunks exist at a time, in Python and in the
+harness.
 
-Vector stream (``chebyshade-vectors/2``; the harness's source comment is the reference): a
+Vector stream (``chebyshade-vectors/3``; the harness's source comment is the reference): a
 text header (the ports with their widths, which must equal the harness's; per port its
 element width, signedness, count and dims; the latency; the record size), then fixed-size
-records of little-endian uint32 words: every input port, then every expected output port,
-``ceil(width/32)`` words each, bit ``b`` of a port at bit ``b % 32`` of word ``b // 32``.
+records (:func:`record_layout`): every input port in little-endian uint32 words,
+``ceil(width/32)`` words each, bit ``b`` of a port at bit ``b % 32`` of word ``b // 32``;
+then every expected output port as ``count`` little-endian integers of 2, 4 or 8 bytes
+(:func:`element_bytes`; signed for a signed port, else unsigned), then zero padding to a multiple
+of 8 bytes.  Expected outputs travel as integers, not packed bits, because packing ~1,400
+elements per processor item in numpy cost more than the model itself; the harness decodes
+the DUT's packed output words element by element (a few ns each) instead.
 The latency and layouts travel in the header, so a sidecar that misstates them is caught
 by the same compiled harness (the harness depends only on the netlist's ports).
 
@@ -49,7 +55,8 @@ from .tools import (make_fixes, run_tool, tool_env, verilator_root, verilator_ve
                     yosys_share)
 
 __all__ = ["verilator_root", "tool_env", "run_tool", "verilator_version", "make_fixes", "MODEL_AXES",
-           "model_vectors", "vector_chunks", "pack_port", "pack_records", "stream_header",
+           "model_vectors", "vector_chunks", "pack_port", "element_port", "element_bytes",
+           "record_layout", "record_bytes", "pack_records", "stream_header",
            "write_vectors", "record_chunks", "harness_cpp", "fill_template", "cell_sources",
            "build", "run_harness", "default_jobs",
            "run_verilator", "run_cli", "OPT", "CHUNK"]
@@ -172,11 +179,10 @@ def _layout(port: dict):
     return port["width"], False, 1, []
 
 
-def pack_port(port: dict, arr: np.ndarray, axes) -> np.ndarray:
-    """``arr`` (items first, then the named ``axes``) packed as the sidecar ``port`` says (its
-    dims' order and element format): a ``(n, ceil(width/32))`` uint32 array, bit ``b`` of the
-    port at bit ``b % 32`` of word ``b // 32``; element ``k`` (row-major over the dims) at
-    bits ``[k*W, (k+1)*W)`` in two's complement."""
+def _port_elements(port: dict, arr: np.ndarray, axes):
+    """``arr`` (items first, then the named ``axes``) as the sidecar ``port``'s elements:
+    ``(flat, W, signed)`` with ``flat`` an ``(n, count)`` int64 array in the sidecar's dims
+    order (row-major); every value checked against the ``W``-bit element range."""
     arr = np.asarray(arr)
     if arr.dtype.kind not in "iub":
         raise ValueError(f"port {port['name']}: data of type {arr.dtype}, not integers")
@@ -203,6 +209,33 @@ def pack_port(port: dict, arr: np.ndarray, axes) -> np.ndarray:
     if flat.size and (flat.min() < lo or flat.max() > hi):
         raise ValueError(f"port {port['name']}: value out of the sidecar's "
                          f"{'signed' if signed else 'unsigned'} {W}-bit element range")
+    return flat, W, signed
+
+
+def element_bytes(W: int) -> int:
+    """Bytes per element of an expected output in a vector record: 2 for element widths up
+    to 16 bits, 4 up to 32, else 8."""
+    return 2 if W <= 16 else 4 if W <= 32 else 8
+
+
+def element_port(port: dict, arr: np.ndarray, axes) -> np.ndarray:
+    """``arr`` as the sidecar ``port``'s elements for a vector record: an ``(n, count *
+    element_bytes(W))`` uint8 array of little-endian integers, element ``k`` (row-major over
+    the sidecar's dims) at bytes ``[k*B, (k+1)*B)``: signed (two's complement) if the port's
+    element is signed, else unsigned, so each holds the element's value exactly."""
+    flat, W, signed = _port_elements(port, arr, axes)
+    dt = np.dtype(f"<{'i' if signed else 'u'}{element_bytes(W)}")
+    return np.ascontiguousarray(flat.astype(dt)).view(np.uint8)
+
+
+def pack_port(port: dict, arr: np.ndarray, axes) -> np.ndarray:
+    """``arr`` (items first, then the named ``axes``) packed as the sidecar ``port`` says (its
+    dims' order and element format): a ``(n, ceil(width/32))`` uint32 array, bit ``b`` of the
+    port at bit ``b % 32`` of word ``b // 32``; element ``k`` (row-major over the dims) at
+    bits ``[k*W, (k+1)*W)`` in two's complement."""
+    flat, W, _ = _port_elements(port, arr, axes)
+    n, count = flat.shape
+    width = port["width"]
     u = flat.view(np.uint64) & np.uint64((1 << W) - 1)
     out = np.zeros((n, (width + 63) // 64), dtype=np.uint64)
     # elements k = r, r + period, ... share the bit offset (k*W) % 64 and land in distinct
@@ -232,16 +265,25 @@ def ports_line(sc) -> str:
             " ".join(f"{p['name']}:{p['width']}" for p in outs))
 
 
-def record_words(sc) -> int:
-    """uint32 words per record: every input then every output port, ceil(width/32) each."""
+def record_layout(sc) -> tuple[int, int]:
+    """(input bytes, record bytes) of a vector record for sidecar ``sc``: every input port
+    packed in ``ceil(width/32)`` uint32 words, then every expected output port as ``count``
+    elements of :func:`element_bytes` bytes each, then zero bytes up to a multiple of 8."""
     ins, outs = _io(sc)
-    return sum((p["width"] + 31) // 32 for p in ins + outs)
+    in_bytes = 4 * sum((p["width"] + 31) // 32 for p in ins)
+    out_bytes = sum(_layout(p)[2] * element_bytes(_layout(p)[0]) for p in outs)
+    return in_bytes, -(-(in_bytes + out_bytes) // 8) * 8
+
+
+def record_bytes(sc) -> int:
+    """Bytes per vector record (:func:`record_layout`)."""
+    return record_layout(sc)[1]
 
 
 def stream_header(sc: dict) -> bytes:
     """The text header of a vector stream for sidecar ``sc`` (see the module doc)."""
     ins, outs = _io(sc)
-    lines = ["chebyshade-vectors/2", f"top {sc['top']} config {sc['config_hash']}",
+    lines = ["chebyshade-vectors/3", f"top {sc['top']} config {sc['config_hash']}",
              f"latency {int(sc['latency'])}", ports_line(sc)]
     for p in ins + outs:
         W, signed, count, dims = _layout(p)
@@ -250,23 +292,26 @@ def stream_header(sc: dict) -> bytes:
                              f"are not its {p['width']} bits")
         lines.append(f"port {p['name']} {p['width']} {W} {int(signed)} {count}" +
                      "".join(f" {d}={s}" for d, s in dims))
-    lines += [f"record_words {record_words(sc)}", "end"]
+    lines += [f"record_bytes {record_bytes(sc)}", "end"]
     return ("\n".join(lines) + "\n").encode()
 
 
 def pack_records(sc: dict, vectors: dict) -> np.ndarray:
-    """The ``(n, record_words)`` uint32 records of ``vectors`` (as from
-    :func:`model_vectors`) for sidecar ``sc``."""
+    """The ``(n, record_bytes)`` uint8 records of ``vectors`` (as from
+    :func:`model_vectors`) for sidecar ``sc`` (:func:`record_layout`)."""
     ins, outs = _io(sc)
     cols = []
     for p in ins + outs:
         if p["name"] not in vectors:
             raise ValueError(f"no data for sidecar port {p['name']}")
         arr, axes = vectors[p["name"]]
-        cols.append(pack_port(p, arr, axes))
+        cols.append(pack_port(p, arr, axes).view(np.uint8) if p in ins else
+                    element_port(p, arr, axes))
     if len({c.shape[0] for c in cols}) > 1:
         raise ValueError(f"ports with different item counts: {[c.shape[0] for c in cols]}")
-    return np.ascontiguousarray(np.concatenate(cols, axis=1))
+    n, used = cols[0].shape[0], sum(c.shape[1] for c in cols)
+    cols.append(np.zeros((n, record_bytes(sc) - used), dtype=np.uint8))
+    return np.concatenate(cols, axis=1)
 
 
 def _as_chunks(vectors):

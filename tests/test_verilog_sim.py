@@ -108,7 +108,7 @@ def test_stream_in_chunks_and_workers(bb):
     inline = np.concatenate(list(gvl.record_chunks(cfg, "basic_block", sc, 1100, 7, chunk=300)))
     forked = np.concatenate(list(gvl.record_chunks(cfg, "basic_block", sc, 1100, 7, chunk=300,
                                                    jobs=2)))
-    assert inline.shape == (1100, gvl.record_words(sc)) and np.array_equal(inline, forked)
+    assert inline.shape == (1100, gvl.record_bytes(sc)) and np.array_equal(inline, forked)
     # part 0 is the unchunked stimulus; later parts are new items, not repeats
     whole = gvl.pack_records(sc, gvl.model_vectors(cfg, "basic_block", 300, 7))
     assert np.array_equal(inline[:300], whole)
@@ -245,7 +245,7 @@ def test_vector_file_round_trip_and_truncation(bb, built, tmp_path):
     path = tmp_path / "v.bin"
     n = gvl.write_vectors(sc, gvl.vector_chunks(cfg, "basic_block", 250, 9, chunk=100), path)
     assert n == 250
-    assert path.stat().st_size == len(gvl.stream_header(sc)) + 250 * 4 * gvl.record_words(sc)
+    assert path.stat().st_size == len(gvl.stream_header(sc)) + 250 * gvl.record_bytes(sc)
     _check(dict(gvl.run_harness(exe, path), latency=sc["latency"]), 250)
     cut = tmp_path / "cut.bin"
     cut.write_bytes(path.read_bytes()[:-7])
@@ -281,6 +281,44 @@ def test_pack_port_layout():
     assert _bits(gvl.pack_port(port, arr.transpose(0, 2, 1), ("b", "a"))[0]) == want
     with pytest.raises(ValueError, match="range"):
         gvl.pack_port(port, np.array([[[4, 0], [0, 0]]]), ("a", "b"))
+
+
+@pytest.mark.parametrize("W,signed", [(1, False), (8, False), (16, True), (17, True),
+                                       (32, False), (33, True), (64, True)])
+def test_expected_outputs_travel_as_extended_integers(W, signed):
+    """An expected output element is a little-endian integer of 2/4/8 bytes holding the
+    element's value (signed and sign-extended for a signed port, else unsigned), row-major
+    over the sidecar's dims; an unsigned 16- or 32-bit element keeps its top bit."""
+    port = {"name": "p", "width": 6 * W, "count": 6,
+            "element": {"signed": signed, "width": W, "int_bits": 1, "frac_bits": 0},
+            "dims": [{"name": "a", "size": 2}, {"name": "b", "size": 3}]}
+    lo, hi = (-(1 << (W - 1)), (1 << (W - 1)) - 1) if signed else (0, (1 << min(W, 63)) - 1)
+    arr = np.random.default_rng(W).integers(lo, hi, size=(4, 3, 2), endpoint=True)  # (b, a)
+    arr[0, 0, 0], arr[0, 1, 0] = lo, hi
+    got = gvl.element_port(port, arr, ("b", "a"))
+    size = 2 if W <= 16 else 4 if W <= 32 else 8
+    assert got.dtype == np.uint8 and got.shape == (4, 6 * size)
+    for n in range(4):
+        for k in range(6):
+            a, b = divmod(k, 3)
+            raw = int.from_bytes(bytes(got[n, k * size:(k + 1) * size]), "little", signed=signed)
+            assert raw == int(arr[n, b, a])
+    bad = lo - 1 if signed else hi + 1
+    if -(1 << 63) <= bad < (1 << 63):
+        with pytest.raises(ValueError, match="range"):
+            gvl.element_port(port, np.full((1, 3, 2), bad), ("b", "a"))
+
+
+def test_record_layout_pads_to_eight_bytes(bb):
+    cfg, d, sc = bb
+    in_bytes, rec = gvl.record_layout(sc)
+    ins, outs = gvl._io(sc)
+    assert in_bytes == 4 * sum((p["width"] + 31) // 32 for p in ins)
+    used = in_bytes + sum(p.get("count", 1) * gvl.element_bytes(p.get("element", p)["width"])
+                          for p in outs)
+    assert rec % 8 == 0 and used <= rec < used + 8
+    recs = gvl.pack_records(sc, gvl.model_vectors(cfg, "basic_block", 5, 0))
+    assert recs.shape == (5, rec) and not recs[:, used:].any()
 
 
 @pytest.mark.parametrize("W", [1, 7, 18, 31, 32, 33, 45, 63, 64])

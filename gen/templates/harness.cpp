@@ -8,17 +8,21 @@
 // Usage: Vsim VECTORS|- [max_reports]      ("-": read the stream from standard input)
 //
 // Vector stream: a text header of '\n'-terminated lines, then fixed-size binary records.
-//   chebyshade-vectors/2
+//   chebyshade-vectors/3
 //   top <top> config <config hash>
 //   latency <L>
 //   ports in <name>:<width> ... | out <name>:<width> ...   (must equal PORTS_LINE below)
 //   port <name> <width> <element width> <signed 0|1> <count> [<dim>=<size> ...]  (one per port,
 //                                                            inputs then outputs, as above)
-//   record_words <R>
+//   record_bytes <B>
 //   end
-// Each record is R little-endian uint32 words: every input port, then every expected output
-// port, in the order of the ports line; a port of width W takes ceil(W/32) words, bit b of the
-// port is bit b%32 of word b/32 (so element k of a packed port sits at bits [k*ew, (k+1)*ew)).
+// Each record is B bytes: every input port packed in little-endian uint32 words, in the order
+// of the ports line (a port of width W takes ceil(W/32) words, bit b of the port is bit b%32
+// of word b/32, so element k sits at bits [k*ew, (k+1)*ew)); then every expected output port
+// as its count elements, each a little-endian integer of 2 bytes (ew <= 16), 4 (ew <= 32) or
+// 8, signed (two's complement) if the port is signed, else unsigned, element k (row-major over the
+// dims) at bytes [k*size, (k+1)*size); then zero bytes up to B, a multiple of 8.  The DUT's
+// outputs are decoded element by element and compared with these values.
 // The records end at end of file; a partial record is an error.
 #include "V@TOP@.h"
 #include "verilated.h"
@@ -63,14 +67,35 @@ template <std::size_t N> static void get(const VlWide<N>& p, uint32_t* w, int) {
 
 struct Layout { int width, ew, sgn, count; std::vector<std::string> dim; std::vector<int> size; };
 
-static int64_t element(const uint32_t* w, int k, int ew, int sgn) {
-    uint64_t v = 0;
-    for (int b = 0; b < ew; b++) {
-        long bit = (long)k * ew + b;
-        v |= (uint64_t)((w[bit >> 5] >> (bit & 31)) & 1u) << b;
+static inline int elem_bytes(int ew) { return ew <= 16 ? 2 : ew <= 32 ? 4 : 8; }
+
+// element k (ew bits, 1..64) of a packed port of nw words, sign-extended if sgn
+static inline int64_t element(const uint32_t* w, long k, int ew, int sgn, int nw) {
+    const long bit = k * ew, wi = bit >> 5;
+    const int sh = (int)(bit & 31);
+    uint64_t lo = w[wi];
+    if (wi + 1 < nw) lo |= (uint64_t)w[wi + 1] << 32;
+    uint64_t v = lo >> sh;
+    if (sh + ew > 64 && wi + 2 < nw) v |= (uint64_t)w[wi + 2] << (64 - sh);
+    if (ew < 64) {
+        v &= (1ULL << ew) - 1;
+        if (sgn && ((v >> (ew - 1)) & 1)) v |= ~0ULL << ew;
     }
-    if (sgn && ew < 64 && ((v >> (ew - 1)) & 1)) v |= ~0ULL << ew;
     return (int64_t)v;
+}
+
+// expected element k of an element block of `size` bytes each (little-endian host), signed
+// or unsigned as the port, returned as the same 64-bit pattern element() gives
+static inline int64_t expected(const uint8_t* e, long k, int size, int sgn) {
+    if (size == 2) {
+        if (sgn) { int16_t v; std::memcpy(&v, e + 2 * k, 2); return v; }
+        uint16_t v; std::memcpy(&v, e + 2 * k, 2); return v;
+    }
+    if (size == 4) {
+        if (sgn) { int32_t v; std::memcpy(&v, e + 4 * k, 4); return v; }
+        uint32_t v; std::memcpy(&v, e + 4 * k, 4); return v;
+    }
+    int64_t v; std::memcpy(&v, e + 8 * k, 8); return v;
 }
 
 static std::string index_of(const Layout& p, int k) {
@@ -107,26 +132,26 @@ int main(int argc, char** argv) {
 
     // --- header ------------------------------------------------------------------------
     std::vector<int> offset(N_IN + N_OUT), words(N_IN + N_OUT);
-    int in_words = 0, rec_words = 0;
+    int in_words = 0, all_words = 0;             // packed words: inputs, then the DUT's outputs
     for (int i = 0; i < N_IN + N_OUT; i++) {
-        offset[i] = rec_words;
+        offset[i] = all_words;
         words[i] = (WIDTH[i] + 31) / 32;
-        rec_words += words[i];
-        if (i == N_IN - 1) in_words = rec_words;
+        all_words += words[i];
+        if (i == N_IN - 1) in_words = all_words;
     }
     std::vector<Layout> lay(N_IN + N_OUT);
     std::string line;
-    long latency = -1, header_words = -1;
+    long latency = -1, header_bytes = -1;
     int nport = 0;
     bool ports_ok = false;
-    if (!read_line(f, line) || line != "chebyshade-vectors/2")
-        return fail("not a chebyshade-vectors/2 stream; first line: ", line);
+    if (!read_line(f, line) || line != "chebyshade-vectors/3")
+        return fail("not a chebyshade-vectors/3 stream; first line: ", line);
     while (true) {
         if (!read_line(f, line)) return fail("header ends before 'end'", "");
         if (line == "end") break;
         if (line.rfind("top ", 0) == 0) continue;
         if (line.rfind("latency ", 0) == 0) { latency = std::atol(line.c_str() + 8); continue; }
-        if (line.rfind("record_words ", 0) == 0) { header_words = std::atol(line.c_str() + 13); continue; }
+        if (line.rfind("record_bytes ", 0) == 0) { header_bytes = std::atol(line.c_str() + 13); continue; }
         if (line.rfind("ports ", 0) == 0) {
             if (line != PORTS_LINE)
                 return fail("ports\n  ", line + "\ndo not match the harness\n  " + PORTS_LINE);
@@ -165,8 +190,15 @@ int main(int argc, char** argv) {
     if (!ports_ok) return fail("no ports line", "");
     if (nport != N_IN + N_OUT) return fail("missing port lines", "");
     if (latency < 0) return fail("no latency line", "");
-    if (header_words != rec_words)
-        return fail("record_words differs from the harness's ", std::to_string(rec_words));
+    std::vector<long> eoff(N_OUT);                // byte offset of each expected output
+    long rec_bytes = 4L * in_words;
+    for (int o = 0; o < N_OUT; o++) {
+        eoff[o] = rec_bytes;
+        rec_bytes += (long)lay[N_IN + o].count * elem_bytes(lay[N_IN + o].ew);
+    }
+    rec_bytes = (rec_bytes + 7) / 8 * 8;
+    if (header_bytes != rec_bytes)
+        return fail("record_bytes differs from the harness's ", std::to_string(rec_bytes));
     const long LATENCY = latency;
 
     // --- simulation ----------------------------------------------------------------------
@@ -174,14 +206,18 @@ int main(int argc, char** argv) {
     std::unique_ptr<V@TOP@> dut(new V@TOP@(ctx.get()));
     V@TOP@& top = *dut;
     const long R = LATENCY + 2;                      // records kept: item c and item c - LATENCY
-    std::vector<uint32_t> ring((std::size_t)R * rec_words), zero(rec_words, 0), got(rec_words, 0);
+    // records as uint64 so every slot (a multiple of 8 bytes) is aligned for the input words
+    const long rec_u64 = rec_bytes / 8;
+    std::vector<uint64_t> ring((std::size_t)R * rec_u64), zero(rec_u64, 0);
+    std::vector<uint32_t> got(all_words, 0);
+    auto slot_of = [&](long c) { return (uint8_t*)&ring[(std::size_t)(c % R) * rec_u64]; };
     auto apply = [&](const uint32_t* in) {
 @PUT@
     };
     auto sample = [&](uint32_t* out) {
 @GET@
     };
-    apply(zero.data());
+    apply((const uint32_t*)zero.data());
 #if HAS_CLK
     top.clk = 0;
 #endif
@@ -198,17 +234,16 @@ int main(int argc, char** argv) {
     long n = 0, mismatches = 0, bad_items = 0, first = -1, cycles = 0;
     bool eof = false;
     double wait = 0;
-    const int out_words = rec_words - in_words;
     uint32_t* gout = got.data() + in_words;
     auto t0 = std::chrono::steady_clock::now();
     for (long c = 0;; c++) {
-        const uint32_t* in = zero.data();
+        const uint32_t* in = (const uint32_t*)zero.data();
         if (!eof) {
-            uint32_t* slot = &ring[(std::size_t)(c % R) * rec_words];
+            uint8_t* slot = slot_of(c);
             auto r0 = std::chrono::steady_clock::now();
-            std::size_t k = std::fread(slot, sizeof(uint32_t), rec_words, f);
+            std::size_t k = std::fread(slot, 1, rec_bytes, f);
             wait += std::chrono::duration<double>(std::chrono::steady_clock::now() - r0).count();
-            if (k == (std::size_t)rec_words) { in = slot; n++; }
+            if (k == (std::size_t)rec_bytes) { in = (const uint32_t*)slot; n++; }
             else if (k == 0 && std::feof(f)) eof = true;
             else {
                 std::fprintf(stderr, "vector stream: %s after item %ld\n",
@@ -233,25 +268,25 @@ int main(int argc, char** argv) {
             mismatches++;
         }
         if (want_valid) {
-            const uint32_t* exp = &ring[(std::size_t)(idx % R) * rec_words] + in_words;
-            if (std::memcmp(exp, gout, out_words * sizeof(uint32_t)) != 0) {
-                bool item_bad = false;
-                for (int o = 0; o < N_OUT; o++) {
-                    const int off = offset[N_IN + o] - in_words, nw = words[N_IN + o];
-                    if (std::memcmp(exp + off, gout + off, nw * sizeof(uint32_t)) == 0) continue;
-                    const Layout& p = lay[N_IN + o];
-                    for (int k = 0; k < p.count; k++) {
-                        int64_t e = element(exp + off, k, p.ew, p.sgn), g = element(gout + off, k, p.ew, p.sgn);
-                        if (e == g) continue;
-                        if (mismatches < max_reports)
-                            std::printf("MISMATCH item=%ld port=%s element=%d index=%s expected=%lld got=%lld\n",
-                                        idx, NAME[N_IN + o], k, index_of(p, k).c_str(), (long long)e, (long long)g);
-                        mismatches++;
-                        item_bad = true;
-                    }
+            const uint8_t* rec = slot_of(idx);
+            bool item_bad = false;
+            for (int o = 0; o < N_OUT; o++) {
+                const uint32_t* g = gout + (offset[N_IN + o] - in_words);
+                const Layout& p = lay[N_IN + o];
+                const int nw = words[N_IN + o], size = elem_bytes(p.ew);
+                const uint8_t* e = rec + eoff[o];
+                for (long k = 0; k < p.count; k++) {
+                    const int64_t want = expected(e, k, size, p.sgn), have = element(g, k, p.ew, p.sgn, nw);
+                    if (want == have) continue;
+                    if (mismatches < max_reports)
+                        std::printf("MISMATCH item=%ld port=%s element=%ld index=%s expected=%lld got=%lld\n",
+                                    idx, NAME[N_IN + o], k, index_of(p, (int)k).c_str(), (long long)want,
+                                    (long long)have);
+                    mismatches++;
+                    item_bad = true;
                 }
-                if (item_bad) { bad_items++; if (first < 0) first = idx; }
             }
+            if (item_bad) { bad_items++; if (first < 0) first = idx; }
         }
 #if HAS_CLK
         top.clk = 1;
