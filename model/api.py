@@ -356,10 +356,14 @@ def _process(be, cfg: Config, inputs: dict, compact: bool):
     return processor(be, cfg, *args, compact=compact)
 
 
-def _empty(cfg: Config, n: int):
+def _empty(cfg: Config, n: int, zero: bool = True):
+    """Outputs for ``n`` triangles: zeros, or (``zero=False``, for the fast engine, which
+    writes every element: the lattice points and the zeros outside the triangle) uninitialised:
+    the outputs are then written once, not zeroed first (46 MB for 4,096 triangles at w = 9)."""
     S = cfg.S
-    return RawResult(np.zeros((n, S, S, 3), dtype=np.int64), np.zeros((n, S, S), dtype=np.int64),
-                     np.zeros((n, S, S), dtype=np.int64), np.zeros(n, dtype=bool))
+    new = np.zeros if zero else np.empty
+    return RawResult(new((n, S, S, 3), dtype=np.int64), new((n, S, S), dtype=np.int64),
+                     new((n, S, S), dtype=np.int64), np.zeros(n, dtype=bool))
 
 
 @functools.lru_cache(maxsize=None)
@@ -375,6 +379,18 @@ def _valid_runs(w: int) -> tuple:
         runs.append((int(inside[p]), int(inside[q]) + 1, p))
         p = q + 1
     return tuple(runs)
+
+
+@functools.lru_cache(maxsize=None)
+def _outside_runs(w: int) -> tuple:
+    """Runs ``(a, b)`` of consecutive flat points outside the triangle (written as zeros)."""
+    S = 2 * w - 1
+    out, q = [], 0
+    for a, b, _ in _valid_runs(w) + ((S * S, S * S, 0),):
+        if a > q:
+            out.append((q, a))
+        q = b
+    return tuple(out)
 
 
 #: Largest chunk of a compiled program (triangles): larger chunks run as several (the
@@ -414,7 +430,8 @@ def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: st
 
     The fast engine computes only the lattice points inside the triangle
     (``processor(compact=True)``, as a compiled :func:`_program` from :data:`COMPILE_MIN`
-    triangles on, else on ``be``) and scatters them into place (``out`` starts at zero); the
+    triangles on, else on ``be``) and scatters them into place, writing the zeros outside the
+    triangle too (``out`` may be uninitialised); the
     fxpmath engine runs the full ``S x S`` datapath, which the equivalence tests compare."""
     c = len(inputs["na"])
     sl = slice(i0, i0 + c)
@@ -422,13 +439,17 @@ def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: st
         S = cfg.S
         prog = _program(cfg, _program_size(c), threading.get_ident()) if c >= COMPILE_MIN else None
         if prog is not None:
-            rn, rd, rs, rf = (r[:c] for r in prog.run(inputs))
+            rn, rd, rs, rf = (r[:c] for r in prog.run(inputs, checked=True))
         else:
             nrm, dif, spc, flag = _process(be, cfg, inputs, compact=True)
             rn, rd, rs, rf = be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc), be.raw_of(flag)
         on = out.normals[sl].reshape(c, S * S, 3)
         od = out.diffuse[sl].reshape(c, S * S)
         os_ = out.specular[sl].reshape(c, S * S)
+        for a, b in _outside_runs(cfg.w):               # the outputs are not zeroed before
+            on[:, a:b] = 0
+            od[:, a:b] = 0
+            os_[:, a:b] = 0
         if rn.flags.c_contiguous or rn.ndim != 3:
             for a, b, p in _valid_runs(cfg.w):           # slices: ~15x faster than fancy indexing
                 on[:, a:b] = rn[:, p:p + b - a]
@@ -478,7 +499,7 @@ def run_raw(inputs: dict, cfg: Config, engine: str = "fast", trace: bool = False
         nrm, dif, spc, flag = _process(be, cfg, ins, compact=False)
         return RawResult(be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc),
                          be.raw_of(flag).astype(bool), be.trace)
-    out = _empty(cfg, n)
+    out = _empty(cfg, n, zero=engine != "fast")
     if engine == "fast":
         chunk = min(chunk, PROGRAM_CHUNK)
     for i in range(0, n, chunk):
