@@ -690,6 +690,36 @@ def _take_runs(out, src, runs, ax):
         np.copyto(out[d], src[s])
 
 
+def _coalesced(arrays):
+    """The operands and the output (last) of an elementwise step as views of fewer axes:
+    adjacent axes merged wherever every array steps through both as through one (broadcast
+    operands as stride-0 views of the output's shape; 0-d operands unchanged).  The same
+    elements in the same order, so the same integers; numpy's per-call cost grows with the
+    axes it iterates (a broadcast 3-axis step costs ~4 us, a 1-axis one ~0.7 us)."""
+    shape = arrays[-1].shape
+    full = [None if a.ndim == 0 else np.broadcast_to(a, shape) for a in arrays[:-1]] + [arrays[-1]]
+    live = [a for a in full if a is not None]
+    dims = [[shape[i], [a.strides[i] for a in live]] for i in range(len(shape)) if shape[i] != 1]
+    merged = []
+    for d in dims:
+        if merged and all(so == si * d[0] for so, si in zip(merged[-1][1], d[1])):
+            merged[-1] = [merged[-1][0] * d[0], d[1]]
+        else:
+            merged.append(d)
+    if len(merged) >= len(shape) or not merged:
+        return arrays
+    new_shape = tuple(m[0] for m in merged)
+    out, k = [], 0
+    for a, f in zip(arrays, full):
+        if f is None:
+            out.append(a)
+            continue
+        st = tuple(m[1][k] for m in merged)
+        k += 1
+        out.append(np.lib.stride_tricks.as_strided(f, new_shape, st, writeable=f is arrays[-1]))
+    return out
+
+
 def _take_copy(out, src, index, axis):
     np.copyto(out, np.take(src, index, axis=axis))
 
@@ -872,15 +902,16 @@ def compile(be: TapeBackend, outputs, narrow: bool = True, check_bounds: bool = 
             vals = tuple(_pv(a.arr, n.shape) if isinstance(a, _Node) else np.array(a, dtype=ldt)
                          for a in operands)
             out = out_for(n, operands, store(n))
+            *vals, pout = _coalesced(list(vals) + [_pv(out, n.shape)])
             # an int64 loop on int32 operands only by request (numpy would pick int32)
             wide_req = not narrow_loop and fn is not np.less and not any(
                 isinstance(a, _Node) and a.arr.dtype == np.int64 for a in operands)
             kw = {"dtype": np.int64} if wide_req else {}
             if fn in (np.maximum, np.minimum):          # no positional output
-                kw["out"] = (_pv(out, n.shape),)
+                kw["out"] = (pout,)
                 steps.append(_Call(fn, *vals, **kw))
             else:
-                steps.append(_Call(fn, *vals, _pv(out, n.shape), **kw))
+                steps.append(_Call(fn, *vals, pout, **kw))
             loops["int32" if narrow_loop else "int64"] += int(np.prod(n.shape))
             n.arr = out
             if check_bounds:
