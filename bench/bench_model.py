@@ -15,7 +15,8 @@ Counts: only the VALID lattice normals (those inside the triangle: 225 of 289 at
 the figure cannot grow by computing less.  Each repeat times both engines back to back on
 the same raw inputs, and their outputs are checked equal bit for bit.  Times are wall
 (``perf_counter``) and CPU (``process_time``): on a shared, loaded machine the CPU time is
-the steadier figure; the ratio of the two engines is quoted for both.
+the steadier figure (and the best repeat's CPU time the least disturbed); the ratio of the
+engines is quoted for both.
 
 Memory: ``tracemalloc`` (numpy reports its buffers to it) peak of one ``run_raw`` call per
 triangle, with and without the outputs (11.6 KB a triangle at w = 9, int64); the streaming
@@ -179,9 +180,11 @@ def main():
                     raise SystemExit(f"engines fast and {eng} disagree on {f}")
     mw = {k: statistics.median(v) for k, v in wall.items()}
     mc = {k: statistics.median(v) for k, v in cpu.items()}
+    bc = {k: min(v) for k, v in cpu.items()}      # best repeat: the least disturbed by other load
     res.update({"triangles": a.triangles, "repeats": a.repeats, "chunk": a.chunk,
                 "valid_lattice_normals": normals,
-                "median_wall_seconds": mw, "median_cpu_seconds": mc,
+                "median_wall_seconds": mw, "median_cpu_seconds": mc, "best_cpu_seconds": bc,
+                "valid_normals_per_second_best_cpu": {k: normals / v for k, v in bc.items()},
                 "valid_normals_per_second_wall": {k: normals / v for k, v in mw.items()},
                 "valid_normals_per_second_cpu": {k: normals / v for k, v in mc.items()},
                 "ratio_fast_over_eager_wall": mw["eager"] / mw["fast"],
@@ -200,7 +203,8 @@ def main():
           f"one core, median of {a.repeats}, fast chunk {a.chunk}")
     for k in engines:
         print(f"  {k:8s} {mw[k]:8.3f} s wall {res['valid_normals_per_second_wall'][k]:>13,.0f} "
-              f"valid normals/s | {mc[k]:8.3f} s CPU {res['valid_normals_per_second_cpu'][k]:>13,.0f} /s")
+              f"valid normals/s | {mc[k]:8.3f} s CPU {res['valid_normals_per_second_cpu'][k]:>13,.0f} /s"
+              f" | best {bc[k]:8.3f} s CPU {normals / bc[k]:>13,.0f} /s")
     print(f"  fast/eager   {res['ratio_fast_over_eager_wall']:.2f}x wall, "
           f"{res['ratio_fast_over_eager_cpu']:.2f}x CPU")
     if "fxpmath" in engines:
