@@ -9,8 +9,10 @@ separately), with the peak memory of this process and its children together.
 
 For each ``n``: ``end_to_end`` (items / wall time from the first vector to the verdict),
 ``simulation`` (the harness's own clock, reading excluded), ``vectors`` (seconds the stream
-waited for the model), and ``peak_rss_mb`` (the largest sum of the resident sets of this
-process and all its descendants, sampled every 50 ms from /proc; ``ru_maxrss`` of self and
+waited for the model), ``cpu_us_per_item`` (user + system CPU time of this process and of
+every child, the harness and the model workers, per item: on an otherwise idle machine the
+throughput cannot exceed ``CPUs / cpu_us_per_item``) and ``peak_rss_mb`` (the largest sum
+of the resident sets of this process and all its descendants, sampled every 50 ms from /proc; ``ru_maxrss`` of self and
 of the largest child are given too).  ``--replay`` adds a run that streams one precomputed
 chunk over and over (the harness and pipe ceiling without the model).  ``--compare-opt``
 builds the netlist again with that flag and reports its build time and simulation speed.
@@ -77,11 +79,19 @@ class PeakRSS:
         self.peak_kb = max(self.peak_kb, _tree_rss_kb(os.getpid()))
 
 
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process and its waited-for children so far."""
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+
 def _one(cfg, block, n, seed, build_dir, jobs, opt):
+    c0 = _cpu_seconds()
     with PeakRSS() as mem:
         r = gvl.run_verilator(cfg, block, n, seed, build_dir, vdir=None, jobs=jobs, opt=opt)
     if not r["ok"]:
         raise SystemExit(f"bench: the run FAILED: {r['mismatch_reports'][:3]}")
+    r["cpu_seconds"] = _cpu_seconds() - c0
     return r, mem.peak_kb / 1024
 
 
@@ -135,6 +145,7 @@ def main():
                "end_to_end_all": e2e, "seconds": statistics.median(x["seconds"] for x, _ in runs),
                "simulation_items_per_second": statistics.median(sim),
                "vectors_wait_seconds": statistics.median(x["vectors_seconds"] for x, _ in runs),
+               "cpu_us_per_item": statistics.median(1e6 * x["cpu_seconds"] / n for x, _ in runs),
                "peak_rss_mb": max(m for _, m in runs),
                "ru_maxrss_self_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                "ru_maxrss_children_mb":
@@ -144,6 +155,8 @@ def main():
               f"{reps}; {rec['seconds']:.2f} s), simulation "
               f"{rec['simulation_items_per_second']:.0f} items/s, stream waited "
               f"{rec['vectors_wait_seconds']:.2f} s for the model ({rec['jobs']} worker(s)), "
+              f"{rec['cpu_us_per_item']:.1f} CPU-us per item (all processes; "
+              f"{os.cpu_count()} free CPUs would allow {os.cpu_count() * 1e6 / rec['cpu_us_per_item']:.0f}/s), "
               f"peak RSS {rec['peak_rss_mb']:.0f} MB (tree)", flush=True)
     if a.replay:
         out["replay"] = _replay(cfg, a.block, max(a.n), a.build_dir, a.opt)

@@ -84,6 +84,35 @@ static inline int64_t element(const uint32_t* w, long k, int ew, int sgn, int nw
     return (int64_t)v;
 }
 
+// true if every element of a packed port (ew <= 57 bits) equals its expected value of type E:
+// each element is one unaligned 8-byte load at its first byte, a shift and a mask (the
+// buffer has 8 spare bytes past the port's last word)
+template <typename E>
+__attribute__((optimize("O3"))) static bool port_equal(const uint32_t* w, const uint8_t* e, long count, int ew, int sgn) {
+    const uint8_t* wb = (const uint8_t*)w;
+    const uint64_t mask = (1ULL << ew) - 1;
+    const int up = 64 - ew;
+    bool ok = true;
+    for (long k = 0; k < count; k++) {
+        const long bit = k * ew;
+        uint64_t v;
+        std::memcpy(&v, wb + (bit >> 3), 8);
+        v = (v >> (bit & 7)) & mask;
+        const int64_t have = sgn ? (int64_t)(v << up) >> up : (int64_t)v;
+        E x;
+        std::memcpy(&x, e + sizeof(E) * k, sizeof(E));
+        ok &= have == (int64_t)x;
+    }
+    return ok;
+}
+
+static bool port_equal(const uint32_t* w, const uint8_t* e, long count, int ew, int sgn, int size) {
+    if (ew > 57) return false;                       // the element loop below decides
+    if (size == 2) return sgn ? port_equal<int16_t>(w, e, count, ew, 1) : port_equal<uint16_t>(w, e, count, ew, 0);
+    if (size == 4) return sgn ? port_equal<int32_t>(w, e, count, ew, 1) : port_equal<uint32_t>(w, e, count, ew, 0);
+    return port_equal<int64_t>(w, e, count, ew, sgn);
+}
+
 // expected element k of an element block of `size` bytes each (little-endian host), signed
 // or unsigned as the port, returned as the same 64-bit pattern element() gives
 static inline int64_t expected(const uint8_t* e, long k, int size, int sgn) {
@@ -209,7 +238,7 @@ int main(int argc, char** argv) {
     // records as uint64 so every slot (a multiple of 8 bytes) is aligned for the input words
     const long rec_u64 = rec_bytes / 8;
     std::vector<uint64_t> ring((std::size_t)R * rec_u64), zero(rec_u64, 0);
-    std::vector<uint32_t> got(all_words, 0);
+    std::vector<uint32_t> got(all_words + 2, 0);    // + 8 spare bytes for port_equal's loads
     auto slot_of = [&](long c) { return (uint8_t*)&ring[(std::size_t)(c % R) * rec_u64]; };
     auto apply = [&](const uint32_t* in) {
 @PUT@
@@ -275,6 +304,7 @@ int main(int argc, char** argv) {
                 const Layout& p = lay[N_IN + o];
                 const int nw = words[N_IN + o], size = elem_bytes(p.ew);
                 const uint8_t* e = rec + eoff[o];
+                if (port_equal(g, e, p.count, p.ew, p.sgn, size)) continue;
                 for (long k = 0; k < p.count; k++) {
                     const int64_t want = expected(e, k, size, p.sgn), have = element(g, k, p.ew, p.sgn, nw);
                     if (want == have) continue;
