@@ -32,6 +32,7 @@ processor's area as a sum over its unit blocks, labelled as such.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -137,6 +138,56 @@ def _yosys(d: Path, vfile: Path, tgt, out_json: str, stat_json: str, timeout):
                 f" (log {d / 'yosys.log'})"), dt
     done.write_text(json.dumps({**stamp, "seconds": dt}, indent=1))
     return None, dt
+
+
+#: written beside a finished placement (``placed.json``): the options and the netlist's hash
+PLACED = "placed.done.json"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _place_and_route(d: Path, exe: str, args: list, netlist: str, timeout, log):
+    """nextpnr in two runs in ``d``: place ``netlist`` (``--no-route --write placed.json``,
+    log ``nextpnr-place.log.txt``), then route the placement (``--no-place``, ``report.json``,
+    log ``nextpnr.log.txt``), each within ``timeout``.  A placement that finished before
+    (same options, same netlist bytes: :data:`PLACED`) is reused, so a whole processor whose
+    placement alone takes hours can be routed in a later run.  Returns ``(the routing's
+    CompletedProcess, or the failed placement's, or None on a timeout; {"place_seconds",
+    "route_seconds", "pnr_seconds", "placement_reused"})``."""
+    stamp = {"args": args, "netlist": netlist, "netlist_sha256": _sha256(d / netlist)}
+    done, placed = d / PLACED, d / "placed.json"
+    old = {}
+    if done.exists() and placed.exists():
+        try:
+            old = json.loads(done.read_text())
+        except ValueError:
+            old = {}
+    t = {"placement_reused": {k: old.get(k) for k in stamp} == stamp}
+    if t["placement_reused"]:
+        t["place_seconds"] = float(old.get("seconds", 0.0))
+        log(f"reusing the placement in {placed}")
+    else:
+        done.unlink(missing_ok=True)
+        placed.unlink(missing_ok=True)
+        p, dt = _run([exe, *args, "--json", netlist, "--no-route", "--write", placed.name,
+                      "-l", "nextpnr-place.log.txt"], d, timeout, "nextpnr-place.log")
+        t["place_seconds"] = round(dt, 1)
+        if p is None or p.returncode != 0 or not placed.exists():
+            t["pnr_seconds"] = t["place_seconds"]
+            return p, t
+        done.write_text(json.dumps({**stamp, "seconds": dt}, indent=1))
+        log(f"placed in {dt:.0f} s; routing ...")
+    p, dt = _run([exe, *args, "--json", placed.name, "--no-place", "--report", "report.json",
+                  "-l", "nextpnr.log.txt"], d, timeout, "nextpnr.log")
+    t["route_seconds"] = round(dt, 1)
+    t["pnr_seconds"] = round(t["place_seconds"] + dt, 1)
+    return p, t
 
 
 def read_stat(path: Path) -> dict:
@@ -343,10 +394,8 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     else:
         res["fmax_variant"] = f"{tgt.synth_command} (DSP mapping, as the area figures)"
     log(f"{tgt.pnr_exe} {' '.join(dev.pnr_args + tgt.pnr_args)} {top} ...")
-    cmd = [pnr_exe(tgt), *dev.pnr_args, *tgt.pnr_args, "--json", netlist,
-           "--report", "report.json", "--freq", str(freq_mhz), "--timing-allow-fail",
-           "--seed", str(seed), "--threads", str(threads), "-q", "-l", "nextpnr.log.txt",
-           *pnr_args]
+    args = [*dev.pnr_args, *tgt.pnr_args, "--freq", str(freq_mhz), "--timing-allow-fail",
+            "--seed", str(seed), "--threads", str(threads), "-q", *pnr_args]
     if pnr_args:
         res["pnr_args"] = list(pnr_args)
     (d / "report.json").unlink(missing_ok=True)
@@ -354,10 +403,13 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     if freed:
         res["pnr_note"] = (f"{freed} {tgt.const_carry_in} inputs tied to a constant cell were "
                            f"disconnected for place and route (timing and area, not a bitstream)")
-    p, dt = _run(cmd, d, pnr_timeout, "nextpnr.log")
-    res["pnr_seconds"] = round(dt, 1)
+    p, dt = _place_and_route(d, pnr_exe(tgt), args, netlist, pnr_timeout, log)
+    res.update(dt)
+    res["pnr_flow"] = ("placement written to placed.json (--no-route --write), then routed "
+                       "from it (--no-place); a placement of the same netlist and options "
+                       f"is reused ({PLACED})")
     if p is None:
-        res["error"] = f"place and route did not finish within {pnr_timeout:.0f} s"
+        res["error"] = f"place and route did not finish within {pnr_timeout:.0f} s (each step)"
         return res
     if p.returncode != 0 or not (d / "report.json").exists():
         errs = [ln for ln in (p.stdout + p.stderr).splitlines() if "ERROR" in ln]

@@ -232,6 +232,54 @@ def test_finished_synthesis_is_reused(tmp_path, monkeypatch):
     assert run()[0].startswith("yosys failed") and len(calls) == 5
 
 
+def test_finished_placement_is_reused(tmp_path, monkeypatch):
+    """Place and route runs as two nextpnr calls (place and write, then route the written
+    placement); a second run with the same options and netlist bytes only routes, and
+    another netlist, other options or a failed placement place again.  (nextpnr is replaced
+    by a recorder: what is tested is which runs happen.)"""
+    calls = []
+
+    def fake_run(cmd, cwd, timeout, log_name):
+        calls.append(cmd)
+        d = Path(cwd)
+        if "--no-route" in cmd:
+            ok = "fail" not in (d / "mode").read_text()
+            if ok:
+                (d / cmd[cmd.index("--write") + 1]).write_text(f'{{"placed": {len(calls)}}}')
+        else:
+            assert "--no-place" in cmd and cmd[cmd.index("--json") + 1] == "placed.json"
+            ok = True
+            (d / "report.json").write_text("{}")
+        return subprocess.CompletedProcess(cmd, 0 if ok else 1, "", "" if ok else "ERROR: x"), 3.5
+
+    monkeypatch.setattr(synth, "_run", fake_run)
+    (tmp_path / "mode").write_text("ok")
+    (tmp_path / "synth.json").write_text('{"netlist": 1}')
+
+    def run(args=("--85k",)):
+        return synth._place_and_route(tmp_path, "nextpnr", list(args), "synth.json", 60,
+                                      lambda s: None)
+
+    p, t = run()
+    assert p.returncode == 0 and len(calls) == 2 and not t["placement_reused"]
+    assert "--no-route" in calls[0] and "--no-place" in calls[1]
+    assert t == {"placement_reused": False, "place_seconds": 3.5, "route_seconds": 3.5,
+                 "pnr_seconds": 7.0}
+    p, t = run()
+    assert len(calls) == 3 and "--no-place" in calls[2] and t["placement_reused"]
+    assert t["place_seconds"] == 3.5                                  # the first run's
+    p, t = run(("--85k", "--router", "router2"))                     # other options
+    assert len(calls) == 5 and not t["placement_reused"]
+    (tmp_path / "synth.json").write_text('{"netlist": 2}')             # another netlist
+    p, t = run(("--85k", "--router", "router2"))
+    assert len(calls) == 7 and not t["placement_reused"]
+    (tmp_path / "mode").write_text("fail")
+    (tmp_path / "synth.json").write_text('{"netlist": 3}')
+    p, t = run()
+    assert p.returncode == 1 and len(calls) == 8 and "route_seconds" not in t
+    assert not (tmp_path / synth.PLACED).exists() and not (tmp_path / "placed.json").exists()
+
+
 @needs_nexus
 @pytest.mark.slow
 def test_synth_unit_block_on_nexus(tmp_path):
