@@ -47,6 +47,7 @@ from ..rtl.blocks import BLOCKS
 from .tools import _bin, nextpnr_exe, yosys_exe, yosys_version
 
 __all__ = ["TARGETS", "wrapper_verilog", "yosys_exe", "nextpnr_exe", "pnr_exe", "synth_block",
+           "high_fanout",
            "processor_block_sum", "add_parser", "run", "AREA_KEYS"]
 
 WRAPPER = "chebyshade_synth_top"
@@ -279,15 +280,48 @@ def _cells(stat: dict, module: str) -> dict:
     return out
 
 
-def _free_constant_carry_ins(netlist: Path, tgt) -> int:
+def high_fanout(doc: dict, top: int = 6) -> list:
+    """The ``top`` nets of a yosys JSON netlist (``write_json``; every module) with the most
+    sinks (cell input-port bits): ``[{"net": "name[bit]", "sinks": n, "ports": {"TYPE.PORT":
+    count, ...}}]``, largest first, the name the shortest net name carrying that bit.  A net
+    with tens of thousands of sinks (a clock enable, a multiplexer select) is what makes a
+    large design place slowly and time badly."""
+    rows = []
+    for mname, mod in doc["modules"].items():
+        sinks, kinds = {}, {}
+        for c in mod.get("cells", {}).values():
+            dirs = c.get("port_directions", {})
+            for port, bits in c["connections"].items():
+                if dirs.get(port) != "input":
+                    continue
+                for b in bits:
+                    if isinstance(b, int):
+                        sinks[b] = sinks.get(b, 0) + 1
+                        k = kinds.setdefault(b, {})
+                        k[f"{c['type']}.{port}"] = k.get(f"{c['type']}.{port}", 0) + 1
+        names = {}
+        for net, v in mod.get("netnames", {}).items():
+            for i, b in enumerate(v["bits"]):
+                label = net if len(v["bits"]) == 1 else f"{net}[{i}]"
+                if isinstance(b, int) and (b not in names or len(label) < len(names[b])):
+                    names[b] = label
+        for b, n in sinks.items():
+            rows.append((n, mname, names.get(b, f"bit {b}"), kinds[b]))
+    rows.sort(key=lambda r: (-r[0], r[2]))
+    return [{"net": name, "sinks": n,
+             "ports": dict(sorted(k.items(), key=lambda kv: -kv[1]))} for n, _, name, k in rows[:top]]
+
+
+def _free_constant_carry_ins(netlist: Path, tgt, doc: dict | None = None) -> int:
     """Disconnect (``x``) every ``tgt.const_carry_in`` port driven by a constant cell of the
     netlist (the chain then starts there, as place and route requires); the netlist is then
     for timing and area only, not for a bitstream (the carry in of a chain's first slice is
-    not 0 by construction).  Returns the number of ports freed."""
+    not 0 by construction).  Returns the number of ports freed.  ``doc``: the netlist
+    already loaded."""
     if not tgt.const_carry_in:
         return 0
     cell_type, port = tgt.const_carry_in.split(".")
-    doc = json.loads(netlist.read_text())
+    doc = json.loads(netlist.read_text()) if doc is None else doc
     n = 0
     for mod in doc["modules"].values():
         const = {b for c in mod.get("cells", {}).values() if c["type"] in ("VLO", "VHI")
@@ -399,7 +433,13 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     if pnr_args:
         res["pnr_args"] = list(pnr_args)
     (d / "report.json").unlink(missing_ok=True)
-    freed = _free_constant_carry_ins(d / netlist, tgt)
+    doc = json.loads((d / netlist).read_text())
+    res["high_fanout"] = high_fanout(doc)
+    res["high_fanout_doc"] = ("the nets of the placed netlist with the most sinks (cell input "
+                              "bits), by sink port; see gen.synth.high_fanout")
+    log("largest fan-out: " + "; ".join(f"{r['net']} {r['sinks']:,}" for r in res["high_fanout"][:4]))
+    freed = _free_constant_carry_ins(d / netlist, tgt, doc)
+    del doc
     if freed:
         res["pnr_note"] = (f"{freed} {tgt.const_carry_in} inputs tied to a constant cell were "
                            f"disconnected for place and route (timing and area, not a bitstream)")

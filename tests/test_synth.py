@@ -232,6 +232,24 @@ def test_finished_synthesis_is_reused(tmp_path, monkeypatch):
     assert run()[0].startswith("yosys failed") and len(calls) == 5
 
 
+def test_high_fanout_counts_input_bits_per_net():
+    """Sinks are cell input-port bits; a vector net's bit is named ``net[i]`` by its shortest
+    name; outputs and constants are not sinks."""
+    ff = {"type": "TRELLIS_FF", "port_directions": {"CE": "input", "CLK": "input", "Q": "output"}}
+    lut = {"type": "LUT4", "port_directions": {"A": "input", "B": "input", "Z": "output"}}
+    cells = {f"f{i}": {**ff, "connections": {"CE": [2], "CLK": [1], "Q": [10 + i]}} for i in range(5)}
+    cells.update({f"l{i}": {**lut, "connections": {"A": [3], "B": [2 if i else "0"], "Z": [20 + i]}}
+                  for i in range(3)})
+    doc = {"modules": {"top": {"cells": cells, "netnames": {
+        "clk": {"bits": [1]}, "core.en": {"bits": [2]}, "en": {"bits": [2]},
+        "phase": {"bits": [4, 3]}, "core.phase_copy": {"bits": [3]}}}}}
+    rows = synth.high_fanout(doc, top=3)
+    assert rows == [
+        {"net": "en", "sinks": 7, "ports": {"TRELLIS_FF.CE": 5, "LUT4.B": 2}},
+        {"net": "clk", "sinks": 5, "ports": {"TRELLIS_FF.CLK": 5}},
+        {"net": "phase[1]", "sinks": 3, "ports": {"LUT4.A": 3}}]
+
+
 def test_finished_placement_is_reused(tmp_path, monkeypatch):
     """Place and route runs as two nextpnr calls (place and write, then route the written
     placement); a second run with the same options and netlist bytes only routes, and
