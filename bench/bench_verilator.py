@@ -10,10 +10,10 @@ separately), with the peak memory of this process and its children together.
 For each ``n``: ``end_to_end`` (items / wall time from the first vector to the verdict),
 ``simulation`` (the harness's own clock, reading excluded), ``vectors`` (seconds the stream
 waited for the model), ``cpu_us_per_item`` (user + system CPU time of this process and of
-every child, the harness and the model workers, per item: on an otherwise idle machine the
-throughput cannot exceed ``CPUs / cpu_us_per_item``) and ``peak_rss_mb`` (the largest sum
-of the resident sets of this process and all its descendants, sampled every 50 ms from /proc; ``ru_maxrss`` of self and
-of the largest child are given too).  ``--replay`` adds a run that streams one precomputed
+every child, the harness and the model workers, per item: the throughput cannot exceed
+``CPUs / cpu_us_per_item``) and ``peak_rss_mb`` (the largest sum of the resident sets of
+this process and all its descendants, sampled every 50 ms from /proc; ``ru_maxrss`` of self
+and of the largest child are given too).  ``--replay`` adds a run that streams one precomputed
 chunk over and over (the harness and pipe ceiling without the model).  ``--compare-opt``
 builds the netlist again with that flag and reports its build time and simulation speed.
 Runs larger than ``--once-above`` items (default 100000) are done once.

@@ -109,6 +109,18 @@ def _run(cmd, cwd, timeout, log_name):
 DONE = "synth.done.json"
 
 
+def _marker(path: Path, *needed: Path) -> dict:
+    """A finished run's marker (``DONE``, ``PLACED``) as a dict; ``{}`` when it or one of
+    the ``needed`` results is missing or the marker is not JSON (the run is then redone)."""
+    if not path.exists() or not all(p.exists() for p in needed):
+        return {}
+    try:
+        old = json.loads(path.read_text())
+    except ValueError:
+        return {}
+    return old if isinstance(old, dict) else {}
+
+
 def _yosys(d: Path, vfile: Path, tgt, out_json: str, stat_json: str, timeout):
     """The target's synthesis of the wrapped block; returns ``(error or None, seconds)``.
     A synthesis that finished before in ``d`` (same yosys, same script: :data:`DONE`; the
@@ -120,13 +132,9 @@ def _yosys(d: Path, vfile: Path, tgt, out_json: str, stat_json: str, timeout):
               f"flatten; opt_clean; write_json {out_json}")
     stamp = {"yosys": yosys_version(), "script": script}
     done = d / DONE
-    if done.exists() and (d / out_json).exists() and (d / stat_json).exists():
-        try:
-            old = json.loads(done.read_text())
-        except ValueError:
-            old = {}
-        if {k: old.get(k) for k in stamp} == stamp:
-            return None, float(old.get("seconds", 0.0))
+    old = _marker(done, d / out_json, d / stat_json)
+    if {k: old.get(k) for k in stamp} == stamp:
+        return None, float(old.get("seconds", 0.0))
     done.unlink(missing_ok=True)
     p, dt = _run([yosys_exe(), "-q", "-p", script], d, timeout, "yosys.log")
     if p is None:
@@ -163,12 +171,7 @@ def _place_and_route(d: Path, exe: str, args: list, netlist: str, timeout, log):
     "route_seconds", "pnr_seconds", "placement_reused"})``."""
     stamp = {"args": args, "netlist": netlist, "netlist_sha256": _sha256(d / netlist)}
     done, placed = d / PLACED, d / "placed.json"
-    old = {}
-    if done.exists() and placed.exists():
-        try:
-            old = json.loads(done.read_text())
-        except ValueError:
-            old = {}
+    old = _marker(done, placed)
     t = {"placement_reused": {k: old.get(k) for k in stamp} == stamp}
     if t["placement_reused"]:
         t["place_seconds"] = float(old.get("seconds", 0.0))
@@ -443,8 +446,8 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     if freed:
         res["pnr_note"] = (f"{freed} {tgt.const_carry_in} inputs tied to a constant cell were "
                            f"disconnected for place and route (timing and area, not a bitstream)")
-    p, dt = _place_and_route(d, pnr_exe(tgt), args, netlist, pnr_timeout, log)
-    res.update(dt)
+    p, times = _place_and_route(d, pnr_exe(tgt), args, netlist, pnr_timeout, log)
+    res.update(times)
     res["pnr_flow"] = ("placement written to placed.json (--no-route --write), then routed "
                        "from it (--no-place); a placement of the same netlist and options "
                        f"is reused ({PLACED})")

@@ -271,7 +271,7 @@ def record_layout(sc) -> tuple[int, int]:
     elements of :func:`element_bytes` bytes each, then zero bytes up to a multiple of 8."""
     ins, outs = _io(sc)
     in_bytes = 4 * sum((p["width"] + 31) // 32 for p in ins)
-    out_bytes = sum(_layout(p)[2] * element_bytes(_layout(p)[0]) for p in outs)
+    out_bytes = sum(count * element_bytes(W) for W, _, count, _ in map(_layout, outs))
     return in_bytes, -(-(in_bytes + out_bytes) // 8) * 8
 
 
@@ -301,12 +301,12 @@ def pack_records(sc: dict, vectors: dict) -> np.ndarray:
     :func:`model_vectors`) for sidecar ``sc`` (:func:`record_layout`)."""
     ins, outs = _io(sc)
     cols = []
-    for p in ins + outs:
-        if p["name"] not in vectors:
-            raise ValueError(f"no data for sidecar port {p['name']}")
-        arr, axes = vectors[p["name"]]
-        cols.append(pack_port(p, arr, axes).view(np.uint8) if p in ins else
-                    element_port(p, arr, axes))
+    for group, encode in ((ins, lambda *a: pack_port(*a).view(np.uint8)), (outs, element_port)):
+        for p in group:
+            if p["name"] not in vectors:
+                raise ValueError(f"no data for sidecar port {p['name']}")
+            arr, axes = vectors[p["name"]]
+            cols.append(encode(p, arr, axes))
     if len({c.shape[0] for c in cols}) > 1:
         raise ValueError(f"ports with different item counts: {[c.shape[0] for c in cols]}")
     n, used = cols[0].shape[0], sum(c.shape[1] for c in cols)

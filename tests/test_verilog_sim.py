@@ -314,8 +314,9 @@ def test_record_layout_pads_to_eight_bytes(bb):
     in_bytes, rec = gvl.record_layout(sc)
     ins, outs = gvl._io(sc)
     assert in_bytes == 4 * sum((p["width"] + 31) // 32 for p in ins)
-    used = in_bytes + sum(p.get("count", 1) * gvl.element_bytes(p.get("element", p)["width"])
-                          for p in outs)
+    # the format's rule, written out: 2 bytes up to 16-bit elements, 4 up to 32, else 8
+    size = lambda W: 2 if W <= 16 else 4 if W <= 32 else 8       # noqa: E731
+    used = in_bytes + sum(p.get("count", 1) * size(p.get("element", p)["width"]) for p in outs)
     assert rec % 8 == 0 and used <= rec < used + 8
     recs = gvl.pack_records(sc, gvl.model_vectors(cfg, "basic_block", 5, 0))
     assert recs.shape == (5, rec) and not recs[:, used:].any()
