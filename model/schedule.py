@@ -32,8 +32,12 @@ in which its input is accepted; triangle ``k`` starts at ``k * II``):
   captured in ``shade_start + q + L_s``; texture row ``j`` is written into the output buffer
   in clock ``push[j]`` = one clock after its last chunk's capture, and every beat carries the
   whole triangle's flag, so ``push[0] > flag_time``;
-- the output buffer presents a beat the clock after it is written: ``latency = push[0] + 1``
-  clocks from the input handshake to the first beat's ``valid`` (output never stalled).
+- the output buffer (a FIFO in block RAM: a registered write, then a registered read)
+  presents a beat :data:`OUTPUT_DELAY` = 2 clocks after it is written: ``latency = push[0] +
+  OUTPUT_DELAY`` clocks from the input handshake to the first beat's ``valid`` (output never
+  stalled).  Nothing in the pipeline ever waits: a triangle is accepted only when the output
+  FIFO has room for its ``S`` beats beyond those of every triangle in flight (credits, see
+  :func:`fifo_depth`).
 
 Resources per residue ``tau mod II`` (the modulo reservation table): a unit runs at most one
 evaluation per residue; the shade bank one chunk; the output buffer one write.  The
@@ -53,7 +57,10 @@ from .lattice import lattice_map
 
 __all__ = ["DICH_UNITS", "DICH_EDGES", "Op", "Chunk", "Schedule", "ScheduleError",
            "evaluations", "bb_evaluations", "row_points", "shade_units", "initiation_interval",
-           "build", "check", "from_config", "has_shade_inputs"]
+           "build", "check", "from_config", "has_shade_inputs", "OUTPUT_DELAY", "credits_needed", "fifo_depth"]
+
+#: clocks from a beat's write into the output FIFO to its ``valid`` (block-RAM write + read)
+OUTPUT_DELAY = 2
 
 #: one dichotomy unit: 3 evaluations per triangle always fit in II >= S >= 5 slots
 DICH_UNITS = 1
@@ -289,7 +296,7 @@ def build(w: int, row_units: int, lat: dict) -> Schedule:
     chunk_ops = tuple(Chunk(j, lo, hi, start + q) for q, (j, lo, hi) in enumerate(chunks))
     push = tuple(start + last[j] + Ls + 1 for j in range(2 * w - 1))
     s = Schedule(w, row_units, units, P, II, dict(lat), dich, tuple(cols), tuple(rows),
-                 chunk_ops, push, flag_time, push[0] + 1, shade_in)
+                 chunk_ops, push, flag_time, push[0] + OUTPUT_DELAY, shade_in)
     check(s)
     return s
 
@@ -432,8 +439,29 @@ def check(s: Schedule) -> None:
     if s.push[0] <= s.flag_time:
         raise ScheduleError(f"beat 0 written in clock {s.push[0]}, the flag is readable from "
                             f"{s.flag_time + 1}")
-    if s.latency != s.push[0] + 1:
-        raise ScheduleError(f"latency {s.latency} != first beat write {s.push[0]} + 1")
+    if s.latency != s.push[0] + OUTPUT_DELAY:
+        raise ScheduleError(f"latency {s.latency} != first beat write {s.push[0]} + "
+                            f"{OUTPUT_DELAY}")
+
+
+def credits_needed(s: Schedule) -> int:
+    """Output-FIFO entries that let the processor take a triangle every ``II`` clocks when the
+    output is never stalled.  A triangle taken in clock ``a`` reserves ``S`` credits; beat
+    ``j`` returns one when it leaves, in clock ``a + push[j] + OUTPUT_DELAY`` at full rate.  A
+    slot start ``c`` sees the credits of the triangles taken ``m = 1, 2, ...`` slots earlier
+    whose beats have not left before ``c`` (``push[j] + OUTPUT_DELAY >= m II``) and needs room
+    for ``S`` more: ``S + sum over m >= 1 of #{j : push[j] + OUTPUT_DELAY >= m II}``.  Exact:
+    with one entry fewer some slot at full rate finds no room."""
+    S = len(s.push)
+    held = sum(1 for p in s.push for m in range(1, (p + OUTPUT_DELAY) // s.II + 1))
+    return S + held
+
+
+def fifo_depth(s: Schedule) -> int:
+    """The output FIFO's depth: :func:`credits_needed` rounded up to a power of two (the block
+    RAM's depth is one anyway).  A smaller FIFO (at least ``S``) loses nothing either, only
+    throughput: the input waits for credits."""
+    return 1 << (credits_needed(s) - 1).bit_length()
 
 
 def from_config(cfg, lat: dict) -> Schedule:

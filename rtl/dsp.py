@@ -34,8 +34,9 @@ TN1267, sysDSP: ``P = A x B``, operands two's complement when ``SIGNEDA``/``SIGN
 high, each register stage clocked by the named clock); it stops the simulation on any other
 configuration rather than mis-model it.
 
-Clock enable: Amaranth's ``EnableInserter`` (the global stall of :mod:`rtl.stream`) gates
-every ``d.sync`` register, so it covers the ``behavioural`` and ``infer`` styles, but not the
+Clock enable (for a unit placed under an ``EnableInserter``, e.g. a user's own stall; the
+streaming processor of :mod:`rtl.stream` never stalls and uses none): Amaranth's
+``EnableInserter`` gates every ``d.sync`` register, so it covers the ``behavioural`` and ``infer`` styles, but not the
 registers inside an ``Instance``.  In the ``ecp5`` style the enable therefore goes to ``CE0``
 of every MULT18X18D: :func:`dsp_mul`'s ``enable`` argument, which
 :class:`rtl.fixed.AmaranthBackend` takes from the :func:`dsp_enable` in force when a

@@ -9,8 +9,8 @@ rounded into ``shade``; ``shade_products = triangle``: the ``I_l k`` products), 
 :class:`rtl.units.ShadeInputs` unit, by the static modulo schedule of :mod:`model.schedule`.
 
 Multipliers at the DSP-speed level (``cfg.pipeline == 4``) are built in the processor's
-``dsp`` style; in the ``ecp5`` style (instantiated MULT18X18D) each instance's ``CE0`` is the
-pipeline's enable, so the global stall below freezes the DSP registers with the rest.
+``dsp`` style; in the ``ecp5`` style (instantiated MULT18X18D) each instance's ``CE0`` is tied
+high: nothing stalls (below).
 
 Ports (``amaranth.lib.stream`` valid/ready streams; payloads are ``amaranth.lib.data``
 layouts, so the packing rule is the port type: fields at increasing offsets in the order
@@ -26,14 +26,17 @@ listed, array element ``k`` at ``[k*W, (k+1)*W)``, signed elements two's complem
   (j = 0), ``last`` (j = S-1), ``flag`` (the whole triangle's out-of-range flag, on every beat).
 
 Protocol: ``i_tri.ready`` is high for one clock every ``II`` clocks (the start of a triangle
-slot) while the pipeline advances, whatever ``i_tri.valid``; a triangle is taken when both are
-high.  A slot whose input is not valid is a bubble: it produces no beats.  The pipeline
-advances in every clock in which its output buffer (a 2-entry FIFO) has room; when
-``o_row.ready`` is held low the buffer fills and then the **whole pipeline stalls** (a global
-clock enable), so nothing is lost, duplicated or reordered.  With the output never stalled and
-the input always valid a triangle is taken every :attr:`ii` clocks and its first beat is valid
-:attr:`latency` clocks after it was taken; its ``S`` beats follow at the schedule's clocks
-(``schedule.push``; consecutive for ``P`` = S).
+slot) when the output FIFO has room for the slot's ``S`` beats beyond those of every triangle
+in flight (credits: ``S`` reserved when a triangle is taken, one returned by every output
+handshake; the FIFO, in block RAM, holds :attr:`StreamProcessor.fifo_depth` beats), whatever
+``i_tri.valid``; a triangle is taken when both are high.  A slot whose input is not valid (or
+that has no room) is a bubble: it produces no beats.  **Nothing stalls**: the pipeline, its
+multipliers included, advances in every clock (no clock enable reaches it), and backpressure
+on ``o_row`` only withholds credits, so nothing is lost, duplicated or reordered.  With the
+output never stalled and the input always valid a triangle is taken every :attr:`ii` clocks
+and its first beat is valid :attr:`latency` clocks after it was taken; its ``S`` beats follow
+at the schedule's clocks (``schedule.push`` + ``model.schedule.OUTPUT_DELAY``; consecutive for
+``P`` = S).
 """
 from __future__ import annotations
 
@@ -41,9 +44,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from amaranth.hdl import Cat, ClockDomain, Const, EnableInserter, Module, Mux, Signal, signed, unsigned
+from amaranth.hdl import Cat, ClockDomain, Const, Module, Mux, Signal, Value, signed, unsigned
 from amaranth.lib import data, stream, wiring
-from amaranth.lib.fifo import SyncFIFO
+from amaranth.lib.fifo import SyncFIFOBuffered
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
@@ -54,12 +57,13 @@ from ..model.lattice import lattice_map
 from . import dsp as _dsp
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
-__all__ = ["StreamProcessor", "in_layout", "out_layout", "OUT_FIFO_DEPTH", "StreamRun",
+__all__ = ["StreamProcessor", "in_layout", "out_layout", "SLICE", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
-#: output buffer entries: 2 keeps one beat per clock with ``o_row.ready`` always high while the
-#: pipeline's enable depends on registered state only (the FIFO level), not on ``o_row.ready``
-OUT_FIFO_DEPTH = 2
+#: bits per mux slice and per clock-enable group (:func:`StreamProcessor._elaborate_core`): each
+#: has its own copy of the slot counter, so no select or enable bit drives more than a few
+#: hundred inputs
+SLICE = 16
 
 
 def _shape(fmt):
@@ -114,14 +118,16 @@ class StreamProcessor(wiring.Component):
 
     ``dsp``: the multiplier style of the units at the DSP-speed level (``rtl.dsp.STYLES``;
     default the :func:`rtl.dsp.dsp_style` in force when the processor is constructed; the
-    units are built at elaboration under it).  With ``ecp5`` every MULT18X18D's clock enable
-    ``CE0`` is the pipeline's enable (the global stall), which ``EnableInserter`` cannot reach
-    inside an instance.
+    units are built at elaboration under it).  Nothing stalls: with ``ecp5`` every
+    MULT18X18D's clock enable ``CE0`` is tied high.
 
     ``schedule`` (for tests only): a :class:`model.schedule.Schedule` to build instead of
     :func:`model.schedule.from_config`'s; it is checked (:func:`model.schedule.check`) unless
     ``unchecked=True``, which builds even a wrong schedule (to show that the simulation
-    catches it).
+    catches it).  ``fifo_depth``: the output FIFO's entries (default
+    :func:`model.schedule.fifo_depth`, full rate; any depth >= ``S`` is safe, a smaller one
+    only slower).  ``credits=False`` (for tests only) drops the credit check, so a FIFO that
+    fills loses beats (to show that the simulation catches it).
     """
 
     #: the block descriptor's class attributes (see rtl.component._Block)
@@ -143,7 +149,7 @@ class StreamProcessor(wiring.Component):
         return cls(cfg=cfg)
 
     def __init__(self, *, cfg: Config, schedule=None, unchecked: bool = False,
-                 dsp: str | None = None):
+                 dsp: str | None = None, fifo_depth: int | None = None, credits: bool = True):
         if not isinstance(cfg, Config):
             self._MustUse__silence = True
             raise TypeError(f"cfg must be a model.Config, not {cfg!r}")
@@ -176,6 +182,13 @@ class StreamProcessor(wiring.Component):
             if not unchecked:
                 ms.check(schedule)
         self._sched = schedule
+        depth = ms.fifo_depth(schedule) if fifo_depth is None else fifo_depth
+        if not isinstance(depth, int) or depth < cfg.S:
+            self._MustUse__silence = True
+            raise ValueError(f"fifo_depth must be an integer >= S = {cfg.S} (one triangle's "
+                             f"beats), not {fifo_depth!r}")
+        self._fifo_depth = depth
+        self._credits = bool(credits)
         super().__init__({"i_tri": In(stream.Signature(in_layout(cfg))),
                           "o_row": Out(stream.Signature(out_layout(cfg)))})
 
@@ -197,6 +210,12 @@ class StreamProcessor(wiring.Component):
         """Clocks from a triangle's input handshake to its first beat's ``o_row.valid`` (output
         never stalled)."""
         return self._sched.latency
+
+    @property
+    def fifo_depth(self) -> int:
+        """Entries of the output FIFO (block RAM), the credits a triangle is accepted against
+        (default :func:`model.schedule.fifo_depth`: enough for full rate)."""
+        return self._fifo_depth
 
     @property
     def unit_latency(self) -> dict:
@@ -268,10 +287,12 @@ class StreamProcessor(wiring.Component):
             "input": {"stream": "i_tri", "payload": "i_tri__payload", "valid": "i_tri__valid",
                       "ready": "i_tri__ready", "beat": "one triangle",
                       "width": in_layout(cfg).size, "fields": fields(in_layout(cfg), tin),
-                      "ready_rule": f"i_tri__ready is 1 in one clock of every {s.II} (the "
-                                    f"start of a triangle slot) while the pipeline advances, "
-                                    f"independent of i_tri__valid; a slot without a valid "
-                                    f"input is a bubble (no beats)"},
+                      "ready_rule": f"i_tri__ready is 1 in the first clock of a triangle "
+                                    f"slot (one clock in every {s.II}) when the output FIFO "
+                                    f"has room for {S} more beats beyond those of every "
+                                    f"triangle in flight, independent of i_tri__valid; at "
+                                    f"full rate (o_row__ready always 1) in every slot; a slot "
+                                    f"without a taken input is a bubble (no beats)"},
             "output": {"stream": "o_row", "payload": "o_row__payload", "valid": "o_row__valid",
                        "ready": "o_row__ready", "beat": "one texture row",
                        "beats_per_triangle": S, "width": out_layout(cfg).size,
@@ -284,11 +305,15 @@ class StreamProcessor(wiring.Component):
             "latency": s.latency,
             "latency_doc": "clocks from a triangle's input handshake to its first beat's "
                            "o_row__valid, when the output is never stalled",
-            "beat_offsets": [p + 1 for p in s.push],
+            "beat_offsets": [p + ms.OUTPUT_DELAY for p in s.push],
             "beat_offsets_doc": "clock of beat j relative to the input handshake at full rate",
-            "backpressure": f"the output has a {OUT_FIFO_DEPTH}-entry FIFO; when it is full "
-                            f"(o_row__ready held low) the whole pipeline stalls (input ready "
-                            f"included): nothing is lost, duplicated or reordered",
+            "fifo_depth": self._fifo_depth,
+            "backpressure": f"the pipeline never stalls; the output has a "
+                            f"{self._fifo_depth}-entry FIFO and a triangle is taken only when "
+                            f"it has room for all the beats of the triangles in flight and its "
+                            f"own ({S} credits reserved on the input handshake, one returned "
+                            f"per output handshake): o_row__ready held low delays the input, "
+                            f"nothing is lost, duplicated or reordered",
             "packing": "payload fields at [offset, offset + width); array element k "
                        "(row-major over dims) at [offset + k*W, offset + (k+1)*W); signed "
                        "elements two's complement; value = raw / 2**frac_bits",
@@ -303,18 +328,16 @@ class StreamProcessor(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         core = Module()
-        fifo = SyncFIFO(width=out_layout(self._cfg).size, depth=OUT_FIFO_DEPTH)
+        m.submodules.core = core
+        fifo = SyncFIFOBuffered(width=out_layout(self._cfg).size, depth=self._fifo_depth)
         m.submodules.fifo = fifo
-        en = Signal()
-        m.d.comb += en.eq(fifo.w_rdy)
-        m.submodules.core = EnableInserter(en)(core)
-        # the units are built here, in the processor's multiplier style; their instantiated
-        # multipliers (ecp5) take `en` as clock enable, as EnableInserter gives it the rest
-        with _dsp.dsp_style(self._dsp), _dsp.dsp_enable(en):
-            self._elaborate_core(m, core, fifo, en)
+        # the units are built here, in the processor's multiplier style; nothing stalls, so
+        # every instantiated multiplier's clock enable is tied high
+        with _dsp.dsp_style(self._dsp):
+            self._elaborate_core(m, core, fifo)
         return m
 
-    def _elaborate_core(self, m, core, fifo, en):
+    def _elaborate_core(self, m, core, fifo):
         cfg, s = self._cfg, self._sched
         II, S, w = s.II, cfg.S, cfg.w
         Ld, Lb, Ls = self._lat["dich"], self._lat["bb"], self._lat["shade"]
@@ -333,50 +356,107 @@ class StreamProcessor(wiring.Component):
             return at0 if t % II == 0 else phase == (t % II)
 
         phase_bits = max(1, (II - 1).bit_length())
+        #: every free-running copy of the slot clock (see :func:`counter`), for reports/tests
+        self.slot_counters = counters = []
 
-        def phase_mux(table):
-            """The value ``table[phase]`` (``len(table) == II``) as a binary tree of 2:1 muxes
-            on the phase bits, highest bit first, equal subtrees (the same objects) built
-            once: fewer cells than the ``Switch``'s parallel-case mux (a 25-way 54-bit mux,
-            yosys synth_ecp5: 2,330 LUT4 + 871 PFUMX + 541 L6MUX21 against 3,723 + 1,758 +
-            1,076, i.e. -37 % LUT4 and about -50 % of the wide-mux cells)."""
+        def counter(mod, name):
+            """A free-running copy of the slot clock ``tau mod II`` of its own (0 after reset,
+            like ``phase``), in module ``mod``.  Every group of at most :data:`SLICE` mux or
+            enable bits counts with its own copy: one shared counter drove 4,600-6,800
+            select inputs per bit at R = 1 and the routes of that fan-out set the clock.
+            The copies count themselves (each one's next value is a function of its own
+            bits), so synthesis cannot merge them as it merges registers with equal inputs."""
+            c = Signal(range(II), name=f"ph_{name}")
+            mod.d.sync += c.eq(Mux(c == II - 1, 0, c + 1))
+            counters.append(c)
+            return c
+
+        def phase_mux(table, ph):
+            """The value ``table[ph]`` (``len(table) == II``) as a binary tree of 2:1 muxes
+            on the bits of the slot counter ``ph``, highest bit first, equal subtrees (the
+            same objects) built once: fewer cells than the ``Switch``'s parallel-case mux (a
+            25-way 54-bit mux, yosys synth_ecp5: 2,330 LUT4 + 871 PFUMX + 541 L6MUX21
+            against 3,723 + 1,758 + 1,076, i.e. -37 % LUT4 and about -50 % of the wide-mux
+            cells)."""
             full = list(table) + [table[0]] * ((1 << phase_bits) - len(table))
-            return _mux_tree(full, phase[:phase_bits])
+            return _mux_tree(full, ph[:phase_bits])
 
-        def select(table):
-            """``table[phase]`` as a mux over the table's *distinct* values (by identity) on the
-            bits of an index that is itself a :func:`phase_mux` of constants: ``D - 1`` 2:1
-            muxes per bit for ``D`` distinct values instead of up to ``II - 1``; a table of
-            more than ``II / 2`` distinct values is a :func:`phase_mux` (no index to gain)."""
+        def extend(v, n):
+            """``v`` as ``n`` bits, extended by its own signedness (what ``target.eq(Mux(...))``
+            does to each operand of the original one-piece mux)."""
+            v = Value.cast(v)
+            if len(v) >= n:
+                return v[:n]
+            pad = v[-1].replicate(n - len(v)) if v.shape().signed and len(v) else \
+                Const(0, n - len(v))
+            return Cat(v, pad)
+
+        def select(table, name, mod, width=None):
+            """``table[tau mod II]`` (``len(table) == II``) as ``width`` bits (default: the
+            widest value), in slices of at most :data:`SLICE` bits, each a mux over the
+            table's *distinct* values (by identity) steered by a registered index of its own
+            (the next clock's index, computed from the slice's own :func:`counter`): ``D -
+            1`` 2:1 muxes per bit for ``D`` distinct values, and each select bit drives one
+            slice only.  A table of more than ``II / 2`` distinct values is a
+            :func:`phase_mux` on the slice's counter (no index to gain)."""
             distinct, where = [], {}
             for v in table:
                 if id(v) not in where:
                     where[id(v)] = len(distinct)
                     distinct.append(v)
+            if width is None:
+                width = max(len(Value.cast(v)) for v in distinct)
             if len(distinct) == 1:
-                return distinct[0]
-            if 2 * len(distinct) > len(table):
-                return phase_mux(table)
+                return extend(distinct[0], width)
+            full_idx = [where[id(v)] for v in table]
             nb = (len(distinct) - 1).bit_length()
             consts = [Const(k, nb) for k in range(len(distinct))]
-            idx = Signal(nb, name=f"sel{len(sel_index)}")
-            sel_index.append(idx)
-            core.d.comb += idx.eq(phase_mux([consts[where[id(v)]] for v in table]))
-            full = distinct + [distinct[-1]] * ((1 << nb) - len(distinct))
-            return _mux_tree(full, idx)
+            ext = [extend(v, width) for v in distinct]
+            pieces = []
+            for k, lo in enumerate(range(0, width, SLICE)):
+                hi = min(width, lo + SLICE)
+                ph = counter(mod, f"{name}_{k}")
+                vals = [e[lo:hi] for e in ext]
+                if 2 * len(distinct) > len(table):
+                    pieces.append(phase_mux([vals[i] for i in full_idx], ph))
+                    continue
+                idx = Signal(nb, name=f"sel_{name}_{k}", init=full_idx[0])
+                mod.d.sync += idx.eq(phase_mux([consts[full_idx[(r + 1) % II]]
+                                                for r in range(II)], ph))
+                sel_index.append(idx)
+                padded = vals + [vals[-1]] * ((1 << nb) - len(vals))
+                pieces.append(_mux_tree(padded, idx))
+            return Cat(*pieces)
 
         sel_index = []
 
+        def strobe(t, mod, name):
+            """A register that is 1 in the clocks ``tau = t (mod II)`` only, counted from a
+            :func:`counter` of its own (a local clock enable)."""
+            ph = counter(mod, name)
+            st = Signal(name=f"at_{name}", init=int(t % II == 0))
+            k = (t - 1) % II
+            # (== 0 as a NOR: Amaranth writes it as a logical not, which Verilator's lint
+            # flags on a multi-bit operand)
+            mod.d.sync += st.eq(~ph.any() if k == 0 else ph == k)
+            return st
+
         def store(value, written, reads, name, reset_less=True):
             """Capture ``value`` in clock ``written`` (mod II) into a chain of copies; return
-            ``{read clock: the copy that holds it then}``."""
+            ``{read clock: the copy that holds it then}``.  Each piece of the chain of at
+            most about :data:`SLICE` x 4 flip-flops has a clock enable (:func:`strobe`) of
+            its own."""
+            value = Value.cast(value)
             k = max(max(0, (r - written - 1) // II) for r in reads) + 1 if reads else 1
             regs = [Signal(len(value), name=f"{name}_c{i}", reset_less=reset_less)
                     for i in range(k)]
-            with core.If(at(written)):
-                core.d.sync += regs[0].eq(value)
-                for i in range(1, k):
-                    core.d.sync += regs[i].eq(regs[i - 1])
+            step = max(1, (4 * SLICE) // k)
+            for q, lo in enumerate(range(0, len(value), step)):
+                hi = min(len(value), lo + step)
+                with core.If(strobe(written, core, f"{name}_{q}")):
+                    core.d.sync += regs[0][lo:hi].eq(value[lo:hi])
+                    for i in range(1, k):
+                        core.d.sync += regs[i][lo:hi].eq(regs[i - 1][lo:hi])
             return {r: regs[max(0, (r - written - 1) // II)] for r in reads}
 
         def mux(target, cases, name):
@@ -395,13 +475,26 @@ class StreamProcessor(wiring.Component):
                 if t % II not in seen:
                     seen.add(t % II)
                     table[t % II] = v
-            mm.d.comb += target.eq(select(table))
+            mm.d.comb += Value.cast(target).eq(select(table, name, mm, len(Value.cast(target))))
 
-        # --- input: taken at clock 0 of a slot --------------------------------------------
+        # --- input: taken at clock 0 of a slot when the output FIFO has room (credits) ----
         lay = in_layout(cfg)
-        m.d.comb += self.i_tri.ready.eq(en & at0)
+        D = self._fifo_depth
+        used = Signal(range(D + 1), name="credits_used")
+        nxt = Signal(range(D + S + 1), name="credits_next")
+        room = Signal(init=1, name="room")
+        accept = Signal(name="accept")
+        pop = Signal(name="pop")
+        m.d.comb += [accept.eq(self.i_tri.valid & self.i_tri.ready),
+                     pop.eq(self.o_row.valid & self.o_row.ready),
+                     nxt.eq(used + Mux(accept, S, 0) - pop)]
+        m.d.sync += [used.eq(nxt), room.eq(nxt + S <= D)]
+        if self._credits:
+            m.d.comb += self.i_tri.ready.eq(at0 & room)
+        else:                   # (tests only) the broken rule: a FIFO overflow loses beats
+            m.d.comb += self.i_tri.ready.eq(at0)
         in_val = Signal(name="in_valid")
-        m.d.comb += in_val.eq(self.i_tri.valid)
+        m.d.comb += in_val.eq(accept)
         in_bits = self.i_tri.payload.as_value()
 
         # who reads the input when
@@ -552,19 +645,22 @@ class StreamProcessor(wiring.Component):
         spc = [Signal(fo, name=f"spc{i}", reset_less=True) for i in range(S)]
         # the beat's normals: read from the normal buffers with the shade results' capture
         nrm = [Signal(VW, name=f"nrm{i}", reset_less=True) for i in range(S)]
-        with core.Switch(phase):
-            by_res = {}
-            for c in s.chunks:
-                by_res.setdefault((c.issue + Ls) % II, []).append(c)
-            for res, cs in sorted(by_res.items()):
-                with core.Case(res):
-                    for c in cs:
-                        for i in range(c.lo, c.hi):
-                            core.d.sync += [dif[i].eq(shades[i - c.lo].o_diffuse),
-                                            spc[i].eq(shades[i - c.lo].o_specular),
-                                            nrm[i].eq(normal(c, i - c.lo)[1])]
-            with core.Default():                      # hold (a complete case for lint)
-                core.d.sync += dif[0].eq(dif[0])
+        # each point's capture steered by a slot counter of its own (73 enables and a P-way
+        # data mux per point instead of one Switch on ``phase`` for all)
+        by_point = {}
+        for c in s.chunks:
+            for i in range(c.lo, c.hi):
+                by_point.setdefault(i, {}).setdefault((c.issue + Ls) % II, c)
+        for i, cases in sorted(by_point.items()):
+            cm = Module()
+            core.submodules[f"capture{i}"] = cm
+            ph = counter(cm, f"capture{i}")
+            with cm.Switch(ph):
+                for res, c in sorted(cases.items()):
+                    with cm.Case(res):
+                        cm.d.sync += [dif[i].eq(shades[i - c.lo].o_diffuse),
+                                      spc[i].eq(shades[i - c.lo].o_specular),
+                                      nrm[i].eq(normal(c, i - c.lo)[1])]
 
         # --- beats -----------------------------------------------------------------------------
         _, _, _, valid = lattice_map(w)
@@ -593,14 +689,15 @@ class StreamProcessor(wiring.Component):
             tabs["first"][r0] = Const(int(j == 0), 1)
             tabs["last"][r0] = Const(int(j == S - 1), 1)
             tabs["flag"][r0] = flag_rd[t]
-        bm.d.comb += [push_now.eq(phase_mux(tabs["push"])), beat.flag.eq(phase_mux(tabs["flag"])),
-                      beat.valid.eq(phase_mux(tabs["valid"])), beat.row.eq(phase_mux(tabs["row"])),
-                      beat.first.eq(phase_mux(tabs["first"])), beat.last.eq(phase_mux(tabs["last"]))]
+        for key, tgt in (("push", push_now), ("flag", beat.flag), ("valid", beat.valid),
+                         ("row", beat.row), ("first", beat.first), ("last", beat.last)):
+            bm.d.comb += tgt.eq(select(tabs[key], f"beat_{key}", bm, len(tgt)))
         for i in range(S):
-            bm.d.comb += [beat.normals[i].as_value().eq(phase_mux(tabs[("n", i)])),
-                          beat.diffuse[i].eq(phase_mux(tabs[("d", i)])),
-                          beat.specular[i].eq(phase_mux(tabs[("s", i)]))]
-        m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(en & push_now),
+            for key, tgt in ((("n", i), beat.normals[i].as_value()), (("d", i), beat.diffuse[i]),
+                             (("s", i), beat.specular[i])):
+                bm.d.comb += Value.cast(tgt).eq(select(tabs[key], f"beat_{key[0]}{i}", bm,
+                                                       len(Value.cast(tgt))))
+        m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(push_now),
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
 
@@ -688,17 +785,21 @@ class StreamProcessor(wiring.Component):
                                         "banks": 1 << kb, "depth": 1 << (eb + kb), "width": VW})
             if eb + kb == 0:
                 reg = Signal(VW, name=f"nbuf{p}_{u}_{k}", reset_less=True)
-                with core.If(select(wen)):
-                    core.d.sync += reg.eq(select(wdata))
+                nm = f"nbuf{p}_{u}_{k}"
+                with core.If(select(wen, f"{nm}_we", core, 1)):
+                    core.d.sync += reg.eq(select(wdata, f"{nm}_wd", core, VW))
                 reads[(p, u, k)] = (reg, reg)
                 continue
             mem = Memory(shape=unsigned(VW), depth=1 << (eb + kb), init=[])
             core.submodules[f"nbuf{p}_{u}_{k}"] = mem
             wp = mem.write_port()
             rp1, rp2 = mem.read_port(domain="comb"), mem.read_port(domain="comb")
-            core.d.comb += [wp.en.eq(select(wen)), wp.data.eq(select(wdata)),
-                            wp.addr.eq(select(waddr)), rp1.addr.eq(select(r1)),
-                            rp2.addr.eq(select(r2))]
+            nm = f"nbuf{p}_{u}_{k}"
+            core.d.comb += [wp.en.eq(select(wen, f"{nm}_we", core, 1)),
+                            wp.data.eq(select(wdata, f"{nm}_wd", core, VW)),
+                            wp.addr.eq(select(waddr, f"{nm}_wa", core, len(wp.addr))),
+                            rp1.addr.eq(select(r1, f"{nm}_ra", core, len(rp1.addr))),
+                            rp2.addr.eq(select(r2, f"{nm}_rb", core, len(rp2.addr)))]
             reads[(p, u, k)] = (rp1.data, rp2.data)
         return lambda c, p: reads[home[(c, p)]]
 

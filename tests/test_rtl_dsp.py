@@ -438,7 +438,7 @@ def test_carry_bits_field_splits_the_basic_block_bit_exact():
         base.replace(pipeline=3, carry_bits=12)
 
 
-# --- the global stall with instantiated multipliers (rtl.stream + rtl.dsp.dsp_enable) ------
+# --- instantiated multipliers: clock enables (rtl.dsp.dsp_enable) and the streaming core ----
 #: a small streaming core at the DSP-speed level with every cheaper shading option: DSPs in
 #: the dichotomy, basic-block, per-triangle and shade units (w = 3: S = 5)
 _STALL_CFG = preset("default").replace(name="stall3", w=3, row_units=1, pipeline=4, shade_frac=-1,
@@ -487,19 +487,13 @@ def test_dsp_enable_reaches_ce0():
     assert inst and all(i.ports["CE0"][0] is en2 for i in inst)
 
 
-def test_stream_core_multipliers_are_clock_enabled():
-    """In the ecp5 style every MULT18X18D of the streaming core (all its units) has CE0 =
-    the pipeline's enable (the signal EnableInserter gives every other register), not a
-    constant; the behavioural style builds no instance."""
+def test_stream_core_styles():
+    """The streaming core builds MULT18X18D instances in the ecp5 style only (their CE0 tied
+    high: nothing stalls, tests/test_rtl_stream.py), in the style in force at construction;
+    an unknown style is refused."""
     from amaranth.hdl import Fragment
     from chebyshade.rtl.stream import StreamProcessor
-    dut = StreamProcessor(cfg=_STALL_CFG, dsp="ecp5")
-    inst = _mult_instances(Fragment.get(dut, None))
-    assert len(inst) > 0
-    ce = {id(i.ports["CE0"][0]): i.ports["CE0"][0] for i in inst}
-    assert len(ce) == 1
-    (en,) = ce.values()
-    assert isinstance(en, Signal) and en.name == "en"
+    assert _mult_instances(Fragment.get(StreamProcessor(cfg=_STALL_CFG, dsp="ecp5"), None))
     beh = StreamProcessor(cfg=_STALL_CFG)
     assert beh.dsp == "behavioural" and not _mult_instances(Fragment.get(beh, None))
     with dsp_style("ecp5"):
@@ -510,29 +504,23 @@ def test_stream_core_multipliers_are_clock_enabled():
         StreamProcessor(cfg=_STALL_CFG, dsp="xilinx")
 
 
-def _ecp5_stream_run(tmp_path, tie_ce: bool, n: int = 300):
+def _ecp5_stream_run(tmp_path, n: int = 300):
     """The streaming core with ``dsp = ecp5`` through the project's own flow
     (``gen.verilog.emit``: the netlist, its sidecar naming the MULT18X18D model, the waivers)
     driven in Verilator by the sidecar-only testbench (tests/stream_tb.py) with random input
-    bubbles and random o_row ready; ``tie_ce`` first rewrites every CE0 connection of the
-    netlist to 1'h1 (the bug the enable fixes).  Returns the testbench's exit code and
-    output."""
+    bubbles and random o_row ready.  Returns the testbench's exit code and output."""
     import re
     import sys
     from chebyshade.gen import tools
     from chebyshade.gen import verilog as gv
     from test_stream_external import TB, _verilator, _vectors
     cfg = _STALL_CFG.replace(dsp="ecp5")
-    d = tmp_path / ("tied" if tie_ce else "enabled")
+    d = tmp_path / "ecp5"
     sc = gv.emit(cfg, "stream_processor", d, error_triangles=0)
     v = d / f"{sc['top']}.v"
     text = v.read_text()
     n_ce = len(re.findall(r"\.CE0\(", text))
-    assert n_ce == sc["cells"]["count"] > 0 and not re.search(r"\.CE0\(1'h1\)", text)
-    if tie_ce:
-        text, k = re.subn(r"\.CE0\([^()]*\)", ".CE0(1'h1)", text)
-        assert k == n_ce
-        v.write_text(text)
+    assert n_ce == sc["cells"]["count"] > 0
     vec = _vectors(cfg, n, 13, d / "v.json")
     cmd = [sys.executable, str(TB), "--sidecar", str(d / f"{sc['top']}.json"),
            "--verilog", str(v), "--waivers", str(d / f"{sc['top']}.vlt"),
@@ -546,19 +534,9 @@ def _ecp5_stream_run(tmp_path, tie_ce: bool, n: int = 300):
 @pytest.mark.slow
 @pytest.mark.soak          # CI runs the w = 9 twin: tests/test_stream_external.py fpga preset
 @pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
-def test_ecp5_stream_core_stalls_in_verilator(tmp_path):
-    """The global stall with instantiated DSPs: 300 triangles through the ecp5-style core
-    in Verilator, random bubbles and o_row ready (p = 0.5), every beat the fast model's, II
-    and latency as the sidecar states."""
-    rc, out = _ecp5_stream_run(tmp_path, tie_ce=False)
+def test_ecp5_stream_core_in_verilator(tmp_path):
+    """The free-running core with instantiated DSPs: 300 triangles through the ecp5-style
+    core in Verilator, random bubbles and o_row ready (p = 0.5), every beat the fast model's,
+    II and latency as the sidecar states."""
+    rc, out = _ecp5_stream_run(tmp_path)
     assert rc == 0 and out.startswith("PASS 300 triangles"), out[-3000:]
-
-
-@pytest.mark.slow
-@pytest.mark.soak          # the negative twin (~3 min); the fast netlist test guards CE0 in CI
-@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
-def test_ecp5_stream_core_with_ce_tied_high_fails_in_verilator(tmp_path):
-    """The same run with every MULT18X18D's CE0 tied to 1 (the DSP pipelines run on while
-    the rest stalls) delivers wrong beats: the test above can fail."""
-    rc, out = _ecp5_stream_run(tmp_path, tie_ce=True)
-    assert rc == 1 and "FAIL beat=" in out, out[-3000:]

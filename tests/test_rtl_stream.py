@@ -74,7 +74,7 @@ def _check(cfg, n_random=8, seed=0, p_valid=0.7, p_ready=0.6, subset=None):
     # full rate: II and latency as the schedule states, beat j at the schedule's clock
     assert np.diff(run.accepted[:3]).tolist() == [II] * 2
     assert [run.first_valid[t * S] - run.accepted[t] for t in range(3)] == [dut.latency] * 3
-    assert [run.emitted[j] - run.accepted[0] for j in range(S)] == [p + 1 for p in dut.schedule.push]
+    assert [run.emitted[j] - run.accepted[0] for j in range(S)] == [p + ms.OUTPUT_DELAY for p in dut.schedule.push]
     assert run.emitted[3 * S - 1] < calm
     # with bubbles and backpressure, triangles are never taken faster than II
     assert min(np.diff(run.accepted)) >= II
@@ -292,3 +292,84 @@ def test_normal_buffers_hold_every_lattice_point_once():
     assert sorted(b["shade_unit"] for b in bufs) == list(range(9))
     assert {(b["row_unit"], b["k"], b["banks"], b["depth"]) for b in bufs} == {(0, 0, 1, 32)}
     assert all(b["width"] == 3 * cfg.derived.formats["normal"].width for b in bufs)
+
+
+# --- no stall: credits against the output FIFO ---------------------------------------------
+#: a deep pipeline for its II (DSP-speed units at w = 3): many triangles in flight, so the
+#: credits, not the schedule, decide whether a slot can take a triangle
+_DEEP = FAST["cheap3-R1-p4"]
+
+
+def _full_rate(cfg, depth, n):
+    """``n`` random triangles, input always valid and output always ready, through a core with
+    a ``depth``-entry output FIFO; the run and the model's beats."""
+    dut = StreamProcessor(cfg=cfg, fifo_depth=depth)
+    q = _inputs(cfg, n, seed=11)
+    q = {k: v[-n:] for k, v in q.items()}
+    run = simulate(dut, q, calm=10 ** 9)
+    return dut, run, expected_beats(cfg, q)
+
+
+def test_credits_needed_is_exact_at_full_rate():
+    """With :func:`credits_needed` entries every slot takes a triangle (gaps of exactly II
+    over more triangles than fit in flight); with one entry fewer some slot finds no room
+    (a gap of 2 II) -- and every beat is still right."""
+    dut0 = StreamProcessor(cfg=_DEEP)
+    dut0._MustUse__silence = True
+    need = ms.credits_needed(dut0.schedule)
+    S, II = _DEEP.S, dut0.ii
+    in_flight = need // S
+    assert in_flight >= 3 and dut0.fifo_depth == 1 << (need - 1).bit_length()
+    n = 2 * in_flight + 2
+    for depth, full in ((need, True), (need - 1, False)):
+        dut, run, want = _full_rate(_DEEP, depth, n)
+        assert not _mismatches(_DEEP, run, want)
+        gaps = np.diff(run.accepted).tolist()
+        if full:
+            assert gaps == [II] * (n - 1), (depth, gaps)
+        else:
+            assert max(gaps) > II and min(gaps) == II, (depth, gaps)
+
+
+def test_smallest_fifo_loses_nothing_under_backpressure():
+    """An output FIFO of one triangle's beats (``S``: the credits let one triangle in flight)
+    with the output ready in 30 % of the clocks: every beat arrives, in order, bit-exact;
+    triangles are taken at most every II clocks, and slower than at full rate."""
+    cfg = _DEEP
+    dut = StreamProcessor(cfg=cfg, fifo_depth=cfg.S)
+    q = _inputs(cfg, 6, seed=4)
+    q = {k: v[-10:] for k, v in q.items()}
+    run = simulate(dut, q, p_valid=0.9, p_ready=0.3, seed=2)
+    assert not _mismatches(cfg, run, expected_beats(cfg, q))
+    gaps = np.diff(run.accepted)
+    assert min(gaps) >= dut.ii and np.median(gaps) > dut.ii
+    with pytest.raises(ValueError, match="fifo_depth must be an integer >= S"):
+        StreamProcessor(cfg=cfg, fifo_depth=cfg.S - 1)
+
+
+def test_without_credits_a_full_fifo_loses_beats():
+    """The same run with the credit check removed (``credits=False``): the FIFO overflows and
+    beats are lost -- the checks above can fail."""
+    cfg = _DEEP
+    dut = StreamProcessor(cfg=cfg, fifo_depth=cfg.S, credits=False)
+    q = _inputs(cfg, 6, seed=4)
+    q = {k: v[-10:] for k, v in q.items()}
+    run = simulate(dut, q, p_valid=0.9, p_ready=0.3, seed=2)
+    bad = _mismatches(cfg, run, expected_beats(cfg, q))
+    assert bad and len(run.beats) < len(q["na"]) * cfg.S, bad
+
+
+def test_slot_counters_per_group_and_multipliers_run_free():
+    """Every mux slice and clock-enable group has a slot counter of its own (no shared select
+    with thousands of loads), and the multipliers of the ecp5 style have CE0 tied high."""
+    from amaranth.hdl import Const, Fragment
+    from chebyshade.rtl.stream import SLICE
+    from test_rtl_dsp import _mult_instances
+    dut = StreamProcessor(cfg=_DEEP.replace(dsp="ecp5"), dsp="ecp5")
+    frag = Fragment.get(dut, None)
+    names = [c.name for c in dut.slot_counters]
+    assert len(names) == len(set(names)) > 20
+    inst = _mult_instances(frag)
+    assert inst and all(isinstance(i.ports["CE0"][0], Const) and i.ports["CE0"][0].value == 1
+                        for i in inst)
+    assert SLICE <= 32

@@ -188,7 +188,7 @@ def test_latency_is_first_beat_and_grows_with_unit_latency():
         prev = -1
         for lat in LATS:
             s = ms.build(9, R, lat)
-            assert s.latency == s.push[0] + 1
+            assert s.latency == s.push[0] + ms.OUTPUT_DELAY
             # lower bound from the dependency chain alone: inputs (1) -> dich -> column -> row ->
             # shade -> beat, each unit's latency + 1 clock of result register
             chain = 1 + (lat["dich"] + 1) + 2 * (lat["bb"] + 1) + (lat["shade"] + 1) + 1
