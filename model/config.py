@@ -192,6 +192,12 @@ class Config:
     - ``carry_bits``: 0, or k: at ``pipeline = 4`` every adder wider than k + 1 bits takes two
       stages (its low k bits and their carry, then the rest), for a carry chain of at most
       about k bits per stage (:func:`rtl.fixed.carry_split`); latency grows, bits do not change.
+    - ``delay_ram``: 0 (every pipeline delay line in flip-flops, the default), or k in 2..64:
+      every stretch of a delay line between two taps that is at least k clocks long goes
+      through 16-deep LUT RAM (write, then an asynchronous read 1..16 clocks later, then a
+      flip-flop; longer stretches in several such stages; :meth:`rtl.fixed.AmaranthBackend.finish`):
+      ECP5 ``DPR16X4`` hold 64 bit-clocks in about 3 slices where flip-flops take 32.  Neither
+      the bits nor the latency change.
     - ``dsp``: the multipliers of the netlist at ``pipeline = 4`` (:data:`DSP_CELLS`):
       ``generic`` or ``ecp5`` (instantiated MULT18X18D; the Verilog then needs the cell's
       model to simulate, which ``chebyshade verilog`` writes beside it).  Amaranth's
@@ -224,6 +230,7 @@ class Config:
     spec_table: int = 0
     dsp: str = "generic"
     carry_bits: int = 0
+    delay_ram: int = 0
 
     FIELDS = {
         "w": W_CHOICES, "theta_max_deg": (0.5, 90.0), "form": FORMS, "var": VARS, "fit": FITS,
@@ -232,7 +239,7 @@ class Config:
         "rounding": ROUNDINGS, "overflow": OVERFLOWS, "spec_exp": (1, 256),
         "pipeline": (0, MAX_PIPELINE), "arch": ARCHS, "deg_rsqrt": (1, 6), "newton": (0, 2),
         "shade_frac": (-1, 28), "shade_products": SHADE_PRODUCTS, "spec_table": (0, SPEC_TABLE_BITS[1]),
-        "dsp": DSP_CELLS, "carry_bits": (0, 48),
+        "dsp": DSP_CELLS, "carry_bits": (0, 48), "delay_ram": (0, 64),
     }
     FIELDS["row_units"] = (1, 31)
 
@@ -281,6 +288,10 @@ class Config:
         if self.carry_bits and self.pipeline != MAX_PIPELINE:
             raise ConfigError(f"carry_bits={self.carry_bits} (adders split into two stages) "
                               f"needs pipeline={MAX_PIPELINE}, not pipeline={self.pipeline}")
+        if self.delay_ram == 1:
+            raise ConfigError("delay_ram must be 0 (flip-flops) or an integer in [2, 64] (the "
+                              "shortest delay stretch put in LUT RAM: a RAM write, a read and "
+                              "a flip-flop take 2 clocks at least), not 1")
         # width validation: build the derived formats and dry-run the exact widths
         self.derived.check_words()
 

@@ -276,6 +276,7 @@ class _Block(wiring.Component):
                 v = AVal(np.broadcast_to(v.raw, e.shape), v.fmt, v.lat)
             m.d.comb += getattr(self, name).eq(be.pack(v))
         m.d.comb += self.o_valid.eq(be.delay_valid(self.i_valid, lat))
+        be.finish()
         return m, lat
 
     def _cs(self):

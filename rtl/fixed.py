@@ -45,6 +45,7 @@ import contextvars
 
 import numpy as np
 from amaranth.hdl import Cat, Const, Module, Mux, Signal, Value, signed, unsigned
+from amaranth.lib.memory import Memory
 
 from ..model.fixed import Backend, Fmt, FormatError, quantise_raw
 from . import dsp as _dsp
@@ -189,9 +190,14 @@ class AmaranthBackend(Backend):
         if self.carry_bits is not None and (not isinstance(self.carry_bits, int) or self.carry_bits < 1):
             raise ValueError(f"carry_bits must be a positive integer or None, not {self.carry_bits!r}")
         self.dsp_count = 0
-        self._delays: dict[tuple[int, int], Value] = {}     # (id(origin), cycles) -> register
-        self._origin: dict[int, tuple] = {}                 # id(register) -> (origin, cycles)
+        self._delays: dict[tuple[int, int], Value] = {}     # (id(origin), cycles) -> tap
+        self._origin: dict[int, tuple] = {}                 # id(tap) -> (origin, cycles)
+        self._chains: dict[int, tuple] = {}                 # id(origin) -> (origin, name, taps)
         self._keep: list = []          # keeps delayed expressions alive (memo keyed by id)
+        self._finished = False
+        self._mem_names: dict[str, int] = {}
+        #: after :meth:`finish`: flip-flop bits and LUT-RAM stages of the delay lines
+        self.delay_stats = {"ff_bits": 0, "ram_stages": 0, "ram_bits": 0}
         self._names: dict[str, int] = {}
 
     # --- naming -----------------------------------------------------------------------
@@ -232,26 +238,102 @@ class AmaranthBackend(Backend):
 
     # --- latency ----------------------------------------------------------------------
     def _delay_elem(self, e: Value, d: int) -> Value:
-        """``e`` delayed by ``d`` cycles.  One register chain per original value: delaying
-        a delayed value extends its origin's chain, so no register is ever duplicated."""
+        """``e`` delayed by ``d`` cycles: a *tap* of the one delay line of ``e``'s origin
+        (delaying a delayed value extends its origin's line, so no register is ever
+        duplicated).  The taps are driven by :meth:`finish`, once every tap is known."""
         if d == 0 or _is_const(e):
             return e
         origin = self._origin.get(id(e))
         if origin is not None:
             e, d = origin[0], origin[1] + d
-        cur = e
-        for step in range(1, d + 1):
-            key = (id(e), step)
-            nxt = self._delays.get(key)
-            if nxt is None:
+        key = (id(e), d)
+        tap = self._delays.get(key)
+        if tap is None:
+            if self._finished:
+                raise RuntimeError(f"delay of {e!r} by {d} requested after finish()")
+            chain = self._chains.get(id(e))
+            if chain is None:
                 base = e.name if isinstance(e, Signal) else "__".join(self._scope + ["t"])
-                nxt = Signal(e.shape(), name=f"{base}_d{step}", reset_less=True)
-                self.m.d.sync += nxt.eq(cur)
-                self._delays[key] = nxt
-                self._origin[id(nxt)] = (e, step)
+                chain = self._chains[id(e)] = (e, base, {})
                 self._keep.append(e)
-            cur = nxt
-        return cur
+            tap = Signal(e.shape(), name=f"{chain[1]}_d{d}", reset_less=True)
+            chain[2][d] = tap
+            self._delays[key] = tap
+            self._origin[id(tap)] = (e, d)
+        return tap
+
+    def finish(self):
+        """Build every delay line (call once, after the block function and the output
+        delays).  Each line runs from its origin through its taps; a stretch of ``L`` clocks
+        between two taps is ``L`` flip-flops, or, with ``cfg.delay_ram = k`` and ``L >= k``,
+        ``ceil(L / 17)`` LUT-RAM stages of 2..17 clocks each: a 16-deep memory written every
+        clock at a free-running address and read asynchronously ``q`` = 1..16 clocks later
+        (a second free-running address, ``q`` behind), then a flip-flop.  Both address
+        counters are reset-less like the flip-flop lines, so the taps hold exactly what the
+        flip-flop line's would in every clock, from configuration on and across resets (the
+        memory starts as zeros, as the flip-flops do)."""
+        if self._finished:
+            return
+        self._finished = True
+        k = getattr(self.cfg, "delay_ram", 0)
+        st = self.delay_stats
+        for e, base, taps in self._chains.values():
+            prev, at = e, 0
+            for d in sorted(taps):
+                L = d - at
+                if k and at == 0 and L - 1 >= k:
+                    # a flip-flop first: the origin may be logic, which a memory's write
+                    # port would then end
+                    first = Signal(e.shape(), name=f"{base}_d1", reset_less=True)
+                    self.m.d.sync += first.eq(prev)
+                    st["ff_bits"] += len(first)
+                    prev, at, L = first, 1, L - 1
+                if k and L >= k:
+                    n = -(-L // 17)
+                    lens = [L // n + (1 if i < L % n else 0) for i in range(n)]
+                    pos = at
+                    for i, ln in enumerate(lens):
+                        pos += ln
+                        out = taps[d] if i == n - 1 else \
+                            Signal(e.shape(), name=f"{base}_d{pos}", reset_less=True)
+                        self._ram_stage(prev, out, ln - 1, f"{base}_r{pos}")
+                        st["ram_stages"] += 1
+                        st["ram_bits"] += len(out) * (ln - 1)
+                        st["ff_bits"] += len(out)
+                        prev = out
+                else:
+                    for step in range(at + 1, d + 1):
+                        nxt = taps[d] if step == d else \
+                            Signal(e.shape(), name=f"{base}_d{step}", reset_less=True)
+                        self.m.d.sync += nxt.eq(prev)
+                        st["ff_bits"] += len(nxt)
+                        prev = nxt
+                prev, at = taps[d], d
+
+    def _ram_stage(self, src: Value, out: Signal, q: int, name: str):
+        """``out`` = ``src`` delayed by ``q + 1`` clocks (``1 <= q <= 16``) through a 16-deep
+        memory (write port at address ``wa``, asynchronous read at ``ra = wa - q``) and the
+        flip-flop ``out``."""
+        mem = Memory(shape=unsigned(len(out)), depth=16, init=[])
+        # a submodule of self.m: used exactly when self.m is (whose own use is checked)
+        mem._MustUse__silence = True
+        n = self._mem_names.get(name, 0)
+        self._mem_names[name] = n + 1
+        if n:
+            name = f"{name}_{n}"
+        self.m.submodules[name] = mem
+        wp = mem.write_port()
+        rp = mem.read_port(domain="comb")
+        wa = Signal(4, name=f"{name}_wa", reset_less=True)
+        self.m.d.sync += wa.eq(wa + 1)
+        if q == 16:
+            ra = wa                    # read the entry before this clock's write replaces it
+        else:
+            ra = Signal(4, name=f"{name}_ra", init=(-q) % 16, reset_less=True)
+            self.m.d.sync += ra.eq(ra + 1)
+        self.m.d.comb += [wp.addr.eq(wa), wp.data.eq(Value.cast(src).as_unsigned()),
+                          wp.en.eq(1), rp.addr.eq(ra)]
+        self.m.d.sync += out.eq(rp.data)
 
     def delay(self, v: AVal, lat: int) -> AVal:
         """``v`` delayed to latency ``lat`` (>= ``v.lat``) through shared registers."""

@@ -438,6 +438,44 @@ def test_carry_bits_field_splits_the_basic_block_bit_exact():
         base.replace(pipeline=3, carry_bits=12)
 
 
+@pytest.mark.parametrize("k", [2, 4])
+def test_delay_ram_field_keeps_the_basic_block_bit_exact(k):
+    """``Config.delay_ram`` (delay lines in LUT RAM): the basic block at the DSP level is
+    the model's raw integers at the same latency as with flip-flop delay lines, and most of
+    its delay-line bits are in RAM stages."""
+    from chebyshade.model import blocks as mb
+    from chebyshade.model.fixed import IntBackend
+    from chebyshade.rtl import fixed as rf
+    from chebyshade.rtl.blocks import BasicBlock
+    from chebyshade.rtl.sim import simulate as sim_block
+    from test_rtl_blocks import _rows_inputs
+    base = preset("default").replace(name="r3", w=3, pipeline=4, carry_bits=12)
+    cfg = base.replace(delay_ram=k)
+    seen = []
+    init = rf.AmaranthBackend.__init__
+
+    def spy(self, *a, **kw):
+        init(self, *a, **kw)
+        seen.append(self)
+    rf.AmaranthBackend.__init__ = spy
+    try:
+        dut, ref = BasicBlock(cfg=cfg), BasicBlock(cfg=base)
+    finally:
+        rf.AmaranthBackend.__init__ = init
+    ref._MustUse__silence = True
+    assert dut.latency == ref.latency
+    st, st0 = seen[0].delay_stats, seen[1].delay_stats
+    assert st["ram_bits"] > 0.7 * st0["ff_bits"] and st["ff_bits"] < 0.3 * st0["ff_bits"]
+    ins, _ = _rows_inputs(dut, 300, seed=43)
+    be = IntBackend(cfg.rounding, cfg.overflow)
+    fn = cfg.derived.formats["normal"]
+    nrm, flag = mb.basic_block(be, cfg, be.value(ins["i_a"], fn), be.value(ins["i_b"], fn))
+    run = sim_block(dut, ins)
+    assert not run.valid_errors
+    assert (run.outputs["o_normals"] == be.raw_of(nrm)).all()
+    assert (run.outputs["o_flag"] == be.raw_of(flag)).all()
+
+
 # --- instantiated multipliers: clock enables (rtl.dsp.dsp_enable) and the streaming core ----
 #: a small streaming core at the DSP-speed level with every cheaper shading option: DSPs in
 #: the dichotomy, basic-block, per-triangle and shade units (w = 3: S = 5)

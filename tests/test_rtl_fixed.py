@@ -9,7 +9,7 @@ import pytest
 from chebyshade.model import preset
 from chebyshade.model.fixed import Fmt
 from chebyshade.rtl.blocks import _Block
-from amaranth.hdl import Module, Signal
+from amaranth.hdl import Module, Signal, signed
 
 from chebyshade.rtl.fixed import AmaranthBackend
 from chebyshade.rtl.sim import compare, simulate
@@ -147,7 +147,7 @@ def test_latency_alignment(pipeline):
 
 
 def test_delays_are_shared():
-    """Delaying one value to several latencies reuses one register chain."""
+    """Delaying one value to several latencies makes taps of one delay line per element."""
     from amaranth.hdl import Fragment
     cfg = preset("default").replace(pipeline=3)
     m = Module()
@@ -156,14 +156,84 @@ def test_delays_are_shared():
     v = be.input(Signal(15), f, (3,))
     d3 = be.delay(v, 3)
     d5 = be.delay(v, 5)
-    assert len(be._delays) == 15                      # 3 elements x 5 stages, not 3 x 8
+    assert len(be._delays) == 6                       # 3 elements x taps {3, 5}
     assert d3.lat == 3 and d5.lat == 5
-    d5b = be.delay(d3, 5)                             # delaying a delayed value: same chain
-    assert len(be._delays) == 15 and all(x is y for x, y in zip(d5b.raw, d5.raw))
-    assert be.reg(d5, 1).raw[0].name.endswith("_d6") and len(be._delays) == 18
+    d5b = be.delay(d3, 5)                             # delaying a delayed value: same line
+    assert len(be._delays) == 6 and all(x is y for x, y in zip(d5b.raw, d5.raw))
+    assert be.reg(d5, 1).raw[0].name.endswith("_d6") and len(be._delays) == 9
     c = be.delay(be.const(3, f), 4)                   # constants are never registered
-    assert len(be._delays) == 18 and c.lat == 4
+    assert len(be._delays) == 9 and c.lat == 4
+    be.finish()
+    assert be.delay_stats == {"ff_bits": 3 * 6 * 5, "ram_stages": 0, "ram_bits": 0}
+    with pytest.raises(RuntimeError, match="after finish"):
+        be.delay(v, 7)
     Fragment.get(m, None)                             # elaborated: no UnusedElaboratable
+
+
+#: taps of one delay line: stretches of 1, 2, 3, 16, 17, 18 and 40 clocks between them
+_TAPS = (1, 3, 6, 22, 39, 57, 97)
+
+
+@pytest.mark.parametrize("k", [0, 2, 3, 17, 18])
+@pytest.mark.parametrize("gated", [False, True], ids=["free", "enable"])
+def test_delay_lines_in_lut_ram_are_the_flip_flop_lines(k, gated):
+    """``delay_ram = k``: every tap of a delay line holds, in every clock from the first
+    (the memories start as zeros, like the flip-flops), the input ``d`` (enabled) clocks
+    earlier -- checked against the input sequence itself; under an ``EnableInserter`` with
+    a random enable too (memory writes and address counters hold with the flip-flops).
+    Stretches of at least ``k`` clocks are RAM stages of at most 17 clocks each (the first
+    stretch after one flip-flop from the origin)."""
+    from amaranth.hdl import EnableInserter, Fragment
+    from amaranth.sim import Simulator
+    cfg = preset("default").replace(pipeline=3, delay_ram=k)
+    f = Fmt(True, 4, 5)
+    m = Module()
+    be = AmaranthBackend(cfg, m)
+    x = Signal(signed(f.width), name="x")
+    v = be.input(x, f, ())
+    taps = {d: be.delay(v, d).raw[()] for d in _TAPS}
+    be.finish()
+    stretches = [b - a for a, b in zip((0,) + _TAPS, _TAPS)]
+    if k and stretches[0] - 1 >= k:
+        stretches[0] -= 1
+    ram = [s for s in stretches if k and s >= k]
+    assert be.delay_stats["ram_stages"] == sum(-(-s // 17) for s in ram)
+    assert be.delay_stats["ram_bits"] == f.width * sum(s - -(-s // 17) for s in ram)
+    assert (be.delay_stats["ram_stages"] > 0) == (0 < k <= 40)
+    en = Signal(init=1, name="en")
+    top = EnableInserter(en)(m) if gated else m
+    rng = np.random.default_rng(k + 100 * gated)
+    xs = rng.integers(f.min_raw, f.max_raw, 400, endpoint=True).tolist()
+    ens = (rng.random(400) < 0.6).astype(int).tolist() if gated else [1] * 400
+    got = {d: [] for d in _TAPS}
+
+    async def bench(ctx):
+        for xv, e in zip(xs, ens):
+            ctx.set(x, xv)
+            ctx.set(en, e)
+            for d in _TAPS:
+                got[d].append(ctx.get(taps[d]))
+            await ctx.tick()
+    sim = Simulator(Fragment.get(top, None))
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    sim.run()
+    # the values taken in enabled clocks, in order; tap d in clock c = the d-th last of them
+    for d in _TAPS:
+        hist, want = [], []
+        for xv, e in zip(xs, ens):
+            want.append(hist[-d] if len(hist) >= d else 0)
+            if e:
+                hist.append(xv)
+        assert got[d] == want, (d, next(i for i, (g, w) in enumerate(zip(got[d], want)) if g != w))
+
+
+def test_delay_ram_field():
+    from chebyshade.model import ConfigError
+    with pytest.raises(ConfigError, match="delay_ram must be 0"):
+        preset("default").replace(delay_ram=1)
+    with pytest.raises(ConfigError, match="delay_ram must be an integer in"):
+        preset("default").replace(delay_ram=65)
 
 
 # --- the DSP-speed level on the model's blocks --------------------------------------------

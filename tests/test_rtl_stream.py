@@ -98,6 +98,9 @@ for _k, _kw in SHADING.items():
         FAST[f"{_k}3-R{_R}-p{_pl}"] = _D.replace(name=f"{_k}3", w=3, row_units=_R, pipeline=_pl,
                                                  **_kw)
 
+#: delay lines in LUT RAM (``delay_ram``) in the streaming core at the DSP-speed level
+FAST["cheap3-R1-p4-ram"] = FAST["cheap3-R1-p4"].replace(delay_ram=3)
+
 
 @pytest.mark.parametrize("name", list(FAST))
 def test_stream_equals_parallel_model(name):

@@ -158,7 +158,7 @@ def test_external_stream_testbench_w9(tmp_path, R, name):
 @pytest.mark.slow
 def test_external_stream_testbench_fpga_preset(tmp_path):
     """The main job's processor (preset ``fpga``: R = 1, instantiated MULT18X18D with the
-    stall on CE0, cheap shading), exactly as ``make`` emits it, driven by the sidecar-only
+    free-running pipeline, cheap shading), exactly as ``make`` emits it, driven by the sidecar-only
     testbench with the sidecar's cell model: 10,000 triangles with random input bubbles and
     output backpressure, every beat bit-exact with the fast model."""
     cfg = model.preset("fpga")
