@@ -14,7 +14,8 @@ estimated: the instances in the emitted netlist of each unit (``chebyshade veril
 basic_block`` ... at that configuration) times the schedule's unit counts (R' basic blocks
 used, 1 dichotomy, P shade units, 1 shade-inputs unit when the shading has one: the
 sidecar's ``protocol.units``).  EBR: P x the
-shade unit's table EBRs (model.cost).  Synthesis: ``chebyshade synth --block
+shade unit's table EBRs, plus the output FIFO's (``fifo_depth - 1`` entries of the beat width
+in 512 x 36 blocks; model.cost).  Synthesis: ``chebyshade synth --block
 stream_processor`` (gen.synth.synth_block); a block over the LFE5U-85F's DSPs is synthesised
 but not placed.  A benchmark: numbers are quoted in the README, never asserted.  Results are
 kept per row in ``OUT/<tag>.json`` and reused (delete one to redo it); the table goes to
@@ -34,9 +35,9 @@ from chebyshade.gen.synth import synth_block
 from chebyshade.gen.verilog import generate, top_name
 from chebyshade.model import schedule as ms
 from chebyshade.model.config import preset
-from chebyshade.model.cost import shade_cost
+from chebyshade.model.cost import fifo_ebr_estimate, shade_cost
 from chebyshade.model.target import target as get_target
-from chebyshade.rtl.stream import StreamProcessor
+from chebyshade.rtl.stream import StreamProcessor, out_layout
 
 SHADING = {"cheap": {"shade_frac": -1, "shade_products": "triangle", "spec_table": 12},
            "full": {"shade_frac": 0, "shade_products": "point", "spec_table": 0}}
@@ -69,11 +70,13 @@ def row(R: int, shading: str, args) -> dict:
          "shade": units["shade_units"], "shade_inputs": units["shade_input_units"]}
     dsp = sum(cells[b] * n[b] for b in cells)
     ebr = s.shade_units * shade_cost(cfg)["table_ebr"]
+    fifo = fifo_ebr_estimate(dut.fifo_depth - 1, out_layout(cfg).size)
     ecp5 = get_target("ecp5")
     fit = next((d.name for d in ecp5.devices if d.dsp >= dsp), None)
     r = {"R": R, "shading": shading, "config": cfg.name, "units": s.units,
          "shade_units": s.shade_units, "ii": s.II, "latency": dut.latency,
          "mult18x18d": dsp, "mult18x18d_per_unit": cells, "table_ebr": ebr,
+         "fifo_depth": dut.fifo_depth, "fifo_ebr": fifo, "ebr_estimate": ebr + fifo,
          "fits_by_dsp": fit}
     if args.synth:
         t0 = time.perf_counter()
@@ -93,6 +96,7 @@ def row(R: int, shading: str, args) -> dict:
 
 def markdown(rows) -> str:
     cols = ["R", "shading", "units", "shade_units", "ii", "latency", "mult18x18d", "table_ebr",
+            "fifo_depth", "fifo_ebr", "ebr_estimate",
             "fits_by_dsp", "lut4_equiv", "ff", "ebr", "fits_by_synthesis", "fmax_mhz",
             "triangles_per_second"]
     cols = [c for c in cols if any(c in r for r in rows)]

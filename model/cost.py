@@ -131,6 +131,19 @@ def ebr_estimate(depth: int, width: int) -> int:
     return min(math.ceil(depth / d) * math.ceil(width / w) for d, w in ECP5_EBR_SHAPES)
 
 
+#: ... and the extra aspect ratio of a simple dual-port block (one write port, one read port:
+#: both 36-bit halves of the data path used), what yosys maps a FIFO's memory to
+ECP5_EBR_SDP_SHAPES = ECP5_EBR_SHAPES + ((512, 36),)
+
+
+def fifo_ebr_estimate(depth: int, width: int) -> int:
+    """ECP5 EBRs of a FIFO memory of ``depth x width`` (one write, one read port), the best
+    aspect ratio including the 512 x 36 simple dual-port mode.  (The streaming processor's
+    output FIFO, ``amaranth.lib.fifo.SyncFIFOBuffered`` of depth D, holds D - 1 entries in its
+    memory and one in its output register.)"""
+    return min(math.ceil(depth / d) * math.ceil(width / w) for d, w in ECP5_EBR_SDP_SHAPES)
+
+
 def shade_cost(cfg: Config) -> dict:
     """Cost of one shade unit (:func:`model.blocks.shade_unit` on one lattice point with its
     port formats: ``L``, ``H`` in the shading format, and the ``I_l k`` products formed inside

@@ -336,13 +336,13 @@ def test_credits_needed_is_exact_at_full_rate():
 
 def test_smallest_fifo_loses_nothing_under_backpressure():
     """An output FIFO of one triangle's beats (``S``: the credits let one triangle in flight)
-    with the output ready in 30 % of the clocks: every beat arrives, in order, bit-exact;
+    with the output ready in 15 % of the clocks: every beat arrives, in order, bit-exact;
     triangles are taken at most every II clocks, and slower than at full rate."""
     cfg = _DEEP
     dut = StreamProcessor(cfg=cfg, fifo_depth=cfg.S)
     q = _inputs(cfg, 6, seed=4)
-    q = {k: v[-10:] for k, v in q.items()}
-    run = simulate(dut, q, p_valid=0.9, p_ready=0.3, seed=2)
+    q = {k: v[-6:] for k, v in q.items()}
+    run = simulate(dut, q, p_valid=0.9, p_ready=0.15, seed=2)
     assert not _mismatches(cfg, run, expected_beats(cfg, q))
     gaps = np.diff(run.accepted)
     assert min(gaps) >= dut.ii and np.median(gaps) > dut.ii
@@ -356,8 +356,11 @@ def test_without_credits_a_full_fifo_loses_beats():
     cfg = _DEEP
     dut = StreamProcessor(cfg=cfg, fifo_depth=cfg.S, credits=False)
     q = _inputs(cfg, 6, seed=4)
-    q = {k: v[-10:] for k, v in q.items()}
-    run = simulate(dut, q, p_valid=0.9, p_ready=0.3, seed=2)
+    q = {k: v[-6:] for k, v in q.items()}
+    # every triangle is in within 6 II clocks and its beats within the latency after it;
+    # the run stops at 3x that, as every beat that will ever come has come
+    run = simulate(dut, q, p_valid=0.9, p_ready=0.15, seed=2,
+                   max_cycles=3 * (8 * dut.ii + dut.latency + cfg.S))
     bad = _mismatches(cfg, run, expected_beats(cfg, q))
     assert bad and len(run.beats) < len(q["na"]) * cfg.S, bad
 
