@@ -718,11 +718,14 @@ PRESETS = {
 # streaming processor with one basic-block unit (R = 1, II = 31 clocks per triangle), DSP
 # speed with instantiated MULT18X18D, and the cheap shading of README "Shading options"
 # (shading datapath by the rule, I_l k once per triangle, specular power from a 2^12 table):
-# 8 DSPs per shade unit instead of 17; adders split into 20-bit carry chains (the default
-# basic block so built: 173.4 MHz on an LFE5U-85F, README).  `--set row_units=31` is the fully parallel
-# streaming processor; the `default` preset is the one-triangle-per-clock reading.
+# 8 DSPs per shade unit instead of 17; adders split into 12-bit carry chains and delay-line
+# stretches of 4 clocks or more in LUT RAM (the default basic block so built: 183.8 MHz on an
+# LFE5U-85F with 15,692 FF, against 173.4 MHz and 39,567 FF at 20-bit chains in flip-flops;
+# README).  `--set row_units=31` is the fully parallel streaming processor; the `default`
+# preset is the one-triangle-per-clock reading.
 PRESETS["fpga"] = dict(PRESETS["default"], name="fpga", pipeline=4, dsp="ecp5", row_units=1,
-                       shade_frac=-1, shade_products="triangle", spec_table=12, carry_bits=20)
+                       shade_frac=-1, shade_products="triangle", spec_table=12, carry_bits=12,
+                       delay_ram=4)
 
 
 def preset(name: str) -> Config:
