@@ -423,12 +423,9 @@ class StreamProcessor(wiring.Component):
                 idx = Signal(nb, name=f"sel_{name}_{k}", init=full_idx[0])
                 mod.d.sync += idx.eq(phase_mux([consts[full_idx[(r + 1) % II]]
                                                 for r in range(II)], ph))
-                sel_index.append(idx)
                 padded = vals + [vals[-1]] * ((1 << nb) - len(vals))
                 pieces.append(_mux_tree(padded, idx))
             return Cat(*pieces)
-
-        sel_index = []
 
         def strobe(t, mod, name):
             """A register that is 1 in the clocks ``tau = t (mod II)`` only, counted from a
