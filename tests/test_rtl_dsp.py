@@ -411,22 +411,14 @@ def test_carry_split_adders_exact(bits):
     assert (run.outputs["o_q"] == dut.model(ins)["o_q"]).all()
 
 
-def test_carry_bits_field_splits_the_basic_block_bit_exact():
-    """``Config.carry_bits`` (the field behind ``carry_split``): the basic block at the DSP
-    level with every adder wider than k + 1 bits in two stages is the model's raw integers,
-    with a longer latency than without; the field needs pipeline 4."""
-    from chebyshade.model import ConfigError
+def _basic_block_is_the_model(dut, cfg, seed):
+    """300 random scanlines (and the named extremes) through ``dut`` in Amaranth's simulator:
+    every output the integer engine's :func:`model.blocks.basic_block` raw integers."""
     from chebyshade.model import blocks as mb
     from chebyshade.model.fixed import IntBackend
-    from chebyshade.rtl.blocks import BasicBlock
     from chebyshade.rtl.sim import simulate as sim_block
     from test_rtl_blocks import _rows_inputs
-    base = preset("default").replace(name="c12", w=3, pipeline=4)
-    cfg = base.replace(carry_bits=12)
-    dut, ref = BasicBlock(cfg=cfg), BasicBlock(cfg=base)
-    ref._MustUse__silence = True
-    assert dut.latency > ref.latency
-    ins, _ = _rows_inputs(dut, 300, seed=41)
+    ins, _ = _rows_inputs(dut, 300, seed=seed)
     be = IntBackend(cfg.rounding, cfg.overflow)
     fn = cfg.derived.formats["normal"]
     nrm, flag = mb.basic_block(be, cfg, be.value(ins["i_a"], fn), be.value(ins["i_b"], fn))
@@ -434,6 +426,20 @@ def test_carry_bits_field_splits_the_basic_block_bit_exact():
     assert not run.valid_errors
     assert (run.outputs["o_normals"] == be.raw_of(nrm)).all()
     assert (run.outputs["o_flag"] == be.raw_of(flag)).all()
+
+
+def test_carry_bits_field_splits_the_basic_block_bit_exact():
+    """``Config.carry_bits`` (the field behind ``carry_split``): the basic block at the DSP
+    level with every adder wider than k + 1 bits in two stages is the model's raw integers,
+    with a longer latency than without; the field needs pipeline 4."""
+    from chebyshade.model import ConfigError
+    from chebyshade.rtl.blocks import BasicBlock
+    base = preset("default").replace(name="c12", w=3, pipeline=4)
+    cfg = base.replace(carry_bits=12)
+    dut, ref = BasicBlock(cfg=cfg), BasicBlock(cfg=base)
+    ref._MustUse__silence = True
+    assert dut.latency > ref.latency
+    _basic_block_is_the_model(dut, cfg, seed=41)
     with pytest.raises(ConfigError, match="carry_bits=12 .* needs pipeline=4"):
         base.replace(pipeline=3, carry_bits=12)
 
@@ -443,12 +449,8 @@ def test_delay_ram_field_keeps_the_basic_block_bit_exact(k):
     """``Config.delay_ram`` (delay lines in LUT RAM): the basic block at the DSP level is
     the model's raw integers at the same latency as with flip-flop delay lines, and most of
     its delay-line bits are in RAM stages."""
-    from chebyshade.model import blocks as mb
-    from chebyshade.model.fixed import IntBackend
     from chebyshade.rtl import fixed as rf
     from chebyshade.rtl.blocks import BasicBlock
-    from chebyshade.rtl.sim import simulate as sim_block
-    from test_rtl_blocks import _rows_inputs
     base = preset("default").replace(name="r3", w=3, pipeline=4, carry_bits=12)
     cfg = base.replace(delay_ram=k)
     seen = []
@@ -466,14 +468,7 @@ def test_delay_ram_field_keeps_the_basic_block_bit_exact(k):
     assert dut.latency == ref.latency
     st, st0 = seen[0].delay_stats, seen[1].delay_stats
     assert st["ram_bits"] > 0.7 * st0["ff_bits"] and st["ff_bits"] < 0.3 * st0["ff_bits"]
-    ins, _ = _rows_inputs(dut, 300, seed=43)
-    be = IntBackend(cfg.rounding, cfg.overflow)
-    fn = cfg.derived.formats["normal"]
-    nrm, flag = mb.basic_block(be, cfg, be.value(ins["i_a"], fn), be.value(ins["i_b"], fn))
-    run = sim_block(dut, ins)
-    assert not run.valid_errors
-    assert (run.outputs["o_normals"] == be.raw_of(nrm)).all()
-    assert (run.outputs["o_flag"] == be.raw_of(flag)).all()
+    _basic_block_is_the_model(dut, cfg, seed=43)
 
 
 # --- instantiated multipliers: clock enables (rtl.dsp.dsp_enable) and the streaming core ----
