@@ -543,6 +543,9 @@ def _summary(sc: dict) -> list:
         u = sc["protocol"]["units"]
         lines.append(f"  units: {u['basic_block_units']} basic block(s), {u['dichotomy_units']} "
                      f"dichotomy, {u['shade_units']} shade; " + ", ".join(shading))
+        if "fifo_depth" in sc["protocol"]:
+            lines.append(f"  free-running pipeline; output FIFO {sc['protocol']['fifo_depth']} "
+                         f"beats in block RAM, input taken against its credits")
     e = sc.get("expected_error")
     if e:
         lines.append(f"  expected max error ({e['triangles']} triangles): normals "
