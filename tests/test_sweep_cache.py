@@ -120,11 +120,19 @@ def test_the_source_hash_follows_the_files(tmp_path):
 
 
 # --- Ctrl-C ---------------------------------------------------------------------------------
+def _terminal_sigint():
+    """(``preexec_fn``) SIGINT's default disposition in the child, as under a terminal: a test
+    run started as a background job of a non-interactive shell (``make test &``) inherits
+    SIGINT *ignored*, and the child would never see the Ctrl-C the test sends."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _interrupt(cmd, cache: Path, cwd=None, first_timeout=240):
     """Start ``cmd``, wait for its first cache file, send SIGINT; returns
     ``(returncode, seconds from SIGINT to exit, stdout, stderr, time.monotonic() of the
     SIGINT)`` (the monotonic clock is the system's, the same in every process)."""
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd)
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd,
+                         preexec_fn=_terminal_sigint)
     t0 = time.monotonic()
     try:
         while not (cache.is_dir() and any(cache.glob("*.json"))):
@@ -247,7 +255,8 @@ def test_ctrl_c_also_stops_the_tools_running_jobs_started(tmp_path):
     script = tmp_path / "tools.py"
     script.write_text(TOOL_SCRIPT)
     p = subprocess.Popen([sys.executable, str(script), str(tmp_path / "w")],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=_terminal_sigint)
     try:
         t0, piddir = time.monotonic(), tmp_path / "w" / "pids"
         while not (piddir.is_dir() and len(list(piddir.iterdir())) >= 2):   # both workers busy
