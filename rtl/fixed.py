@@ -275,7 +275,7 @@ class AmaranthBackend(Backend):
         if self._finished:
             return
         self._finished = True
-        k = getattr(self.cfg, "delay_ram", 0)
+        k = self.cfg.delay_ram
         st = self.delay_stats
         for e, base, taps in self._chains.values():
             prev, at = e, 0
