@@ -125,10 +125,10 @@ def cost_summary(cfg: Config, block: str = "processor", target="ecp5") -> dict:
 ECP5_EBR_SHAPES = ((16384, 1), (8192, 2), (4096, 4), (2048, 9), (1024, 18))
 
 
-def ebr_estimate(depth: int, width: int) -> int:
-    """ECP5 EBRs of one ``depth x width`` ROM: the best DP16KD aspect ratio (each EBR has
-    two read ports, so two shade units can share one ROM)."""
-    return min(math.ceil(depth / d) * math.ceil(width / w) for d, w in ECP5_EBR_SHAPES)
+def ebr_estimate(depth: int, width: int, shapes=ECP5_EBR_SHAPES) -> int:
+    """ECP5 EBRs of one ``depth x width`` ROM: the best DP16KD aspect ratio of ``shapes``
+    (each EBR has two read ports, so two shade units can share one ROM)."""
+    return min(math.ceil(depth / d) * math.ceil(width / w) for d, w in shapes)
 
 
 #: ... and the extra aspect ratio of a simple dual-port block (one write port, one read port:
@@ -141,7 +141,7 @@ def fifo_ebr_estimate(depth: int, width: int) -> int:
     aspect ratio including the 512 x 36 simple dual-port mode.  (The streaming processor's
     output FIFO, ``amaranth.lib.fifo.SyncFIFOBuffered`` of depth D, holds D - 1 entries in its
     memory and one in its output register.)"""
-    return min(math.ceil(depth / d) * math.ceil(width / w) for d, w in ECP5_EBR_SDP_SHAPES)
+    return ebr_estimate(depth, width, ECP5_EBR_SDP_SHAPES)
 
 
 def shade_cost(cfg: Config) -> dict:

@@ -452,9 +452,7 @@ def credits_needed(s: Schedule) -> int:
     whose beats have not left before ``c`` (``push[j] + OUTPUT_DELAY >= m II``) and needs room
     for ``S`` more: ``S + sum over m >= 1 of #{j : push[j] + OUTPUT_DELAY >= m II}``.  Exact:
     with one entry fewer some slot at full rate finds no room."""
-    S = len(s.push)
-    held = sum(1 for p in s.push for m in range(1, (p + OUTPUT_DELAY) // s.II + 1))
-    return S + held
+    return len(s.push) + sum((p + OUTPUT_DELAY) // s.II for p in s.push)
 
 
 def fifo_depth(s: Schedule) -> int:

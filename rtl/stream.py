@@ -61,8 +61,8 @@ __all__ = ["StreamProcessor", "in_layout", "out_layout", "SLICE", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
 #: bits per mux slice and per clock-enable group (:func:`StreamProcessor._elaborate_core`): each
-#: has its own copy of the slot counter, so no select or enable bit drives more than a few
-#: hundred inputs
+#: has its own copy of the slot counter (in the main job's synthesis no select or enable net
+#: has as many as the reset's 908 sinks)
 SLICE = 16
 
 
@@ -642,8 +642,8 @@ class StreamProcessor(wiring.Component):
         spc = [Signal(fo, name=f"spc{i}", reset_less=True) for i in range(S)]
         # the beat's normals: read from the normal buffers with the shade results' capture
         nrm = [Signal(VW, name=f"nrm{i}", reset_less=True) for i in range(S)]
-        # each point's capture steered by a slot counter of its own (73 enables and a P-way
-        # data mux per point instead of one Switch on ``phase`` for all)
+        # each point's capture steered by a slot counter of its own (the enables of its
+        # 2 x out + 3 x normal bits and a P-way data mux instead of one Switch on ``phase``)
         by_point = {}
         for c in s.chunks:
             for i in range(c.lo, c.hi):
