@@ -193,13 +193,11 @@ def test_delay_lines_in_lut_ram_are_the_flip_flop_lines(k, gated):
     v = be.input(x, f, ())
     taps = {d: be.delay(v, d).raw[()] for d in _TAPS}
     be.finish()
-    stretches = [b - a for a, b in zip((0,) + _TAPS, _TAPS)]
-    if k and stretches[0] - 1 >= k:
-        stretches[0] -= 1
-    ram = [s for s in stretches if k and s >= k]
-    assert be.delay_stats["ram_stages"] == sum(-(-s // 17) for s in ram)
-    assert be.delay_stats["ram_bits"] == f.width * sum(s - -(-s // 17) for s in ram)
-    assert (be.delay_stats["ram_stages"] > 0) == (0 < k <= 40)
+    # counted by hand: the stretches 1, 2, 3, 16, 17, 18, 40 that reach k, in stages of at
+    # most 17 clocks (18 -> 2, 40 -> 3), each holding its length - 1 clocks in RAM; 9 bits
+    stages, ram_clocks = {0: (0, 0), 2: (9, 87), 3: (8, 86), 17: (6, 69), 18: (5, 53)}[k]
+    assert be.delay_stats["ram_stages"] == stages
+    assert be.delay_stats["ram_bits"] == f.width * ram_clocks
     en = Signal(init=1, name="en")
     top = EnableInserter(en)(m) if gated else m
     rng = np.random.default_rng(k + 100 * gated)

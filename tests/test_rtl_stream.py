@@ -322,7 +322,8 @@ def test_credits_needed_is_exact_at_full_rate():
     need = ms.credits_needed(dut0.schedule)
     S, II = _DEEP.S, dut0.ii
     in_flight = need // S
-    assert in_flight >= 3 and dut0.fifo_depth == 1 << (need - 1).bit_length()
+    depth = dut0.fifo_depth                       # a power of two, the first >= need
+    assert in_flight >= 3 and depth & (depth - 1) == 0 and need <= depth < 2 * need
     n = 2 * in_flight + 2
     for depth, full in ((need, True), (need - 1, False)):
         dut, run, want = _full_rate(_DEEP, depth, n)
