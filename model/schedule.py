@@ -29,12 +29,12 @@ in which its input is accepted; triangle ``k`` starts at ``k * II``):
 - shade chunk ``q`` (texture row ``j``, points ``[k P, (k+1) P)``) issues in clock
   ``shade_start + q``, once every row evaluation it reads (and the per-triangle shading
   inputs, if any) is readable; its results are
-  captured in ``shade_start + q + L_s``; texture row ``j`` is written into the output buffer
-  in clock ``push[j]`` = one clock after its last chunk's capture, and every beat carries the
-  whole triangle's flag, so ``push[0] > flag_time``;
-- the output buffer (a FIFO in block RAM: a registered write, then a registered read)
-  presents a beat :data:`OUTPUT_DELAY` = 2 clocks after it is written: ``latency = push[0] +
-  OUTPUT_DELAY`` clocks from the input handshake to the first beat's ``valid`` (output never
+  captured in ``shade_start + q + L_s``; texture row ``j`` is formed in clock ``push[j]`` =
+  one clock after its last chunk's capture, and every beat carries the whole triangle's flag,
+  so ``push[0] > flag_time``;
+- the beat is registered and written into the output buffer (a FIFO in block RAM: a
+  registered write, then a registered read), which presents it :data:`OUTPUT_DELAY` = 3
+  clocks after ``push[j]``: ``latency = push[0] + OUTPUT_DELAY`` clocks from the input handshake to the first beat's ``valid`` (output never
   stalled).  Nothing in the pipeline ever waits: a triangle is accepted only when the output
   FIFO has room for its ``S`` beats beyond those of every triangle in flight (credits, see
   :func:`fifo_depth`).
@@ -59,8 +59,9 @@ __all__ = ["DICH_UNITS", "DICH_EDGES", "Op", "Chunk", "Schedule", "ScheduleError
            "evaluations", "bb_evaluations", "row_points", "shade_units", "initiation_interval",
            "build", "check", "from_config", "has_shade_inputs", "OUTPUT_DELAY", "credits_needed", "fifo_depth"]
 
-#: clocks from a beat's write into the output FIFO to its ``valid`` (block-RAM write + read)
-OUTPUT_DELAY = 2
+#: clocks from a beat's clock ``push[j]`` to its ``valid``: the beat's register, then the output
+#: FIFO's block-RAM write and read (``rtl.stream.BeatFIFO.LATENCY`` = 2)
+OUTPUT_DELAY = 3
 
 #: one dichotomy unit: 3 evaluations per triangle always fit in II >= S >= 5 slots
 DICH_UNITS = 1

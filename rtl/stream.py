@@ -46,7 +46,6 @@ from dataclasses import dataclass
 import numpy as np
 from amaranth.hdl import Cat, ClockDomain, Const, Module, Mux, Signal, Value, signed, unsigned
 from amaranth.lib import data, stream, wiring
-from amaranth.lib.fifo import SyncFIFOBuffered
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
 
@@ -57,13 +56,26 @@ from ..model.lattice import lattice_map
 from . import dsp as _dsp
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
-__all__ = ["StreamProcessor", "in_layout", "out_layout", "SLICE", "StreamRun",
+__all__ = ["StreamProcessor", "BeatFIFO", "in_layout", "out_layout", "SLICE", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
 #: bits per mux slice and per clock-enable group (:func:`StreamProcessor._elaborate_core`): each
 #: has its own copy of the slot counter (in the main job's synthesis no select or enable net
 #: has as many as the reset's 908 sinks)
 SLICE = 16
+
+#: values per first-stage multiplexer of a unit input at the DSP-speed level
+#: (:func:`StreamProcessor._elaborate_core` ``pselect``): an 8:1 mux is one slice's LUT4s with
+#: its PFUMX and L6MUX21, the most one register-to-register stage holds
+GROUP = 8
+
+
+def input_stages(cfg: Config) -> int:
+    """Registers between a unit input's sources and the unit at ``cfg.pipeline`` (counted in
+    the schedule's unit latencies): 2 at the DSP-speed level (a registered 8:1 first-stage
+    multiplexer, then a registered multiplexer over the groups, :data:`GROUP`), else 0 (the
+    multiplexer is combinational)."""
+    return 2 if cfg.pipeline >= 4 else 0
 
 
 def _shape(fmt):
@@ -106,6 +118,61 @@ def _mux_tree(values: list, sel):
             memo[key] = Mux(sel[bit], build(lo + half, half, bit - 1), build(lo, half, bit - 1))
         return memo[key]
     return build(0, len(values), len(sel) - 1)
+
+class BeatFIFO(wiring.Component):
+    """The output FIFO: ``depth`` entries of ``width`` bits in one memory (block RAM) whose
+    read port is synchronous, enabled and *not* transparent, so synthesis maps it to the RAM's
+    own read enable with no bypass logic (Amaranth's ``SyncFIFOBuffered`` reads transparently:
+    yosys then adds a register and a ``width``-bit multiplexer, whose select had 1,215 sinks
+    in the main job's netlist).
+
+    Ports (``SyncFIFO`` names): ``w_en``, ``w_data`` in; ``r_data``, ``r_rdy`` (an entry is
+    presented), ``r_en`` (the consumer takes it when ``r_rdy`` is high) out/in.  An entry
+    written in clock ``t`` (``w_en`` high) is presented from clock ``t + 2`` on
+    (:data:`LATENCY`) when the FIFO was empty; entries leave in write order.  The read data
+    register is the memory's own: it loads entry ``ra`` whenever it is free or being taken
+    (``~r_rdy | r_en``), and only entries written in an earlier clock are read, so a read never
+    meets a write of its own entry.  Holds ``depth`` entries in the memory plus the one
+    presented; writing into a full memory overwrites the oldest entry (the processor's
+    credits never do)."""
+
+    LATENCY = 2
+
+    def __init__(self, *, width: int, depth: int):
+        if depth < 1:
+            raise ValueError(f"BeatFIFO depth must be >= 1, not {depth}")
+        self.width, self.depth = width, depth
+        super().__init__({"w_en": In(1), "w_data": In(width), "r_data": Out(width),
+                          "r_rdy": Out(1), "r_en": In(1)})
+
+    def elaborate(self, platform):
+        m = Module()
+        D = self.depth
+        # no_rw_check: a read never meets a write of its own entry (above), so synthesis need
+        # not emulate the collision (yosys would register w_data: 1 FF and a mux per bit)
+        mem = Memory(shape=unsigned(self.width), depth=D, init=[], attrs={"no_rw_check": 1})
+        m.submodules.mem = mem
+        wp = mem.write_port()
+        rp = mem.read_port(domain="sync")
+        wa = Signal(range(D), name="w_addr")
+        ra = Signal(range(D), name="r_addr")
+        avail = Signal(range(D + 1), name="avail")      # written, not yet read into r_data
+        load, fetch = Signal(name="load"), Signal(name="fetch")
+
+        def inc(a):
+            return Mux(a == D - 1, 0, a + 1) if D & (D - 1) else (a + 1)[:len(a)]
+        m.d.comb += [wp.addr.eq(wa), wp.data.eq(self.w_data), wp.en.eq(self.w_en),
+                     load.eq(~self.r_rdy | self.r_en), fetch.eq(load & (avail != 0)),
+                     rp.addr.eq(ra), rp.en.eq(load), self.r_data.eq(rp.data)]
+        m.d.sync += avail.eq(avail + self.w_en - fetch)
+        with m.If(self.w_en):
+            m.d.sync += wa.eq(inc(wa))
+        with m.If(fetch):
+            m.d.sync += ra.eq(inc(ra))
+        with m.If(load):
+            m.d.sync += self.r_rdy.eq(avail != 0)
+        return m
+
 
 class StreamProcessor(wiring.Component):
     """The folded processor with stream ports; ``cfg.row_units`` basic-block units.
@@ -165,11 +232,13 @@ class StreamProcessor(wiring.Component):
         self._cfg = cfg
         bb, di, sh = BasicBlock(cfg=cfg), Dichotomy(cfg=cfg), Shade(cfg=cfg)
         units = [bb, di, sh]
-        self._lat = {"dich": di.latency, "bb": bb.latency, "shade": sh.latency}
+        # the schedule's latencies count each unit's input registers (input_stages)
+        ins = input_stages(cfg)
+        self._lat = {"dich": di.latency + ins, "bb": bb.latency + ins, "shade": sh.latency + ins}
         if ms.has_shade_inputs(cfg):
             si = ShadeInputs(cfg=cfg)
             units.append(si)
-            self._lat["shade_in"] = si.latency
+            self._lat["shade_in"] = si.latency + ins
         for u in units:
             u._MustUse__silence = True       # built to read latencies; the units come later
         if schedule is None:
@@ -219,7 +288,9 @@ class StreamProcessor(wiring.Component):
 
     @property
     def unit_latency(self) -> dict:
-        """``{"dich", "bb", "shade"[, "shade_in"]: clocks}``: the units' latencies."""
+        """``{"dich", "bb", "shade"[, "shade_in"]: clocks}``: the units' latencies as the
+        schedule counts them, from the clock a unit input's sources are sampled (the unit's own
+        latency plus its :func:`input_stages` input registers)."""
         return dict(self._lat)
 
     @property
@@ -329,7 +400,7 @@ class StreamProcessor(wiring.Component):
         m = Module()
         core = Module()
         m.submodules.core = core
-        fifo = SyncFIFOBuffered(width=out_layout(self._cfg).size, depth=self._fifo_depth)
+        fifo = BeatFIFO(width=out_layout(self._cfg).size, depth=self._fifo_depth)
         m.submodules.fifo = fifo
         # the units are built here, in the processor's multiplier style; nothing stalls, so
         # every instantiated multiplier's clock enable is tied high
@@ -347,9 +418,13 @@ class StreamProcessor(wiring.Component):
         W = fn.width
         VW = 3 * W
 
-        phase = Signal(range(II), name="phase")
+        # the slot clock and every copy of it count from configuration, reset or not (no
+        # reset net reaches them: they agree in every clock because they all start at their
+        # initial values and count alike); a reset clears what is in flight (the valid bits,
+        # the credits, the FIFO), and the next slot start takes a triangle
+        phase = Signal(range(II), name="phase", reset_less=True)
         # slot start (phase == 0) as a register: one flip-flop instead of a compare
-        at0 = Signal(init=1, name="slot_start")
+        at0 = Signal(init=1, name="slot_start", reset_less=True)
         core.d.sync += [phase.eq(Mux(phase == II - 1, 0, phase + 1)), at0.eq(phase == II - 1)]
 
         def at(t):
@@ -366,7 +441,7 @@ class StreamProcessor(wiring.Component):
             select inputs per bit at R = 1 and the routes of that fan-out set the clock.
             The copies count themselves (each one's next value is a function of its own
             bits), so synthesis cannot merge them as it merges registers with equal inputs."""
-            c = Signal(range(II), name=f"ph_{name}")
+            c = Signal(range(II), name=f"ph_{name}", reset_less=True)
             mod.d.sync += c.eq(Mux(c == II - 1, 0, c + 1))
             counters.append(c)
             return c
@@ -420,18 +495,72 @@ class StreamProcessor(wiring.Component):
                 if 2 * len(distinct) > len(table):
                     pieces.append(phase_mux([vals[i] for i in full_idx], ph))
                     continue
-                idx = Signal(nb, name=f"sel_{name}_{k}", init=full_idx[0])
+                idx = Signal(nb, name=f"sel_{name}_{k}", init=full_idx[0], reset_less=True)
                 mod.d.sync += idx.eq(phase_mux([consts[full_idx[(r + 1) % II]]
                                                 for r in range(II)], ph))
                 padded = vals + [vals[-1]] * ((1 << nb) - len(vals))
                 pieces.append(_mux_tree(padded, idx))
             return Cat(*pieces)
 
+        ins = input_stages(cfg)
+
+        def pselect(table, name, mod, width):
+            """``table[tau mod II]`` as sampled in clock ``tau``, presented by a register in
+            clock ``tau + 2``: a unit input at the DSP-speed level (:func:`input_stages`).  In
+            slices of at most :data:`SLICE` bits, each with a :func:`counter` of its own: stage
+            1 a mux of at most :data:`GROUP` of the table's distinct values, steered by a
+            registered index (the value's place in its group), into a register per group;
+            stage 2 a mux over those registers, steered by a registered group index, into the
+            output register.  Every path is a register, at most one 8:1 mux and a register."""
+            distinct, where = [], {}
+            for v in table:
+                if id(v) not in where:
+                    where[id(v)] = len(distinct)
+                    distinct.append(v)
+            ext = [extend(v, width) for v in distinct]
+            full_idx = [where[id(v)] for v in table]
+            D = len(distinct)
+            ng = -(-D // GROUP)
+            lb, gb = (min(D, GROUP) - 1).bit_length(), (ng - 1).bit_length()
+            pieces = []
+            for k, lo in enumerate(range(0, width, SLICE)):
+                hi = min(width, lo + SLICE)
+                groups = []
+                if D == 1:
+                    r = Signal(hi - lo, name=f"{name}_{k}_g0", reset_less=True)
+                    mod.d.sync += r.eq(ext[0][lo:hi])
+                    groups.append(r)
+                else:
+                    ph = counter(mod, f"{name}_{k}")
+                    # in clock tau: the place in its group of the value of clock tau
+                    li = Signal(max(1, lb), name=f"sel_{name}_{k}", init=full_idx[0] % GROUP,
+                                reset_less=True)
+                    mod.d.sync += li.eq(phase_mux([Const(full_idx[(r + 1) % II] % GROUP, max(1, lb))
+                                                   for r in range(II)], ph))
+                    for g in range(ng):
+                        vals = [e[lo:hi] for e in ext[g * GROUP:(g + 1) * GROUP]]
+                        vals += [vals[-1]] * ((1 << lb) - len(vals))
+                        r = Signal(hi - lo, name=f"{name}_{k}_g{g}", reset_less=True)
+                        mod.d.sync += r.eq(_mux_tree(vals, li[:lb]) if lb else vals[0])
+                        groups.append(r)
+                q = Signal(hi - lo, name=f"{name}_{k}_q", reset_less=True)
+                if len(groups) == 1:
+                    mod.d.sync += q.eq(groups[0])
+                else:
+                    # in clock tau: the group of the value of clock tau - 1
+                    gi = Signal(gb, name=f"grp_{name}_{k}", init=full_idx[II - 1] // GROUP,
+                                reset_less=True)
+                    mod.d.sync += gi.eq(phase_mux([Const(full_idx[r] // GROUP, gb)
+                                                   for r in range(II)], ph))
+                    mod.d.sync += q.eq(_mux_tree(groups + [groups[-1]] * ((1 << gb) - ng), gi))
+                pieces.append(q)
+            return Cat(*pieces)
+
         def strobe(t, mod, name):
             """A register that is 1 in the clocks ``tau = t (mod II)`` only, counted from a
             :func:`counter` of its own (a local clock enable)."""
             ph = counter(mod, name)
-            st = Signal(name=f"at_{name}", init=int(t % II == 0))
+            st = Signal(name=f"at_{name}", init=int(t % II == 0), reset_less=True)
             k = (t - 1) % II
             # (== 0 as a NOR: Amaranth writes it as a logical not, which Verilator's lint
             # flags on a multi-bit operand)
@@ -459,11 +588,13 @@ class StreamProcessor(wiring.Component):
         def mux(target, cases, name):
             """``target`` = the value of the case whose clock residue is now (the first case's
             value in the other residues; with one case, that value always; of two cases of
-            one residue the first after ``cases[0]``).  Each mux is its own module: the
-            simulator then re-evaluates only the muxes whose inputs changed."""
+            one residue the first after ``cases[0]``), through :func:`input_stages` registers
+            (:func:`pselect`: ``target`` holds in clock ``tau + 2`` the value of clock ``tau``)
+            or combinationally.  Each mux is its own module: the simulator then re-evaluates
+            only the muxes whose inputs changed."""
             mm = Module()
             core.submodules[f"mux_{name}"] = mm
-            if len(cases) == 1:
+            if len(cases) == 1 and not ins:
                 mm.d.comb += target.eq(cases[0][1])
                 return
             table = [cases[0][1]] * II
@@ -472,20 +603,29 @@ class StreamProcessor(wiring.Component):
                 if t % II not in seen:
                     seen.add(t % II)
                     table[t % II] = v
-            mm.d.comb += Value.cast(target).eq(select(table, name, mm, len(Value.cast(target))))
+            n = len(Value.cast(target))
+            mm.d.comb += Value.cast(target).eq(pselect(table, name, mm, n) if ins else
+                                               select(table, name, mm, n))
 
         # --- input: taken at clock 0 of a slot when the output FIFO has room (credits) ----
         lay = in_layout(cfg)
         D = self._fifo_depth
         used = Signal(range(D + 1), name="credits_used")
-        nxt = Signal(range(D + S + 1), name="credits_next")
         room = Signal(init=1, name="room")
         accept = Signal(name="accept")
         pop = Signal(name="pop")
         m.d.comb += [accept.eq(self.i_tri.valid & self.i_tri.ready),
-                     pop.eq(self.o_row.valid & self.o_row.ready),
-                     nxt.eq(used + Mux(accept, S, 0) - pop)]
-        m.d.sync += [used.eq(nxt), room.eq(nxt + S <= D)]
+                     pop.eq(self.o_row.valid & self.o_row.ready)]
+
+        def at_most(bound):
+            return used <= bound if bound >= 0 else Const(0, 1)
+        # used' = used + S [accept] - 1 [pop]; room' = used' + S <= D.  The four outcomes are
+        # formed from ``used`` alone and the handshakes only choose among them (no carry
+        # chain after a handshake)
+        m.d.sync += [
+            used.eq(Mux(accept, Mux(pop, used + (S - 1), used + S), Mux(pop, used - 1, used))),
+            room.eq(Mux(accept, Mux(pop, at_most(D - 2 * S + 1), at_most(D - 2 * S)),
+                        Mux(pop, at_most(D - S + 1), at_most(D - S))))]
         if self._credits:
             m.d.comb += self.i_tri.ready.eq(at0 & room)
         else:                   # (tests only) the broken rule: a FIFO overflow loses beats
@@ -694,7 +834,11 @@ class StreamProcessor(wiring.Component):
                              (("s", i), beat.specular[i])):
                 bm.d.comb += Value.cast(tgt).eq(select(tabs[key], f"beat_{key[0]}{i}", bm,
                                                        len(Value.cast(tgt))))
-        m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(push_now),
+        # the beat registered on its way into the FIFO (model.schedule.OUTPUT_DELAY = this
+        # register + BeatFIFO.LATENCY)
+        beat_q = Signal(len(beat.as_value()), name="beat_q", reset_less=True)
+        m.d.sync += [beat_q.eq(beat.as_value()), fifo.w_en.eq(push_now)]
+        m.d.comb += [fifo.w_data.eq(beat_q),
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
 
@@ -709,7 +853,8 @@ class StreamProcessor(wiring.Component):
         Entry ``e`` of a buffer is written in the clock its row evaluation's result is
         captured (``issue + L_b``; at most one write per clock residue and memory, by the
         choice of ``k``) and read combinationally (asynchronous read port, so LUT RAM
-        on ECP5) in the chunk's issue clock (the shade unit's ``i_n``) and in the clock its
+        on ECP5; each read port's address is a register, formed in the clock before) in the
+        chunk's issue clock (the shade unit's ``i_n``) and in the clock its
         shade results are captured (``issue + L_s``: the beat's normal, registered with the
         diffuse and specular values).  A value read up to ``K * II`` clocks after its write
         sits in bank ``(slot count - write clock // II) mod K`` of ``K`` (a power of two) banks
@@ -738,16 +883,21 @@ class StreamProcessor(wiring.Component):
         K = max(1, max(-(-(c.issue + Ls - wt) // II) for es in ents.values()
                        for (wt, _), cs in es.items() for c in cs))
         kb = (K - 1).bit_length()
-        count = Signal(kb, name="slot_count")
+        # the slot count (free-running, like the slot clock) and, for the registered read
+        # addresses, the count of the next clock
+        count = Signal(kb, name="slot_count", reset_less=True)
+        count_n = Signal(kb, name="slot_count_next", reset_less=True)
         if kb:
             with core.If(at(II - 1)):
                 core.d.sync += count.eq(count + 1)
+            with core.If(at(II - 2)):
+                core.d.sync += count_n.eq(count_n + 1)
         banks = {}
 
-        def bank(off):
-            if off not in banks:
-                banks[off] = (count - off)[:kb]
-            return banks[off]
+        def bank(off, nxt=False):
+            if (off, nxt) not in banks:
+                banks[(off, nxt)] = ((count_n if nxt else count) - off)[:kb]
+            return banks[(off, nxt)]
 
         slices = {}
         one, zero = Const(1, 1), Const(0, 1)
@@ -759,12 +909,13 @@ class StreamProcessor(wiring.Component):
             eb = (len(es) - 1).bit_length()
             addrs = {}
 
-            def addr(e, clock):
-                """Entry ``e`` in the bank that clock ``clock`` (of its triangle) sees."""
-                key = (e, clock // II % (1 << kb))
+            def addr(e, clock, nxt=False):
+                """Entry ``e`` in the bank that clock ``clock`` (of its triangle) sees (``nxt``:
+                formed one clock earlier, from the next clock's slot count)."""
+                key = (e, clock // II % (1 << kb), nxt)
                 if key not in addrs:
                     a = Const(e, eb) if eb else Const(0, 0)
-                    addrs[key] = Cat(a, bank(key[1])) if kb else a
+                    addrs[key] = Cat(a, bank(key[1], nxt)) if kb else a
                 return addrs[key]
 
             wen, wdata, waddr, r1, r2 = [zero] * II, [None] * II, [None] * II, [None] * II, [None] * II
@@ -773,8 +924,9 @@ class StreamProcessor(wiring.Component):
                     slices[(u, t)] = bunits[u].o_normals[t * VW:(t + 1) * VW]
                 wen[wt % II], wdata[wt % II], waddr[wt % II] = one, slices[(u, t)], addr(e, wt)
                 for c in cs:
-                    r1[c.issue % II] = addr(e, c.issue)
-                    r2[(c.issue + Ls) % II] = addr(e, c.issue + Ls)
+                    # each read address formed the clock before its read, into a register
+                    r1[(c.issue - 1) % II] = addr(e, c.issue, True)
+                    r2[(c.issue + Ls - 1) % II] = addr(e, c.issue + Ls, True)
             for tab in (wdata, waddr, r1, r2):
                 first = next(v for v in tab if v is not None)
                 tab[:] = [first if v is None else v for v in tab]
@@ -792,11 +944,14 @@ class StreamProcessor(wiring.Component):
             wp = mem.write_port()
             rp1, rp2 = mem.read_port(domain="comb"), mem.read_port(domain="comb")
             nm = f"nbuf{p}_{u}_{k}"
+            ra = Signal(len(rp1.addr), name=f"{nm}_ra_q", reset_less=True)
+            rb = Signal(len(rp2.addr), name=f"{nm}_rb_q", reset_less=True)
+            core.d.sync += [ra.eq(select(r1, f"{nm}_ra", core, len(ra))),
+                            rb.eq(select(r2, f"{nm}_rb", core, len(rb)))]
             core.d.comb += [wp.en.eq(select(wen, f"{nm}_we", core, 1)),
                             wp.data.eq(select(wdata, f"{nm}_wd", core, VW)),
                             wp.addr.eq(select(waddr, f"{nm}_wa", core, len(wp.addr))),
-                            rp1.addr.eq(select(r1, f"{nm}_ra", core, len(rp1.addr))),
-                            rp2.addr.eq(select(r2, f"{nm}_rb", core, len(rp2.addr)))]
+                            rp1.addr.eq(ra), rp2.addr.eq(rb)]
             reads[(p, u, k)] = (rp1.data, rp2.data)
         return lambda c, p: reads[home[(c, p)]]
 

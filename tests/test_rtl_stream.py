@@ -260,6 +260,7 @@ def test_shade_inputs_unit_is_in_the_core_and_the_schedule(kw):
     shading none), its latency is the schedule's ``shade_in`` stage, and no shade chunk
     issues before its results are readable."""
     from amaranth.back import rtlil
+    from chebyshade.rtl.stream import input_stages
     from chebyshade.rtl.units import ShadeInputs
     for pl in (1, 4):
         cfg = _D.replace(name="t3", w=3, row_units=1, pipeline=pl, **kw)
@@ -267,8 +268,11 @@ def test_shade_inputs_unit_is_in_the_core_and_the_schedule(kw):
         si = ShadeInputs(cfg=cfg)
         dut._MustUse__silence = si._MustUse__silence = True
         s = dut.schedule
-        assert dut.unit_latency["shade_in"] == si.latency == s.lat["shade_in"]
-        assert s.shade_in == 1 and min(c.issue for c in s.chunks) >= 2 + si.latency
+        # the schedule counts the unit's input registers (2 at the DSP-speed level)
+        ins = input_stages(cfg)
+        assert ins == (2 if pl == 4 else 0)
+        assert dut.unit_latency["shade_in"] == si.latency + ins == s.lat["shade_in"]
+        assert s.shade_in == 1 and min(c.issue for c in s.chunks) >= 2 + si.latency + ins
         assert dut.protocol()["units"]["shade_input_units"] == 1
         if pl == 1 and kw is SHADING["cheap"]:
             text = rtlil.convert(dut, name="sp", emit_src=False)
@@ -380,3 +384,72 @@ def test_slot_counters_per_group_and_multipliers_run_free():
     inst = _mult_instances(frag)
     assert inst and all(isinstance(i.ports["CE0"][0], Const) and i.ports["CE0"][0].value == 1
                         for i in inst)
+
+
+@pytest.mark.parametrize("depth", [1, 5, 8])
+def test_beat_fifo_against_a_queue(depth):
+    """:class:`rtl.stream.BeatFIFO` against a Python queue: random writes (never beyond what
+    it holds, ``depth`` + the presented entry, as the credits guarantee) and random reads;
+    every entry leaves once, in order; an entry written into the empty FIFO in clock ``t``
+    is presented in ``t + LATENCY`` (= 2) and not before; with reads always enabled and a
+    write every clock, an entry leaves every clock (depth >= 2; 2 in 3 clocks at depth 1);
+    filled to ``depth + 1`` with reads off,
+    all of them come out."""
+    from amaranth.sim import Simulator
+    from chebyshade.rtl.stream import BeatFIFO
+    dut = BeatFIFO(width=12, depth=depth)
+    rng = np.random.default_rng(depth)
+    n = 600
+    # phases: 0..199 random; drain; 240..339 full rate; drain; 380.. fill with reads off; drain
+    plan = []
+    for t in range(n):
+        if t < 200:
+            plan.append((rng.random() < 0.5, rng.random() < 0.4))
+        elif 240 <= t < 340:
+            plan.append((True, True))
+        elif 380 <= t < 380 + depth + 11:
+            plan.append((True, False))
+        else:
+            plan.append((False, True))
+    log = {"out": [], "in": [], "rdy_at": []}
+
+    async def bench(ctx):
+        held = 0                       # written and not yet taken (the credits' count)
+        val = 0
+        for t, (w, r) in enumerate(plan):
+            w = w and held < depth + 1
+            ctx.set(dut.r_en, int(r))
+            if w:
+                val = (val + int(rng.integers(1, 50))) % 4096
+                ctx.set(dut.w_data, val)
+                log["in"].append((t, val))
+            ctx.set(dut.w_en, int(w))
+            rdy = ctx.get(dut.r_rdy)
+            if rdy:
+                log["rdy_at"].append(t)
+            if rdy and r:
+                log["out"].append((t, ctx.get(dut.r_data)))
+            held += int(w) - int(bool(rdy and r))
+            await ctx.tick()
+    sim = Simulator(dut)
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    sim.run()
+    vals_in = [v for _, v in log["in"]]
+    vals_out = [v for _, v in log["out"]]
+    assert vals_out == vals_in[:len(vals_out)] and len(vals_out) >= len(vals_in) - depth - 1
+    assert len(vals_out) == len(vals_in)          # the drain empties it
+    # a write into the empty FIFO (clocks 0 and 240, after a drain) is presented exactly
+    # LATENCY clocks later
+    for t0 in (0, 240):
+        tw = min(t for t, _ in log["in"] if t >= t0)
+        assert min(t for t in log["rdy_at"] if t >= t0) == tw + BeatFIFO.LATENCY
+    # full rate: one entry out in every clock of 250..339 (reads on, a write every clock) once
+    # the memory holds the two entries in flight (the one being read, the one being written)
+    out_t = {t for t, _ in log["out"]}
+    rate = sum(t in out_t for t in range(250, 340))
+    # (depth 1: each entry is held for the 2 clocks after its write and at most 2 are held,
+    # so at most 2 writes in any 3 clocks)
+    assert rate == (90 if depth >= 2 else 60)
+    # from empty, with reads off, it takes depth + 1 entries (the memory's and the presented)
+    assert sum(1 for t, _ in log["in"] if t >= 380) == depth + 1
