@@ -7,14 +7,14 @@ triangles per second (= Fmax / II) placed and routed on an LFE5U-85F.
         [--synth [--pnr]] [--out build/processor_table]
 
 Configurations: the ``fpga`` preset (pipeline 4, instantiated MULT18X18D, carry chains split
-at 20 bits) with ``row_units = R`` and a shading option: ``cheap`` = the preset's (14-bit
+at 12 bits, delay lines in LUT RAM) with ``row_units = R`` and a shading option: ``cheap`` = the preset's (14-bit
 dot products, ``I_l k`` per triangle, 2^12-entry specular table), ``full`` = the default
 preset's (16-bit, per point, square-and-multiply).  The MULT18X18D count is counted, not
 estimated: the instances in the emitted netlist of each unit (``chebyshade verilog --block
 basic_block`` ... at that configuration) times the schedule's unit counts (R' basic blocks
 used, 1 dichotomy, P shade units, 1 shade-inputs unit when the shading has one: the
 sidecar's ``protocol.units``).  EBR: P x the
-shade unit's table EBRs, plus the output FIFO's (``fifo_depth - 1`` entries of the beat width
+shade unit's table EBRs, plus the output FIFO's (``fifo_depth`` entries of the beat width
 in 512 x 36 blocks; model.cost).  Synthesis: ``chebyshade synth --block
 stream_processor`` (gen.synth.synth_block); a block over the LFE5U-85F's DSPs is synthesised
 but not placed.  A benchmark: numbers are quoted in the README, never asserted.  Results are
@@ -70,7 +70,7 @@ def row(R: int, shading: str, args) -> dict:
          "shade": units["shade_units"], "shade_inputs": units["shade_input_units"]}
     dsp = sum(cells[b] * n[b] for b in cells)
     ebr = s.shade_units * shade_cost(cfg)["table_ebr"]
-    fifo = fifo_ebr_estimate(dut.fifo_depth - 1, out_layout(cfg).size)
+    fifo = fifo_ebr_estimate(dut.fifo_depth, out_layout(cfg).size)
     ecp5 = get_target("ecp5")
     fit = next((d.name for d in ecp5.devices if d.dsp >= dsp), None)
     r = {"R": R, "shading": shading, "config": cfg.name, "units": s.units,

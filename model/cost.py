@@ -139,8 +139,7 @@ ECP5_EBR_SDP_SHAPES = ECP5_EBR_SHAPES + ((512, 36),)
 def fifo_ebr_estimate(depth: int, width: int) -> int:
     """ECP5 EBRs of a FIFO memory of ``depth x width`` (one write, one read port), the best
     aspect ratio including the 512 x 36 simple dual-port mode.  (The streaming processor's
-    output FIFO, ``amaranth.lib.fifo.SyncFIFOBuffered`` of depth D, holds D - 1 entries in its
-    memory and one in its output register.)"""
+    output FIFO, ``rtl.stream.BeatFIFO`` of depth D, is one memory of D entries.)"""
     return ebr_estimate(depth, width, ECP5_EBR_SDP_SHAPES)
 
 

@@ -453,3 +453,58 @@ def test_beat_fifo_against_a_queue(depth):
     assert rate == (90 if depth >= 2 else 60)
     # from empty, with reads off, it takes depth + 1 entries (the memory's and the presented)
     assert sum(1 for t, _ in log["in"] if t >= 380) == depth + 1
+
+
+def test_reset_mid_run_clears_what_is_in_flight():
+    """A reset in the middle of a run (triangles in flight, beats in the FIFO, output
+    stalled) drops everything in flight: the slot counters run on (they take no reset), and
+    after it the core takes new triangles at slot starts and emits exactly their beats,
+    bit-exact, in order; before it, what came out is a prefix of the first triangles' beats."""
+    from amaranth.hdl import ClockDomain, Module as M
+    from amaranth.sim import Simulator
+    from chebyshade.rtl.stream import pack_inputs
+    cfg = _DEEP
+    inp = _inputs(cfg, 4, seed=7)
+    n = len(inp["na"])
+    first = {k: v[:4] for k, v in inp.items()}
+    second = {k: v[4:] for k, v in inp.items()}
+    want1 = [tuple(np.asarray(b[f]).tolist() for f in FIELDS) for b in expected_beats(cfg, first)]
+    want2 = [tuple(np.asarray(b[f]).tolist() for f in FIELDS) for b in expected_beats(cfg, second)]
+    dut = StreamProcessor(cfg=cfg)
+    top = M()
+    top.domains.sync = cd = ClockDomain("sync")
+    top.submodules.dut = dut
+    w1, w2 = pack_inputs(cfg, first), pack_inputs(cfg, second)
+    i_bits, o_bits = dut.i_tri.payload.as_value(), dut.o_row.payload.as_value()
+    got = {1: [], 2: []}
+    rst_at = dut.latency + 2 * dut.ii          # triangles in flight, beats in the FIFO
+
+    async def bench(ctx):
+        part, words, k = 1, w1, 0
+        c = 0
+        while c < 40 * dut.ii + 4 * dut.latency and len(got[2]) < len(want2):
+            if c == rst_at:
+                ctx.set(cd.rst, 1)
+                part, words, k = 2, w2, 0
+            elif c == rst_at + 3:
+                ctx.set(cd.rst, 0)
+            in_reset = rst_at <= c < rst_at + 3
+            ctx.set(dut.i_tri.valid, int(k < len(words) and not in_reset))
+            if k < len(words):
+                ctx.set(i_bits, words[k])
+            # the output stalls for a while before the reset (beats wait in the FIFO)
+            rdy = int(not (rst_at - dut.ii <= c < rst_at + 3))
+            ctx.set(dut.o_row.ready, rdy)
+            if not in_reset and k < len(words) and ctx.get(dut.i_tri.ready):
+                k += 1
+            if not in_reset and rdy and ctx.get(dut.o_row.valid):
+                b = unpack_beat(cfg, ctx.get(o_bits))
+                got[part].append(tuple(np.asarray(b[f]).tolist() for f in FIELDS))
+            await ctx.tick()
+            c += 1
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    sim.run()
+    assert 0 < len(got[1]) < len(want1) and got[1] == want1[:len(got[1])]
+    assert got[2] == want2
