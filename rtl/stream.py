@@ -103,6 +103,17 @@ def out_layout(cfg: Config) -> data.StructLayout:
         "first": unsigned(1), "last": unsigned(1), "flag": unsigned(1)})
 
 
+def _count_mod(c, n: int):
+    """The next value of a counter ``c`` modulo ``n``: ``c + 1``, and 0 after ``n - 1``, as
+    ``(c + 1) & ~wrap`` rather than ``Mux(wrap, 0, c + 1)``: yosys (0.23 ``synth_ecp5``) turns
+    the multiplexer to a constant into a synchronous reset whose net is the wrap compare, one
+    per counter bit, so every bit was a flip-flop with a control set of its own (2,785 of the
+    main job's 46,078 flip-flops alone in their slice half, and placement's legalisation
+    10 x slower); the mask keeps the flip-flops plain."""
+    wrap = c == n - 1
+    return (c + 1)[:len(c)] & ~wrap.replicate(len(c))
+
+
 def _mux_tree(values: list, sel):
     """``values[sel]`` (``len(values) == 2 ** len(sel)``) as a binary tree of 2:1 muxes on the
     bits of ``sel``, highest bit first; equal subtrees (the same objects, by identity) are
@@ -425,7 +436,7 @@ class StreamProcessor(wiring.Component):
         phase = Signal(range(II), name="phase", reset_less=True)
         # slot start (phase == 0) as a register: one flip-flop instead of a compare
         at0 = Signal(init=1, name="slot_start", reset_less=True)
-        core.d.sync += [phase.eq(Mux(phase == II - 1, 0, phase + 1)), at0.eq(phase == II - 1)]
+        core.d.sync += [phase.eq(_count_mod(phase, II)), at0.eq(phase == II - 1)]
 
         def at(t):
             return at0 if t % II == 0 else phase == (t % II)
@@ -442,7 +453,7 @@ class StreamProcessor(wiring.Component):
             The copies count themselves (each one's next value is a function of its own
             bits), so synthesis cannot merge them as it merges registers with equal inputs."""
             c = Signal(range(II), name=f"ph_{name}", reset_less=True)
-            mod.d.sync += c.eq(Mux(c == II - 1, 0, c + 1))
+            mod.d.sync += c.eq(_count_mod(c, II))
             counters.append(c)
             return c
 
