@@ -107,9 +107,9 @@ def _count_mod(c, n: int):
     """The next value of a counter ``c`` modulo ``n``: ``c + 1``, and 0 after ``n - 1``, as
     ``(c + 1) & ~wrap`` rather than ``Mux(wrap, 0, c + 1)``: yosys (0.23 ``synth_ecp5``) turns
     the multiplexer to a constant into a synchronous reset whose net is the wrap compare, one
-    per counter bit, so every bit was a flip-flop with a control set of its own (2,785 of the
-    main job's 46,078 flip-flops alone in their slice half, and placement's legalisation
-    10 x slower); the mask keeps the flip-flops plain."""
+    per counter bit (0.71: one per counter), so every bit was a flip-flop with a control set
+    of its own (2,785 of the main job's 46,078 flip-flops alone in their slice half, and
+    HeAP placement iterations 5-12 x slower); the mask keeps the flip-flops plain."""
     wrap = c == n - 1
     return (c + 1)[:len(c)] & ~wrap.replicate(len(c))
 
