@@ -132,10 +132,13 @@ def _mux_tree(values: list, sel):
 
 class BeatFIFO(wiring.Component):
     """The output FIFO: ``depth`` entries of ``width`` bits in one memory (block RAM) whose
-    read port is synchronous, enabled and *not* transparent, so synthesis maps it to the RAM's
-    own read enable with no bypass logic (Amaranth's ``SyncFIFOBuffered`` reads transparently:
-    yosys then adds a register and a ``width``-bit multiplexer, whose select had 1,215 sinks
-    in the main job's netlist).
+    read port is synchronous, enabled and *not* transparent, the memory marked
+    ``no_rw_check`` (no read meets a write of its own entry, below), so synthesis maps it to
+    the RAM's own read enable with no bypass logic.  Amaranth's ``SyncFIFOBuffered`` (and this
+    memory without the mark) get a register and a multiplexer per bit for the read-write
+    collision: 2,469 FF + 1,270 LUT4 beside the 34 DP16KD for the main job's 256 x 1,217
+    bits (yosys 0.23 ``synth_ecp5``), against 26 FF + 18 LUT4 here; the multiplexer's select
+    had 1,215 sinks in the main job's netlist.
 
     Ports (``SyncFIFO`` names): ``w_en``, ``w_data`` in; ``r_data``, ``r_rdy`` (an entry is
     presented), ``r_en`` (the consumer takes it when ``r_rdy`` is high) out/in.  An entry
