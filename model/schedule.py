@@ -24,14 +24,16 @@ in which its input is accepted; triangle ``k`` starts at ``k * II``):
   into the shading format or forms the ``I_l k`` products once per triangle) are one
   evaluation of their own unit, issued in clock :attr:`Schedule.shade_in` = 1 (the inputs
   readable); its results are captured in ``1 + L_i`` and readable from ``2 + L_i``;
-- the triangle's out-of-range flag is the OR of every evaluation's flag, formed in clock
-  ``flag_time`` (when the last is readable) and readable from ``flag_time + 1``;
+- the triangle's out-of-range flag is the OR of every evaluation's flag, formed from clock
+  ``flag_time`` on (when the last is readable) through :func:`flag_stages` register levels of
+  an OR tree (at most :data:`FLAG_FANIN` inputs per OR) and readable from
+  :attr:`Schedule.flag_ready` = ``flag_time + flag_stages + 1``;
 - shade chunk ``q`` (texture row ``j``, points ``[k P, (k+1) P)``) issues in clock
   ``shade_start + q``, once every row evaluation it reads (and the per-triangle shading
   inputs, if any) is readable; its results are
   captured in ``shade_start + q + L_s``; texture row ``j`` is formed in clock ``push[j]`` =
   one clock after its last chunk's capture, and every beat carries the whole triangle's flag,
-  so ``push[0] > flag_time``;
+  so ``push[0] >= flag_ready``;
 - the beat is registered and written into the output buffer (a FIFO in block RAM: a
   registered write, then a registered read), which presents it :data:`OUTPUT_DELAY` = 3
   clocks after ``push[j]``: ``latency = push[0] + OUTPUT_DELAY`` clocks from the input handshake to the first beat's ``valid`` (output never
@@ -57,7 +59,22 @@ from .lattice import lattice_map
 
 __all__ = ["DICH_UNITS", "DICH_EDGES", "Op", "Chunk", "Schedule", "ScheduleError",
            "evaluations", "bb_evaluations", "row_points", "shade_units", "initiation_interval",
-           "build", "check", "from_config", "has_shade_inputs", "OUTPUT_DELAY", "credits_needed", "fifo_depth"]
+           "build", "check", "from_config", "has_shade_inputs", "OUTPUT_DELAY", "FLAG_FANIN", "flag_stages", "credits_needed", "fifo_depth"]
+
+#: inputs per OR of the triangle's flag tree (one LUT4); :func:`flag_stages`
+FLAG_FANIN = 4
+
+
+def flag_stages(n: int) -> int:
+    """Register levels of the OR tree over ``n`` evaluation flags: each level ORs groups of
+    :data:`FLAG_FANIN` into registers until at most ``FLAG_FANIN`` remain, whose OR is
+    captured with the flag (34 flags at w = 9: 9, then 3 registers: 2 levels)."""
+    k = 0
+    while n > FLAG_FANIN:
+        n = -(-n // FLAG_FANIN)
+        k += 1
+    return k
+
 
 #: clocks from a beat's clock ``push[j]`` to its ``valid``: the beat's register, then the output
 #: FIFO's block-RAM write and read (``rtl.stream.BeatFIFO.LATENCY`` = 2)
@@ -128,6 +145,11 @@ class Schedule:
     @property
     def ops(self) -> tuple:
         return self.dich + self.cols + self.rows
+
+    @property
+    def flag_ready(self) -> int:
+        """First clock at which the triangle's flag is readable (:func:`flag_stages`)."""
+        return self.flag_time + flag_stages(len(self.ops)) + 1
 
     def ready(self, op: Op) -> int:
         """First clock at which ``op``'s result is readable."""
@@ -292,8 +314,9 @@ def build(w: int, row_units: int, lat: dict) -> Schedule:
     for q, (j, lo, hi) in enumerate(chunks):
         need = max(row_ready[pts[j][1][i][0]] for i in range(lo, hi))
         start = max(start, need - q)
-    # every beat carries the flag: push[0] = start + last[0] + Ls + 1 > flag_time
-    start = max(start, flag_time - last[0] - Ls)
+    # every beat carries the flag: push[0] = start + last[0] + Ls + 1 >= flag_ready
+    fs = flag_stages(len(dich) + len(cols) + len(rows))
+    start = max(start, flag_time + fs - last[0] - Ls)
     chunk_ops = tuple(Chunk(j, lo, hi, start + q) for q, (j, lo, hi) in enumerate(chunks))
     push = tuple(start + last[j] + Ls + 1 for j in range(2 * w - 1))
     s = Schedule(w, row_units, units, P, II, dict(lat), dich, tuple(cols), tuple(rows),
@@ -437,9 +460,9 @@ def check(s: Schedule) -> None:
     if s.push[-1] - s.push[0] >= II:
         raise ScheduleError(f"beats span {s.push[-1] - s.push[0] + 1} clocks >= II = {II}: the "
                             f"next triangle's beats would interleave")
-    if s.push[0] <= s.flag_time:
+    if s.push[0] < s.flag_ready:
         raise ScheduleError(f"beat 0 written in clock {s.push[0]}, the flag is readable from "
-                            f"{s.flag_time + 1}")
+                            f"{s.flag_ready}")
     if s.latency != s.push[0] + OUTPUT_DELAY:
         raise ScheduleError(f"latency {s.latency} != first beat write {s.push[0]} + "
                             f"{OUTPUT_DELAY}")

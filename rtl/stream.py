@@ -746,11 +746,23 @@ class StreamProcessor(wiring.Component):
             mux(b.i_a, a_cases, f"bb{u}_a")
             mux(b.i_b, b_cases, f"bb{u}_b")
 
+        # the triangle's flag: an OR tree of model.schedule.flag_stages register levels (at
+        # most FLAG_FANIN inputs per OR; read from clock flag_time on), the last OR captured
+        # in flag_time + stages, so readable from schedule.flag_ready
         tri_flag_now = Signal(name="tri_flag_now")
         fm = Module()
         core.submodules.flag_or = fm
-        fm.d.comb += tri_flag_now.eq(Cat(*flag_bits).any())
-        flag_rd = store(tri_flag_now, s.flag_time, sorted(set(s.push)), "tri_flag")
+        level, stages = list(flag_bits), ms.flag_stages(len(flag_bits))
+        for lv in range(stages):
+            nxt = []
+            for g in range(0, len(level), ms.FLAG_FANIN):
+                r = Signal(name=f"flag_or{lv}_{g // ms.FLAG_FANIN}", reset_less=True)
+                fm.d.sync += r.eq(Cat(*level[g:g + ms.FLAG_FANIN]).any())
+                nxt.append(r)
+            level = nxt
+        fm.d.comb += tri_flag_now.eq(Cat(*level).any())
+        assert s.flag_time + stages + 1 == s.flag_ready
+        flag_rd = store(tri_flag_now, s.flag_time + stages, sorted(set(s.push)), "tri_flag")
 
         # --- shade bank ---------------------------------------------------------------------
         shades = []

@@ -37,7 +37,9 @@ def _replay(s, triangles=6):
     def write(name, tag, t):
         regs.setdefault(name, []).append((t, tag))
 
-    written = {"tri": 0, "tri_flag": s.flag_time}
+    # the triangle's flag: read at flag_time, through the OR tree's register levels, captured
+    # in flag_ready - 1
+    written = {"tri": 0, "tri_flag": s.flag_ready - 1}
     if s.shade_in is not None:
         written["shade_in"] = s.shade_in + s.lat["shade_in"]
     for o in s.ops:
@@ -103,7 +105,7 @@ def _replay(s, triangles=6):
             ev(t, 2, lambda k=k, t=t, o=o: write(f"flag_{o.kind}{o.dest}", (k, o.kind, o.index), t))
             ev(base + s.flag_time, 1, lambda k=k, t=base + s.flag_time, o=o:
                read(f"flag_{o.kind}{o.index}", t, (k, o.kind, o.index)))
-        ev(base + s.flag_time, 2, lambda k=k, t=base + s.flag_time: write("tri_flag", k, t))
+        ev(base + s.flag_ready - 1, 2, lambda k=k, t=base + s.flag_ready - 1: write("tri_flag", k, t))
         if s.shade_in is not None:            # the per-triangle shading inputs' unit
             t = base + s.shade_in
             ev(t, 1, lambda k=k, t=t: read("tri", t, k))
@@ -350,3 +352,16 @@ def test_from_config_needs_the_shade_input_stage_exactly_when_configured():
         ms.build(9, 2, {**LATS[2], "shade_inn": 1})
     with pytest.raises(ms.ScheduleError, match="'shade_in'"):
         ms.build(9, 2, {**LATS[2], "shade_in": -1})
+
+
+def test_flag_tree_stages_and_the_first_beat_waits_for_the_flag():
+    """The flag's OR tree (4 inputs per OR) has as many register levels as it takes to bring
+    the evaluation flags down to 4: none for <= 4, one for 5..16, two for 17..64 (34 at
+    w = 9: 9, then 3 registers); every schedule's first beat comes no earlier than the flag
+    is readable."""
+    assert [ms.flag_stages(n) for n in (1, 4, 5, 16, 17, 45, 64, 65)] == [0, 0, 1, 1, 2, 2, 2, 3]
+    for w, R in ((9, 1), (9, 2), (3, 1), (5, 4)):
+        s = ms.build(w, R, {"dich": 3, "bb": 9, "shade": 4})
+        n = len(s.ops)
+        assert s.flag_ready == s.flag_time + ms.flag_stages(n) + 1 <= s.push[0]
+    assert len(ms.build(9, 1, {"dich": 3, "bb": 9, "shade": 4}).ops) == 34 == 3 + 3 * 9 + 4
