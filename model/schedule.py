@@ -59,18 +59,22 @@ from .lattice import lattice_map
 
 __all__ = ["DICH_UNITS", "DICH_EDGES", "Op", "Chunk", "Schedule", "ScheduleError",
            "evaluations", "bb_evaluations", "row_points", "shade_units", "initiation_interval",
-           "build", "check", "from_config", "has_shade_inputs", "OUTPUT_DELAY", "FLAG_FANIN", "flag_stages", "credits_needed", "fifo_depth"]
+           "build", "check", "from_config", "has_shade_inputs", "OUTPUT_DELAY", "FLAG_FANIN", "FLAG_LAST", "flag_stages", "credits_needed", "fifo_depth"]
 
-#: inputs per OR of the triangle's flag tree (one LUT4); :func:`flag_stages`
+#: inputs per OR of a register level of the triangle's flag tree (one LUT4); the last OR,
+#: captured with the flag, takes up to :data:`FLAG_LAST` (two LUT4 levels); :func:`flag_stages`
 FLAG_FANIN = 4
+FLAG_LAST = 16
 
 
 def flag_stages(n: int) -> int:
     """Register levels of the OR tree over ``n`` evaluation flags: each level ORs groups of
-    :data:`FLAG_FANIN` into registers until at most ``FLAG_FANIN`` remain, whose OR is
-    captured with the flag (34 flags at w = 9: 9, then 3 registers: 2 levels)."""
+    :data:`FLAG_FANIN` into registers until at most :data:`FLAG_LAST` remain, whose OR is
+    captured with the flag (34 flags at w = 9: 9 registers, 1 level).  (Each level can
+    delay the first beat by a clock, and one clock more moved the main job's normal-buffer
+    lifetimes past a bank boundary: 2 levels cost it 504 more DPR16X4 and 3,100 LUT4.)"""
     k = 0
-    while n > FLAG_FANIN:
+    while n > FLAG_LAST:
         n = -(-n // FLAG_FANIN)
         k += 1
     return k

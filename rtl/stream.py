@@ -747,8 +747,9 @@ class StreamProcessor(wiring.Component):
             mux(b.i_b, b_cases, f"bb{u}_b")
 
         # the triangle's flag: an OR tree of model.schedule.flag_stages register levels (at
-        # most FLAG_FANIN inputs per OR; read from clock flag_time on), the last OR captured
-        # in flag_time + stages, so readable from schedule.flag_ready
+        # most FLAG_FANIN inputs per registered OR, FLAG_LAST in the last; read from clock
+        # flag_time on), the last OR captured in flag_time + stages: readable from
+        # schedule.flag_ready
         tri_flag_now = Signal(name="tri_flag_now")
         fm = Module()
         core.submodules.flag_or = fm

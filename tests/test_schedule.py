@@ -355,11 +355,11 @@ def test_from_config_needs_the_shade_input_stage_exactly_when_configured():
 
 
 def test_flag_tree_stages_and_the_first_beat_waits_for_the_flag():
-    """The flag's OR tree (4 inputs per OR) has as many register levels as it takes to bring
-    the evaluation flags down to 4: none for <= 4, one for 5..16, two for 17..64 (34 at
-    w = 9: 9, then 3 registers); every schedule's first beat comes no earlier than the flag
-    is readable."""
-    assert [ms.flag_stages(n) for n in (1, 4, 5, 16, 17, 45, 64, 65)] == [0, 0, 1, 1, 2, 2, 2, 3]
+    """The flag's OR tree (4 inputs per registered OR) has as many register levels as it
+    takes to bring the evaluation flags down to 16 (the last OR's inputs): none for <= 16,
+    one for 17..64 (34 at w = 9: 9 registers), two for 65..256; every schedule's first beat
+    comes no earlier than the flag is readable."""
+    assert [ms.flag_stages(n) for n in (1, 16, 17, 34, 64, 65, 256, 257)] == [0, 0, 1, 1, 1, 2, 2, 3]
     for w, R in ((9, 1), (9, 2), (3, 1), (5, 4)):
         s = ms.build(w, R, {"dich": 3, "bb": 9, "shade": 4})
         n = len(s.ops)
