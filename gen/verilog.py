@@ -40,6 +40,7 @@ from ..rtl.blocks import BLOCKS, CONTROL
 
 __all__ = ["WAIVERS", "top_name", "block_class", "elaborate", "to_verilog", "verilog_ports",
            "sidecar", "waiver_text", "emit", "generate", "source_hash", "config_hash", "lint",
+           "top_port_warnings",
            "add_parser", "run"]
 
 #: Verilator -Wall waivers of the generated netlist (only for the netlist file, through a
@@ -459,6 +460,25 @@ def generate(cfg, block: str, build_dir="build", log=None) -> Path:
     return d
 
 
+def top_port_warnings(vtext: str, top: str, lint_text: str) -> list:
+    """The lines of Verilator output ``lint_text`` that report a port of module ``top`` (in
+    netlist ``vtext``) unused or undriven: an UNUSED/UNDRIVEN warning naming one of the top's
+    ports at a line inside the top module.  A submodule's own port of the same name (the
+    ``rst`` of a unit whose registers take no reset) is not a port of the top."""
+    ports = {n for n, _, _ in verilog_ports(vtext, top)}
+    lines = vtext.splitlines()
+    first = next((i + 1 for i, ln in enumerate(lines)
+                  if re.match(rf"\s*module\s+\\?{re.escape(top)}\s*\(", ln)), None)
+    last = next((i + 1 for i in range(first or 0, len(lines))
+                 if lines[i].strip() == "endmodule"), len(lines)) if first else len(lines)
+
+    def in_top(ln):
+        m = re.search(rf"{re.escape(top)}\.v:(\d+):", ln)
+        return first is None or m is None or first <= int(m.group(1)) <= last
+    return [ln for ln in lint_text.splitlines() if re.match(r"%Warning-(UNUSED|UNDRIVEN)", ln)
+            and any(f"'{n}'" in ln for n in ports) and in_top(ln)]
+
+
 def lint(vdir, top: str, waivers: bool = True) -> tuple:
     """``verilator --lint-only -Wall`` of ``vdir/<top>.v`` with the ``.vlt`` waivers: must
     print nothing.  Also lints without the waivers and fails if any warning names a port of
@@ -481,9 +501,7 @@ def lint(vdir, top: str, waivers: bool = True) -> tuple:
     counts = {}
     for rule in re.findall(r"^%Warning-(\w+):", text, re.M):
         counts[rule] = counts.get(rule, 0) + 1
-    ports = {n for n, _, _ in verilog_ports((vdir / f"{top}.v").read_text(), top)}
-    bad = [ln for ln in text.splitlines() if re.match(r"%Warning-(UNUSED|UNDRIVEN)", ln) and
-           any(f"'{n}'" in ln for n in ports)]
+    bad = top_port_warnings((vdir / f"{top}.v").read_text(), top, text)
     bad += [f"rule {r} is not a documented waiver" for r in counts
             if r not in _waivers(top, cells.exists())]
     report = "\n".join([out] if out else []) + ("\n" if out else "") + \

@@ -270,3 +270,16 @@ def test_sidecar_expected_error_keeps_the_proven_bound_apart_from_the_sample():
     assert e["normals"]["max_angle_deg"] <= b["angle_deg"]
     assert e["diffuse"]["max_lsb"] <= b["diffuse_lsb"]
     assert e["specular"]["max_lsb"] <= b["specular_lsb"]
+
+
+def test_lint_port_check_is_about_the_top_module_only():
+    """An unused-signal warning naming a port of the top counts only inside the top module:
+    a submodule's own ``rst`` (a unit whose registers take no reset) is not the top's."""
+    v = ("module t(clk, rst, a, y);\n  input clk;\n  input rst;\n  input a;\n  output y;\n"
+         "  assign y = a;\nendmodule\n"
+         "module \\t.sub (rst, a);\n  input rst;\n  input a;\nendmodule\n")
+    inside = "%Warning-UNUSEDSIGNAL: out/t.v:3:9: Signal is not used: 'rst'"
+    outside = "%Warning-UNUSEDSIGNAL: out/t.v:10:9: Signal is not used: 'rst'"
+    other = "%Warning-UNUSEDSIGNAL: out/t.v:11:9: Signal is not used: 'b'"
+    assert gv.top_port_warnings(v, "t", "\n".join([inside, outside, other])) == [inside]
+    assert gv.top_port_warnings(v, "t", outside) == []
