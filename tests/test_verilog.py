@@ -283,3 +283,13 @@ def test_lint_port_check_is_about_the_top_module_only():
     other = "%Warning-UNUSEDSIGNAL: out/t.v:11:9: Signal is not used: 'b'"
     assert gv.top_port_warnings(v, "t", "\n".join([inside, outside, other])) == [inside]
     assert gv.top_port_warnings(v, "t", outside) == []
+
+
+@needs_verilator
+def test_lint_stream_processor_clean(tmp_path):
+    """A small streaming core at the DSP-speed level (instantiated MULT18X18D, units whose
+    registers take no reset) lints clean, as ``make`` lints the main job's."""
+    cfg = model.preset("fpga").replace(name="f3", w=3)
+    sc = _emit(cfg, "stream_processor", tmp_path)
+    ok, report = gv.lint(tmp_path, sc["top"])
+    assert ok, report
