@@ -26,7 +26,8 @@ in which its input is accepted; triangle ``k`` starts at ``k * II``):
   readable); its results are captured in ``1 + L_i`` and readable from ``2 + L_i``;
 - the triangle's out-of-range flag is the OR of every evaluation's flag, formed from clock
   ``flag_time`` on (when the last is readable) through :func:`flag_stages` register levels of
-  an OR tree (at most :data:`FLAG_FANIN` inputs per OR) and readable from
+  an OR tree (at most :data:`FLAG_FANIN` inputs per registered OR, :data:`FLAG_LAST` in the
+  last) and readable from
   :attr:`Schedule.flag_ready` = ``flag_time + flag_stages + 1``;
 - shade chunk ``q`` (texture row ``j``, points ``[k P, (k+1) P)``) issues in clock
   ``shade_start + q``, once every row evaluation it reads (and the per-triangle shading
