@@ -114,6 +114,17 @@ def _count_mod(c, n: int):
     return (c + 1)[:len(c)] & ~wrap.replicate(len(c))
 
 
+def _distinct(table: list):
+    """``(distinct, index)``: the table's distinct values (by identity, in order of first
+    appearance) and, per entry, the place of its value among them."""
+    distinct, where = [], {}
+    for v in table:
+        if id(v) not in where:
+            where[id(v)] = len(distinct)
+            distinct.append(v)
+    return distinct, [where[id(v)] for v in table]
+
+
 def _mux_tree(values: list, sel):
     """``values[sel]`` (``len(values) == 2 ** len(sel)``) as a binary tree of 2:1 muxes on the
     bits of ``sel``, highest bit first; equal subtrees (the same objects, by identity) are
@@ -488,16 +499,11 @@ class StreamProcessor(wiring.Component):
             1`` 2:1 muxes per bit for ``D`` distinct values, and each select bit drives one
             slice only.  A table of more than ``II / 2`` distinct values is a
             :func:`phase_mux` on the slice's counter (no index to gain)."""
-            distinct, where = [], {}
-            for v in table:
-                if id(v) not in where:
-                    where[id(v)] = len(distinct)
-                    distinct.append(v)
+            distinct, full_idx = _distinct(table)
             if width is None:
                 width = max(len(Value.cast(v)) for v in distinct)
             if len(distinct) == 1:
                 return extend(distinct[0], width)
-            full_idx = [where[id(v)] for v in table]
             nb = (len(distinct) - 1).bit_length()
             consts = [Const(k, nb) for k in range(len(distinct))]
             ext = [extend(v, width) for v in distinct]
@@ -526,13 +532,8 @@ class StreamProcessor(wiring.Component):
             registered index (the value's place in its group), into a register per group;
             stage 2 a mux over those registers, steered by a registered group index, into the
             output register.  Every path is a register, at most one 8:1 mux and a register."""
-            distinct, where = [], {}
-            for v in table:
-                if id(v) not in where:
-                    where[id(v)] = len(distinct)
-                    distinct.append(v)
+            distinct, full_idx = _distinct(table)
             ext = [extend(v, width) for v in distinct]
-            full_idx = [where[id(v)] for v in table]
             D = len(distinct)
             ng = -(-D // GROUP)
             lb, gb = (min(D, GROUP) - 1).bit_length(), (ng - 1).bit_length()
