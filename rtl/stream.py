@@ -149,7 +149,7 @@ class BeatFIFO(wiring.Component):
     memory without the mark) get a register and a multiplexer per bit for the read-write
     collision: 2,469 FF + 1,270 LUT4 beside the 34 DP16KD for the main job's 256 x 1,217
     bits (yosys 0.23 ``synth_ecp5``), against 26 FF + 18 LUT4 here; the multiplexer's select
-    had 1,215 sinks in the main job's netlist.
+    had 1,215 sinks in the second design's netlist of the main job (README).
 
     Ports (``SyncFIFO`` names): ``w_en``, ``w_data`` in; ``r_data``, ``r_rdy`` (an entry is
     presented), ``r_en`` (the consumer takes it when ``r_rdy`` is high) out/in.  An entry
