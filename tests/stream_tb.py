@@ -269,6 +269,13 @@ def make_fixes(verilator):
     return ["-MAKEFLAGS", "CFG_CXXFLAGS_PCH_I=-include"] if empty and "Free Software" in ver else []
 
 
+def opt_flags(opt):
+    """Verilator arguments that compile the model and the runtime with ``opt`` (make's
+    OPT_FAST, OPT_SLOW, OPT_GLOBAL); none for Verilator's defaults."""
+    return [] if not opt else [x for v in ("OPT_FAST", "OPT_SLOW", "OPT_GLOBAL")
+                               for x in ("-MAKEFLAGS", f"{v}={opt}")]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sidecar", required=True)
@@ -278,6 +285,9 @@ def main(argv=None):
     ap.add_argument("--work", required=True)
     ap.add_argument("--verilator", default=shutil.which("verilator") or "verilator")
     ap.add_argument("--cflags", default="-std=c++20")
+    ap.add_argument("--opt", default=None, metavar="FLAG",
+                    help="C++ optimisation of the verilated model and Verilator's runtime "
+                         "(e.g. -O0 for a short run: it compiles faster; default Verilator's)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--p-valid", type=float, default=0.7)
     ap.add_argument("--p-ready", type=float, default=0.6)
@@ -306,7 +316,8 @@ def main(argv=None):
         files.append(os.path.join(os.path.dirname(os.path.abspath(a.verilog)),
                                   sc["cells"]["sim_model"]))
     cmd = [a.verilator, "--binary", "--timing", "-Wall", "--top-module", "tb", "-j", "2",
-           "-Mdir", "obj", "-o", "tb", "-CFLAGS", a.cflags, *make_fixes(a.verilator), *files,
+           "-Mdir", "obj", "-o", "tb", "-CFLAGS", a.cflags, *make_fixes(a.verilator), *opt_flags(a.opt),
+           *files,
            "tb.sv"]
     # rebuild only when the testbench, the netlist or the command changed
     h = hashlib.sha256(tb.encode() + " ".join(cmd).encode())

@@ -183,6 +183,11 @@ endmodule
 """
 
 
+#: a short run's model and Verilator runtime compiled unoptimised (make's OPT_* variables):
+#: the probe's build takes ~25 s instead of ~38 s here, and 120 cycles run in milliseconds
+O0 = [x for v in ("OPT_FAST", "OPT_SLOW", "OPT_GLOBAL") for x in ("-MAKEFLAGS", f"{v}=-O0")]
+
+
 def _have_verilator() -> bool:
     from chebyshade.gen.tools import verilator_root
     return verilator_root() is not None or shutil.which("verilator") is not None
@@ -209,7 +214,7 @@ def test_ecp5_instance_in_verilator_equals_behavioural(tmp_path):
                                               total=n + LATENCY))
     p = run_tool(["--binary", "-CFLAGS", "-std=c++20", "-Wno-fatal", "-Wno-lint", "-Wno-style",
                   "--top-module", "tb",
-                  "-o", "tb", *make_fixes(), "tb.v", "probe.v", "mult18x18d.v"], cwd=tmp_path)
+                  "-o", "tb", *make_fixes(), *O0, "tb.v", "probe.v", "mult18x18d.v"], cwd=tmp_path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
                        text=True, timeout=120)

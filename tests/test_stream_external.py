@@ -58,11 +58,14 @@ def _vectors(cfg, n, seed, path):
     return path
 
 
-def _run(vdir, vectors, work, sidecar=None, seed=1, p_valid=0.7, p_ready=0.6):
+def _run(vdir, vectors, work, sidecar=None, seed=1, p_valid=0.7, p_ready=0.6, opt="-O0"):
+    """The sidecar-only stream testbench; ``opt``: the C++ optimisation of the verilated
+    model (``-O0`` for the short runs: it compiles faster; ``None`` for 10,000 triangles)."""
     cmd = [sys.executable, str(TB), "--sidecar", str(sidecar or vdir / f"{TOP}.json"),
            "--verilog", str(vdir / f"{TOP}.v"), "--waivers", str(vdir / f"{TOP}.vlt"),
            "--vectors", str(vectors), "--work", str(work), "--verilator", _verilator(),
-           "--seed", str(seed), "--p-valid", str(p_valid), "--p-ready", str(p_ready)]
+           "--seed", str(seed), "--p-valid", str(p_valid), "--p-ready", str(p_ready),
+           *(["--opt", opt] if opt else [])]
     return subprocess.run(cmd, capture_output=True, text=True, env=tools.tool_env(), timeout=7200)
 
 
@@ -150,7 +153,7 @@ def test_external_stream_testbench_w9(tmp_path, R, name):
     cfg = model.preset(name).replace(row_units=R, pipeline=1)
     d = netlist_dir(cfg, "stream_processor")
     vec = _vectors(cfg, 10_000, 21 + R, tmp_path / "v.json")
-    p = _run(d, vec, tmp_path / "w", seed=R)
+    p = _run(d, vec, tmp_path / "w", seed=R, opt=None)
     assert p.returncode == 0, p.stdout + p.stderr
     assert p.stdout.startswith("PASS 10000 triangles"), p.stdout
 
@@ -173,6 +176,6 @@ def test_external_stream_testbench_fpga_preset(tmp_path):
     assert sc["cells"]["count"] == want == 121
     assert sc["cells"]["smallest_device_by_dsp"] == "LFE5U-85F"
     vec = _vectors(cfg, 10_000, 47, tmp_path / "v.json")
-    p = _run(d, vec, tmp_path / "w", seed=7, p_valid=0.8, p_ready=0.7)
+    p = _run(d, vec, tmp_path / "w", seed=7, p_valid=0.8, p_ready=0.7, opt=None)
     assert p.returncode == 0, p.stdout + p.stderr
     assert p.stdout.startswith("PASS 10000 triangles"), p.stdout
