@@ -55,7 +55,7 @@ def _run_tb(vdir, top, vectors, work, sidecar=None, opt="-O0"):
     cmd = [sys.executable, str(TB), "--sidecar", str(sidecar or vdir / f"{top}.json"),
            "--verilog", str(vdir / f"{top}.v"), "--waivers", str(vdir / f"{top}.vlt"),
            "--vectors", str(vectors), "--work", str(work), "--verilator", exe,
-           *(["--opt", opt] if opt else [])]
+           *([f"--opt={opt}"] if opt else [])]
     return subprocess.run(cmd, capture_output=True, text=True, env=gvl.tool_env(), timeout=1800)
 
 

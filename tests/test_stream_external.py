@@ -65,7 +65,7 @@ def _run(vdir, vectors, work, sidecar=None, seed=1, p_valid=0.7, p_ready=0.6, op
            "--verilog", str(vdir / f"{TOP}.v"), "--waivers", str(vdir / f"{TOP}.vlt"),
            "--vectors", str(vectors), "--work", str(work), "--verilator", _verilator(),
            "--seed", str(seed), "--p-valid", str(p_valid), "--p-ready", str(p_ready),
-           *(["--opt", opt] if opt else [])]
+           *([f"--opt={opt}"] if opt else [])]
     return subprocess.run(cmd, capture_output=True, text=True, env=tools.tool_env(), timeout=7200)
 
 
