@@ -8,6 +8,7 @@ basic block, >= 200 matrix blocks, >= 20 triangles for the processor, a few hund
 every unit, each fed back to back (one per clock, ``o_valid`` checked every cycle against
 ``latency``), plus the named extremes of DESIGN §7.5 and uniformly random raw words.
 """
+import functools
 import inspect
 import math
 
@@ -47,10 +48,10 @@ TABLE = {
                                    pipeline=2),
 }
 IDS = list(TABLE)
-#: the w = 9 presets at pipeline 0 are the slowest to simulate (deep combinational logic: a
-#: processor ~1 min, a matrix block ~0.5 min); their processor, matrix and normal blocks run
-#: in the slow tier, the pipeline-3 twins and every w = 5 entry in the default tier
-HEAVY = {"paper-p0", "default-p0"}
+#: the w = 9 presets are the slowest to simulate (a processor 0.3-1 min, a matrix block
+#: 0.2-0.5 min): their processor, matrix and normal blocks run in the slow tier, every w = 5
+#: entry in the default tier (the w = 9 basic blocks and units in both)
+HEAVY = {"paper-p0", "default-p0", "paper-p3", "default-p3"}
 IDS_LIGHT = [pytest.param(n, marks=pytest.mark.slow) if n in HEAVY else n for n in IDS]
 
 
@@ -236,6 +237,16 @@ def test_normal_block(name):
     _check(dut, {k: np.concatenate([ins[k], ex[k]]) for k in ins})
 
 
+_LATENCY_CLASSES = dict(BasicBlock=BasicBlock, Dichotomy=Dichotomy, Shade=Shade,
+                        MatrixBlock=MatrixBlock, NormalBlock=NormalBlock, Processor=Processor)
+
+
+@functools.lru_cache(maxsize=None)
+def _latencies(pipeline):
+    cfg = preset("default").replace(w=5, pipeline=pipeline)
+    return {k: _built_only(c(cfg=cfg)).latency for k, c in _LATENCY_CLASSES.items()}
+
+
 @pytest.mark.parametrize("pipeline,lat", [
     (0, dict(BasicBlock=0, Dichotomy=0, Shade=0, MatrixBlock=0, NormalBlock=0, Processor=0)),
     (1, dict(BasicBlock=1, Dichotomy=1, Shade=1, MatrixBlock=2, NormalBlock=3, Processor=4)),
@@ -244,12 +255,9 @@ def test_normal_block(name):
 def test_latency_structure(pipeline, lat):
     """Latency follows the model's register levels: block outputs (1), the basic block's
     stage boundary (2); at level 3 every multiply-quantise adds a cycle."""
-    cfg = preset("default").replace(w=5, pipeline=pipeline)
-    classes = dict(BasicBlock=BasicBlock, Dichotomy=Dichotomy, Shade=Shade,
-                   MatrixBlock=MatrixBlock, NormalBlock=NormalBlock, Processor=Processor)
-    got = {k: _built_only(c(cfg=cfg)).latency for k, c in classes.items()}
+    got = _latencies(pipeline)
     assert got == lat
-    deep = {k: _built_only(c(cfg=cfg.replace(pipeline=3))).latency for k, c in classes.items()}
+    deep = _latencies(3)
     assert all(deep[k] > got[k] for k in got)
 
 
@@ -296,8 +304,11 @@ ROWS9 = {"rec9-wide-floor-p3": _D.replace(name="rec9", form="recurrence", normal
          "orth9-22-26-p3": _D.replace(name="orth9w", normal_frac=22, coef_frac=26, pipeline=3)}
 
 
-@pytest.mark.parametrize("name", list(ROWS9))
+@pytest.mark.parametrize("name", [n if n == "orth9-22-26-p3" else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in ROWS9])
 def test_w9_rows(name):
+    """w = 9 basic and matrix blocks at wide formats (the > 62-bit one in the default tier,
+    the other two in the slow tier)."""
     cfg = ROWS9[name]
     dut = BasicBlock(cfg=cfg)
     ins, _ = _rows_inputs(dut, 2000, seed=19)
@@ -318,11 +329,12 @@ LERP = {
 }
 
 
-@pytest.mark.parametrize("name", [n if "lerp9" not in n else pytest.param(n, marks=pytest.mark.slow)
+@pytest.mark.parametrize("name", [n if n == "lerp5-p0" else pytest.param(n, marks=pytest.mark.slow)
                                   for n in LERP])
 def test_lerp_baseline(name):
-    """The baseline's blocks and its processor, random and extreme inputs (w = 9: 20 s, in
-    the slow tier)."""
+    """The baseline's blocks and its processor, random and extreme inputs (w = 5 at pipeline
+    0 in the default tier; Newton 0 / floor / pipeline 2 and w = 9, 25 s each, in the slow
+    tier)."""
     cfg = LERP[name]
     for cls, n in ((Normalise, 300), (LerpRow, 500), (LerpBlock, 10)):
         dut = cls(cfg=cfg)

@@ -339,6 +339,7 @@ def test_credits_needed_is_exact_at_full_rate():
             assert max(gaps) > II and min(gaps) == II, (depth, gaps)
 
 
+@pytest.mark.slow          # ~1 min of the simulator (the credit rule: test_credits_needed_is_exact_at_full_rate)
 def test_smallest_fifo_loses_nothing_under_backpressure():
     """An output FIFO of one triangle's beats (``S``: the credits let one triangle in flight)
     with the output ready in 15 % of the clocks: every beat arrives, in order, bit-exact;
@@ -355,6 +356,7 @@ def test_smallest_fifo_loses_nothing_under_backpressure():
         StreamProcessor(cfg=cfg, fifo_depth=cfg.S - 1)
 
 
+@pytest.mark.slow          # ~1 min of the simulator (the credit rule: test_credits_needed_is_exact_at_full_rate)
 def test_without_credits_a_full_fifo_loses_beats():
     """The same run with the credit check removed (``credits=False``): the FIFO overflows and
     beats are lost -- the checks above can fail."""

@@ -93,6 +93,7 @@ def _fake_synth(calls):
     return fake
 
 
+@pytest.mark.slow          # a 22-row sweep (its error runs) with a stand-in synthesis: ~40 s
 def test_synth_phase_selects_caches_and_bounds_fmax(tmp_path, monkeypatch, capsys):
     """--synth: only the selected rows are synthesised, at --synth-pipeline; results are
     cached; a row unit that cannot be placed gets its slowest sub-unit's Fmax as a bound."""
