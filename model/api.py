@@ -325,7 +325,13 @@ def _check_raw_inputs(inputs, cfg: Config) -> dict:
 @dataclass
 class RawResult:
     """Raw processor outputs: ``normals`` (N, S, S, 3), ``diffuse``/``specular`` (N, S, S),
-    ``flag`` (N,), and with ``trace`` every named internal signal."""
+    ``flag`` (N,), and with ``trace`` every named internal signal.
+
+    Memory layout: the fast engine's arrays are strided views with the triangles innermost
+    (``normals`` a view of a C-order (3, S, S, N) array; see :func:`_empty_batch_inner`),
+    the fxpmath engine's and the traced ones C order.  Indexing, arithmetic, comparisons,
+    ``np.save`` and ``tobytes()`` see the same integers either way; code that needs C order
+    (a raw buffer, ``.view`` of another dtype) takes ``np.ascontiguousarray``."""
 
     normals: np.ndarray
     diffuse: np.ndarray
@@ -356,14 +362,30 @@ def _process(be, cfg: Config, inputs: dict, compact: bool):
     return processor(be, cfg, *args, compact=compact)
 
 
-def _empty(cfg: Config, n: int, zero: bool = True):
-    """Outputs for ``n`` triangles: zeros, or (``zero=False``, for the fast engine, which
-    writes every element: the lattice points and the zeros outside the triangle) uninitialised:
-    the outputs are then written once, not zeroed first (46 MB for 4,096 triangles at w = 9)."""
+def _empty(cfg: Config, n: int, batch_inner: bool = False):
+    """Zero outputs for ``n`` triangles in C order (the fxpmath engine), or with
+    ``batch_inner`` (the fast engine) in its triangles-innermost layout
+    (:func:`_empty_batch_inner`)."""
+    if batch_inner:
+        return _empty_batch_inner(cfg, n)
     S = cfg.S
-    new = np.zeros if zero else np.empty
-    return RawResult(new((n, S, S, 3), dtype=np.int64), new((n, S, S), dtype=np.int64),
-                     new((n, S, S), dtype=np.int64), np.zeros(n, dtype=bool))
+    return RawResult(np.zeros((n, S, S, 3), dtype=np.int64), np.zeros((n, S, S), dtype=np.int64),
+                     np.zeros((n, S, S), dtype=np.int64), np.zeros(n, dtype=bool))
+
+
+def _empty_batch_inner(cfg: Config, n: int) -> RawResult:
+    """Zero outputs of the documented shapes, (N, S, S, 3) and (N, S, S), stored with the
+    triangles innermost: ``normals`` is a view of a C-order (3, S, S, N) array, ``diffuse``
+    and ``specular`` of (S, S, N) ones, as the compiled programs hold their values
+    (:mod:`model.tape`), so copying a chunk's results in is a few block copies of
+    contiguous rows rather than a transposing copy (which cost more than the program).
+    The same integers at the same indices as a C-order array; the zeros outside the
+    triangle are never written (``np.zeros``: pages of zeros, untouched rows cost nothing)."""
+    S = cfg.S
+    return RawResult(np.zeros((3, S, S, n), dtype=np.int64).transpose(3, 1, 2, 0),
+                     np.zeros((S, S, n), dtype=np.int64).transpose(2, 0, 1),
+                     np.zeros((S, S, n), dtype=np.int64).transpose(2, 0, 1),
+                     np.zeros(n, dtype=bool))
 
 
 @functools.lru_cache(maxsize=None)
@@ -379,18 +401,6 @@ def _valid_runs(w: int) -> tuple:
         runs.append((int(inside[p]), int(inside[q]) + 1, p))
         p = q + 1
     return tuple(runs)
-
-
-@functools.lru_cache(maxsize=None)
-def _outside_runs(w: int) -> tuple:
-    """Runs ``(a, b)`` of consecutive flat points outside the triangle (written as zeros)."""
-    S = 2 * w - 1
-    out, q = [], 0
-    for a, b, _ in _valid_runs(w) + ((S * S, S * S, 0),):
-        if a > q:
-            out.append((q, a))
-        q = b
-    return tuple(out)
 
 
 #: Largest chunk of a compiled program (triangles): larger chunks run as several (the
@@ -430,40 +440,39 @@ def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: st
 
     The fast engine computes only the lattice points inside the triangle
     (``processor(compact=True)``, as a compiled :func:`_program` from :data:`COMPILE_MIN`
-    triangles on, else on ``be``) and scatters them into place, writing the zeros outside the
-    triangle too (``out`` may be uninitialised); the
-    fxpmath engine runs the full ``S x S`` datapath, which the equivalence tests compare."""
+    triangles on, else on ``be``) and copies them into place in ``out`` (zeros, from
+    :func:`_empty_batch_inner`: the points outside the triangle stay 0); the fxpmath engine
+    runs the full ``S x S`` datapath (C-order outputs), which the equivalence tests compare."""
     c = len(inputs["na"])
     sl = slice(i0, i0 + c)
     if engine == "fast":
         S = cfg.S
         prog = _program(cfg, _program_size(c), threading.get_ident()) if c >= COMPILE_MIN else None
+        # the outputs' memory (``out`` from :func:`_empty_batch_inner`: zeros, triangles
+        # innermost): points (flat j, i) x triangles, normals with the components outermost
+        tn, td, ts = (out.normals.transpose(3, 1, 2, 0), out.diffuse.transpose(1, 2, 0),
+                      out.specular.transpose(1, 2, 0))
+        assert tn.flags.c_contiguous and td.flags.c_contiguous and ts.flags.c_contiguous
+        pn_out = tn.reshape(3, S * S, -1)[:, :, sl]                     # views (contiguous)
+        pd_out = td.reshape(S * S, -1)[:, sl]
+        ps_out = ts.reshape(S * S, -1)[:, sl]
         if prog is not None:
-            rn, rd, rs, rf = (r[:c] for r in prog.run(inputs, checked=True))
+            rn, rd, rs, rf = prog.run(inputs, checked=True)
+            # the program's buffers hold the triangles innermost too (model.tape): each run
+            # of valid points is one copy of contiguous rows (the first c of each row)
+            pn, pd, ps = rn.transpose(2, 1, 0), rd.T, rs.T              # (3, P, c'), (P, c')
+            for a, b, p in _valid_runs(cfg.w):       # slices: ~15x faster than fancy indexing
+                pn_out[:, a:b] = pn[:, p:p + b - a, :c]
+                pd_out[a:b] = pd[p:p + b - a, :c]
+                ps_out[a:b] = ps[p:p + b - a, :c]
+            rf = rf[:c]
         else:
             nrm, dif, spc, flag = _process(be, cfg, inputs, compact=True)
             rn, rd, rs, rf = be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc), be.raw_of(flag)
-        on = out.normals[sl].reshape(c, S * S, 3)
-        od = out.diffuse[sl].reshape(c, S * S)
-        os_ = out.specular[sl].reshape(c, S * S)
-        for a, b in _outside_runs(cfg.w):               # the outputs are not zeroed before
-            on[:, a:b] = 0
-            od[:, a:b] = 0
-            os_[:, a:b] = 0
-        if rn.flags.c_contiguous or rn.ndim != 3:
-            for a, b, p in _valid_runs(cfg.w):           # slices: ~15x faster than fancy indexing
-                on[:, a:b] = rn[:, p:p + b - a]
-                od[:, a:b] = rd[:, p:p + b - a]
-                os_[:, a:b] = rs[:, p:p + b - a]
-        else:
-            # the program's buffers hold the triangles innermost (model.tape): one 2-D
-            # transpose per component and run is 2x faster than a 3-D transposing copy
-            pn = rn.swapaxes(0, -1)                      # (3, P, c), contiguous
             for a, b, p in _valid_runs(cfg.w):
-                for k in range(3):
-                    on[:, a:b, k] = pn[k, p:p + b - a].T
-                od[:, a:b] = rd[:, p:p + b - a]
-                os_[:, a:b] = rs[:, p:p + b - a]
+                pn_out[:, a:b] = rn[:, p:p + b - a].transpose(2, 1, 0)
+                pd_out[a:b] = rd[:, p:p + b - a].T
+                ps_out[a:b] = rs[:, p:p + b - a].T
         out.flag[sl] = rf != 0
     else:
         nrm, dif, spc, flag = _process(be, cfg, inputs, compact=False)
@@ -499,7 +508,7 @@ def run_raw(inputs: dict, cfg: Config, engine: str = "fast", trace: bool = False
         nrm, dif, spc, flag = _process(be, cfg, ins, compact=False)
         return RawResult(be.raw_of(nrm), be.raw_of(dif), be.raw_of(spc),
                          be.raw_of(flag).astype(bool), be.trace)
-    out = _empty(cfg, n, zero=engine != "fast")
+    out = _empty(cfg, n, batch_inner=engine == "fast")
     if engine == "fast":
         chunk = min(chunk, PROGRAM_CHUNK)
     for i in range(0, n, chunk):

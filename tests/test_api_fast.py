@@ -197,3 +197,27 @@ def test_threads_running_the_same_configuration_get_their_own_programs():
         for _ in range(3):
             for got, ref in zip(pool.map(lambda b: run_raw(b, cfg, "fast", chunk=64), batches), want):
                 _same(got, ref)
+
+
+def test_batch_inner_outputs_are_the_c_order_integers(mode, tmp_path):
+    """The fast engine's outputs are strided views with the triangles innermost (no
+    transposing copy into C order): the same integers at every index as the fxpmath
+    engine's C-order arrays, and the same bytes through ``tobytes``, ``np.save`` and
+    ``np.ascontiguousarray`` (what callers that need a buffer use)."""
+    cfg = NARROW
+    raw = _inputs(cfg, 70, seed=8)
+    n = len(raw["na"])
+    got = run_raw(raw, cfg, "fast", chunk=40)
+    ref = run_raw(raw, cfg, "fxpmath", chunk=n)
+    assert ref.normals.flags.c_contiguous
+    assert got.normals.transpose(3, 1, 2, 0).flags.c_contiguous             # (3, S, S, N) in memory
+    assert got.diffuse.transpose(1, 2, 0).flags.c_contiguous and got.diffuse.strides[0] == 8
+    for f in ("normals", "diffuse", "specular"):
+        a, b = getattr(got, f), getattr(ref, f)
+        assert a.tobytes() == b.tobytes(), f
+        assert np.ascontiguousarray(a).tobytes() == b.tobytes(), f
+        np.save(tmp_path / f"{f}.npy", a)
+        back = np.load(tmp_path / f"{f}.npy")
+        assert back.shape == b.shape and np.array_equal(back, b), f
+        t = n // 2                                                          # one triangle's texture
+        assert np.array_equal(a[t], b[t]) and np.array_equal(a[t].reshape(-1), b[t].reshape(-1)), f
