@@ -374,18 +374,35 @@ def _empty(cfg: Config, n: int, batch_inner: bool = False):
 
 
 def _empty_batch_inner(cfg: Config, n: int) -> RawResult:
-    """Zero outputs of the documented shapes, (N, S, S, 3) and (N, S, S), stored with the
+    """Outputs of the documented shapes, (N, S, S, 3) and (N, S, S), stored with the
     triangles innermost: ``normals`` is a view of a C-order (3, S, S, N) array, ``diffuse``
     and ``specular`` of (S, S, N) ones, as the compiled programs hold their values
     (:mod:`model.tape`), so copying a chunk's results in is a few block copies of
     contiguous rows rather than a transposing copy (which cost more than the program).
-    The same integers at the same indices as a C-order array; the zeros outside the
-    triangle are never written (``np.zeros``: pages of zeros, untouched rows cost nothing)."""
+    The same integers at the same indices as a C-order array.  The points outside the
+    triangle (whole rows of this layout) are zeroed here and the points inside are left
+    uninitialised for :func:`_run_into` to write (``np.zeros`` would write all of it once
+    more: glibc reuses freed memory, so its calloc clears every byte)."""
     S = cfg.S
-    return RawResult(np.zeros((3, S, S, n), dtype=np.int64).transpose(3, 1, 2, 0),
-                     np.zeros((S, S, n), dtype=np.int64).transpose(2, 0, 1),
-                     np.zeros((S, S, n), dtype=np.int64).transpose(2, 0, 1),
-                     np.zeros(n, dtype=bool))
+    out = RawResult(np.empty((3, S, S, n), dtype=np.int64).transpose(3, 1, 2, 0),
+                    np.empty((S, S, n), dtype=np.int64).transpose(2, 0, 1),
+                    np.empty((S, S, n), dtype=np.int64).transpose(2, 0, 1),
+                    np.zeros(n, dtype=bool))
+    pn, pd, ps = _batch_inner_rows(out, S)
+    for a, b in _outside_runs(cfg.w):
+        pn[:, a:b] = 0
+        pd[a:b] = 0
+        ps[a:b] = 0
+    return out
+
+
+def _batch_inner_rows(out: RawResult, S: int):
+    """The memory of batch-inner outputs as (3, S * S, N) and (S * S, N) views: a row per
+    lattice point (flat j, i), the triangles along it."""
+    tn, td, ts = (out.normals.transpose(3, 1, 2, 0), out.diffuse.transpose(1, 2, 0),
+                  out.specular.transpose(1, 2, 0))
+    assert tn.flags.c_contiguous and td.flags.c_contiguous and ts.flags.c_contiguous
+    return tn.reshape(3, S * S, -1), td.reshape(S * S, -1), ts.reshape(S * S, -1)
 
 
 @functools.lru_cache(maxsize=None)
@@ -401,6 +418,18 @@ def _valid_runs(w: int) -> tuple:
         runs.append((int(inside[p]), int(inside[q]) + 1, p))
         p = q + 1
     return tuple(runs)
+
+
+@functools.lru_cache(maxsize=None)
+def _outside_runs(w: int) -> tuple:
+    """Runs ``(a, b)`` of consecutive flat points outside the triangle (written as zeros)."""
+    S = 2 * w - 1
+    out, q = [], 0
+    for a, b, _ in _valid_runs(w) + ((S * S, S * S, 0),):
+        if a > q:
+            out.append((q, a))
+        q = b
+    return tuple(out)
 
 
 #: Largest chunk of a compiled program (triangles): larger chunks run as several (the
@@ -440,22 +469,18 @@ def _run_into(out: RawResult, i0: int, be, cfg: Config, inputs: dict, engine: st
 
     The fast engine computes only the lattice points inside the triangle
     (``processor(compact=True)``, as a compiled :func:`_program` from :data:`COMPILE_MIN`
-    triangles on, else on ``be``) and copies them into place in ``out`` (zeros, from
-    :func:`_empty_batch_inner`: the points outside the triangle stay 0); the fxpmath engine
+    triangles on, else on ``be``) and copies them into place in ``out`` (from
+    :func:`_empty_batch_inner`: the points outside the triangle are zeros); the fxpmath engine
     runs the full ``S x S`` datapath (C-order outputs), which the equivalence tests compare."""
     c = len(inputs["na"])
     sl = slice(i0, i0 + c)
     if engine == "fast":
         S = cfg.S
         prog = _program(cfg, _program_size(c), threading.get_ident()) if c >= COMPILE_MIN else None
-        # the outputs' memory (``out`` from :func:`_empty_batch_inner`: zeros, triangles
+        # the outputs' memory (``out`` from :func:`_empty_batch_inner`, triangles
         # innermost): points (flat j, i) x triangles, normals with the components outermost
-        tn, td, ts = (out.normals.transpose(3, 1, 2, 0), out.diffuse.transpose(1, 2, 0),
-                      out.specular.transpose(1, 2, 0))
-        assert tn.flags.c_contiguous and td.flags.c_contiguous and ts.flags.c_contiguous
-        pn_out = tn.reshape(3, S * S, -1)[:, :, sl]                     # views (contiguous)
-        pd_out = td.reshape(S * S, -1)[:, sl]
-        ps_out = ts.reshape(S * S, -1)[:, sl]
+        pn_out, pd_out, ps_out = _batch_inner_rows(out, S)
+        pn_out, pd_out, ps_out = pn_out[:, :, sl], pd_out[:, sl], ps_out[:, sl]
         if prog is not None:
             rn, rd, rs, rf = prog.run(inputs, checked=True)
             # the program's buffers hold the triangles innermost too (model.tape): each run
