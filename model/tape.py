@@ -24,7 +24,10 @@ turns the record into a :class:`Program`:
   each loop runs over contiguous triangles (numpy is several times slower on the
   3-component inner loops of the batch-first layout);
 - views (components, reshapes, unit axes) are taken once, at compile time, and a step is a
-  ``functools.partial`` with every array bound.
+  ``functools.partial`` with every array bound;
+- a chain of elementwise operations on one value of few possible values (at most
+  ``TABLE_MAX``; e.g. the specular power's repeated squarings of a clipped 17-bit dot
+  product) is one lookup in a table of the chain's results (:func:`_tables`).
 
 The integers are those of :class:`IntBackend` (the same int64 operations per element, up to
 exact integer identities; every value is an exact integer below 2^62, so no rewrite can
@@ -517,6 +520,7 @@ def _optimise(nodes, outs):
     for n in nodes:
         rw.visit(n)
     outs = _ranges(rw.out, outs)
+    _tables(rw.out, outs)
     live = set(outs)
     keep = []
     for n in reversed(rw.out):
@@ -529,6 +533,75 @@ def _optimise(nodes, outs):
         n.uses = []
         n.last = -1
     return keep, outs
+
+
+#: Largest table of :func:`_tables` (entries; int64: 1 MB).
+TABLE_MAX = 1 << 17
+#: Fewest operations a table replaces (a lookup costs about two elementwise operations).
+TABLE_MIN_OPS = 3
+_TABLE_FNS = None
+
+
+def _table_fns():
+    global _TABLE_FNS
+    if _TABLE_FNS is None:
+        _TABLE_FNS = (np.add, np.subtract, np.multiply, np.left_shift, np.right_shift, _clip,
+                      np.maximum, np.minimum, np.bitwise_and)
+    return _TABLE_FNS
+
+
+def _tables(nodes, outs):
+    """Chains of elementwise operations of one value and constants (``y = f_k(... f_1(x))``,
+    every ``f_i`` a ufunc of the previous value and Python ints, each intermediate used only
+    by the next) on a value ``x`` of few possible values (exact bounds ``0 <= x <= hi <
+    TABLE_MAX``) become one table lookup ``y = F[x]``: ``F`` is the chain evaluated with the
+    same int64 operations on every ``x`` in ``[lo, hi]`` (entries below ``lo`` are never read
+    and repeat ``F[lo]``), so the integers are the same.  The last node of the chain is
+    turned into the lookup in place (its consumers and the outputs keep it); the rest of the
+    chain becomes dead.  The specular power's repeated squarings (4 x 4 operations per
+    lattice point at the default preset) are such a chain."""
+    fns = _table_fns()
+    users: dict = {}
+    for n in nodes:
+        for a in set(a for a in n.args if isinstance(a, _Node)):
+            users.setdefault(a, []).append(n)
+    outset = set(outs)
+    done = set()
+
+    def step_of(prev, n):
+        """``n`` as a unary operation of ``prev`` (every other operand an int), or None."""
+        if n.op != "ufunc" or n.args[0] not in fns or n.shape != prev.shape or n.alias is not None:
+            return None
+        ops = n.args[1:]
+        if any(isinstance(o, _Node) and o is not prev for o in ops) or \
+                not any(o is prev for o in ops):
+            return None
+        return n
+
+    for x in nodes:
+        if x.lo is None or x.lo < 0 or x.hi >= TABLE_MAX or x.op == "const" or x in done:
+            continue
+        for first in users.get(x, []):
+            chain = []
+            cur, prev = first, x
+            while step_of(prev, cur) is not None and cur not in done:
+                chain.append(cur)
+                nxt = users.get(cur, [])
+                if cur in outset or len(nxt) != 1:
+                    break
+                prev, cur = cur, nxt[0]
+            if len(chain) < TABLE_MIN_OPS:
+                continue
+            v = np.arange(x.lo, x.hi + 1, dtype=np.int64)
+            for n in chain:
+                v = n.args[0](*(v if o is not None and isinstance(o, _Node) else np.int64(o)
+                                for o in n.args[1:]))
+            table = np.concatenate([np.full(x.lo, v[0], dtype=np.int64), v.astype(np.int64)])
+            end = chain[-1]
+            assert int(table.min()) >= end.lo and int(table.max()) <= end.hi
+            end.op, end.args, end.kw = "take", (x,), {"rom": table}
+            end.lo, end.hi = int(v.min()), int(v.max())
+            done.update(chain)
 
 
 # --- exact bounds of every value ---------------------------------------------------------

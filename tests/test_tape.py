@@ -8,7 +8,7 @@ import threading
 import numpy as np
 import pytest
 
-from chebyshade.model import api, preset
+from chebyshade.model import api, preset, tape
 from chebyshade.model.blocks import processor
 from chebyshade.model.fixed import Fmt, IntBackend
 from chebyshade.model.tape import TapeBackend, compile as compile_tape
@@ -149,3 +149,45 @@ def test_recurrence_rewrites_give_int_backend_integers(rounding):
     assert np.array_equal(prog.run({"a": ra, "c": rc, "m": rm})[0], want)
     # both rewrites applied: no shift of a full-size value is left
     assert not any(s.func is np.left_shift for s in prog.steps)
+
+
+def _is_lookup(step) -> bool:
+    return getattr(step.func, "__name__", "") == "take" and getattr(step.func, "__self__", None) is not None
+
+
+@pytest.mark.parametrize("rounding,overflow", [("half_up", "saturate"), ("floor", "wrap")])
+def test_chains_of_one_small_value_become_a_table_with_int_backend_integers(rounding, overflow, monkeypatch):
+    """Repeated squaring of a 12-bit value (``mul``, rounding, saturation or wrap, twice over)
+    is one table lookup in the program, and gives IntBackend's integers on every one of the
+    4096 possible words; with tables disabled the program keeps the operations and agrees."""
+    fx = Fmt(False, 1, 11)                            # [0, 2): squares saturate or wrap
+    x = np.arange(fx.min_raw, fx.max_raw + 1).reshape(-1, 1)
+
+    def chain(be, v):
+        y = be.quant(be.mul(v, v), fx, "y")
+        return [be.quant(be.mul(y, y), fx, "z")]
+
+    eager = IntBackend(rounding, overflow)
+    want = eager.raw_of(chain(eager, eager.value(x, fx))[0])
+    tb = TapeBackend(rounding, overflow)
+    prog = compile_tape(tb, chain(tb, tb.input("x", x.shape, fx)), check_bounds=True)
+    assert sum(map(_is_lookup, prog.steps)) == 1 and len(prog.steps) == 1
+    assert np.array_equal(prog.run({"x": x})[0], want)
+    monkeypatch.setattr(tape, "TABLE_MIN_OPS", 1 << 30)
+    tb = TapeBackend(rounding, overflow)
+    ops = compile_tape(tb, chain(tb, tb.input("x", x.shape, fx)))
+    assert not any(map(_is_lookup, ops.steps)) and len(ops.steps) >= 6
+    assert np.array_equal(ops.run({"x": x})[0], want)
+
+
+def test_default_preset_specular_power_is_a_table(monkeypatch):
+    """At the default preset the specular power's squarings are one lookup (fewer element
+    operations per run), and the outputs equal those without tables on full-range words."""
+    raw = _full_range(D, 40, seed=3)
+    with_tables = _program(D, 40)
+    monkeypatch.setattr(tape, "TABLE_MIN_OPS", 1 << 30)
+    without = _program(D, 40)
+    assert sum(map(_is_lookup, with_tables.steps)) == sum(map(_is_lookup, without.steps)) + 1
+    assert with_tables.loops["int64"] < 0.85 * without.loops["int64"]
+    for a, b in zip(with_tables.run(raw), without.run(raw)):
+        assert np.array_equal(a, b)
