@@ -99,7 +99,7 @@ def _replay(cfg, block, n, build_dir, opt):
     d = generate(cfg, block, build_dir)
     sc = json.loads((d / f"{top_name(block)}.json").read_text())
     exe, _ = gvl.build(d, sc, build_dir, opt=opt)
-    rec = gvl.pack_records(sc, gvl.model_vectors(cfg, block, gvl.CHUNK, 0))
+    rec = gvl.pack_chunk(sc, gvl.model_vectors(cfg, block, gvl.CHUNK, 0))
     k = max(1, n // gvl.CHUNK)
     t0 = time.perf_counter()
     r = gvl.run_harness(exe, [gvl.stream_header(sc)] + [rec] * k)

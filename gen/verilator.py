@@ -6,7 +6,7 @@ Flow (:func:`run_verilator`): :func:`gen.verilog.generate` (cached netlist + sid
 widths, clock/reset) -> :func:`build` (``verilator --cc --exe --build``, cached under
 ``build/verilator/`` by a hash of the netlist, the harness, the optimisation level and the
 tool version) -> :func:`vector_chunks` (seeded stimulus and the fast model's expected outputs,
-``chunk`` items at a time, as arrays with named axes) -> :func:`pack_records` (by the
+``chunk`` items at a time, as arrays with named axes) -> :func:`pack_chunk` (by the
 sidecar's layout alone: inputs packed, element ``k`` row-major over the sidecar's dims at
 bits ``[k*W, (k+1)*W)``; expected outputs as plain little-endian integers) -> streamed
 through a pipe into the harness, which drives one item per clock back to back, checks
@@ -16,16 +16,21 @@ mismatches (item, port, element index ``[j=..][i=..][xyz=..]``, expected and act
 values).  Memory stays bounded: only a few chunks exist at a time, in Python and in the
 harness.
 
-Vector stream (``chebyshade-vectors/3``; the harness's source comment is the reference): a
+Vector stream (``chebyshade-vectors/4``; the harness's source comment is the reference): a
 text header (the ports with their widths, which must equal the harness's; per port its
-element width, signedness, count and dims; the latency; the record size), then fixed-size
-records (:func:`record_layout`): every input port in little-endian uint32 words,
-``ceil(width/32)`` words each, bit ``b`` of a port at bit ``b % 32`` of word ``b // 32``;
-then every expected output port as ``count`` little-endian integers of 2, 4 or 8 bytes
-(:func:`element_bytes`; signed for a signed port, else unsigned), then zero padding to a multiple
-of 8 bytes.  Expected outputs travel as integers, not packed bits, because packing ~1,400
-elements per processor item in numpy cost more than the model itself; the harness decodes
-the DUT's packed output words element by element (a few ns each) instead.
+element width, signedness, count and dims; the latency; the input record size), then chunks
+(:func:`chunk_layout`): the item count ``n`` (uint64); ``n`` input records, every input port
+in little-endian uint32 words, ``ceil(width/32)`` words each, bit ``b`` of a port at bit
+``b % 32`` of word ``b // 32``; then per expected output port its ``count x n`` elements
+element-major (element ``k`` of item ``i`` at position ``k*n + i``), little-endian integers
+of 2, 4 or 8 bytes (:func:`element_bytes`; signed for a signed port, else unsigned); then
+zero padding to a multiple of 8 bytes.  Expected outputs travel as integers, not packed
+bits, because packing ~1,400 elements per processor item in numpy cost more than the model
+itself; the harness decodes the DUT's packed output words element by element (a few ns
+each) instead.  They travel element-major because that is the fast model's own layout
+(triangles innermost): writing them is a copy of rows, where an item-major record costs a
+transposing copy of every element (~10 ns each in numpy, more than the model); the harness
+reads each item's elements with a stride.
 The latency and layouts travel in the header, so a sidecar that misstates them is caught
 by the same compiled harness (the harness depends only on the netlist's ports).
 
@@ -56,8 +61,8 @@ from .tools import (make_fixes, run_tool, tool_env, verilator_root, verilator_ve
 
 __all__ = ["verilator_root", "tool_env", "run_tool", "verilator_version", "make_fixes", "MODEL_AXES",
            "model_vectors", "vector_chunks", "pack_port", "element_port", "element_bytes",
-           "record_layout", "record_bytes", "pack_records", "stream_header",
-           "write_vectors", "record_chunks", "harness_cpp", "fill_template", "cell_sources",
+           "chunk_layout", "input_bytes", "pack_chunk", "stream_header",
+           "write_vectors", "packed_chunks", "harness_cpp", "fill_template", "cell_sources",
            "build", "run_harness", "default_jobs",
            "run_verilator", "run_cli", "OPT", "CHUNK"]
 
@@ -158,7 +163,7 @@ def model_vectors(cfg, block: str, n: int, seed: int = 0, part: int = 0) -> dict
 
 
 #: items per chunk of a vector stream (the model's own chunk: ~30 KB per processor triangle
-#: while it runs, ~2.6 KB per packed record of the default processor)
+#: while it runs, ~4.7 KB per item of the default processor in the stream)
 CHUNK = 2048
 
 
@@ -183,11 +188,18 @@ def _port_elements(port: dict, arr: np.ndarray, axes):
     """``arr`` (items first, then the named ``axes``) as the sidecar ``port``'s elements:
     ``(flat, W, signed)`` with ``flat`` an ``(n, count)`` int64 array in the sidecar's dims
     order (row-major); every value checked against the ``W``-bit element range."""
+    view, W, signed = _port_view(port, arr, axes)
+    return np.ascontiguousarray(view.reshape(view.shape[0], -1)), W, signed
+
+
+def _port_view(port: dict, arr: np.ndarray, axes):
+    """``arr`` as the sidecar ``port``'s elements without a copy: ``(view, W, signed)`` with
+    ``view`` of shape ``(n, *sidecar dims)`` (the axes in the sidecar's order; any memory
+    layout), every value checked against the ``W``-bit element range."""
     arr = np.asarray(arr)
     if arr.dtype.kind not in "iub":
         raise ValueError(f"port {port['name']}: data of type {arr.dtype}, not integers")
     arr = arr.astype(np.int64, copy=False)
-    n = arr.shape[0]
     width = port["width"]
     W, signed, count, dims = _layout(port)
     if dims:
@@ -199,30 +211,31 @@ def _port_elements(port: dict, arr: np.ndarray, axes):
         want = tuple(s for _, s in dims)
         if arr.shape[1:] != want:
             raise ValueError(f"port {port['name']}: sidecar dims {dims}, data shape {arr.shape[1:]}")
-    flat = np.ascontiguousarray(arr.reshape(n, -1))
-    if flat.shape[1] != count or count * W != width:
-        raise ValueError(f"port {port['name']}: {flat.shape[1]} elements of {W} bits do not "
+    per_item = int(np.prod(arr.shape[1:], dtype=np.int64))
+    if per_item != count or count * W != width:
+        raise ValueError(f"port {port['name']}: {per_item} elements of {W} bits do not "
                          f"make the sidecar's {count} elements / {width} bits")
     if not 1 <= W <= 64:
         raise ValueError(f"port {port['name']}: element width {W} outside 1..64")
     lo, hi = (-(1 << (W - 1)), (1 << (W - 1)) - 1) if signed else (0, (1 << W) - 1)
-    if flat.size and (flat.min() < lo or flat.max() > hi):
+    if arr.size and (arr.min() < lo or arr.max() > hi):
         raise ValueError(f"port {port['name']}: value out of the sidecar's "
                          f"{'signed' if signed else 'unsigned'} {W}-bit element range")
-    return flat, W, signed
+    return arr, W, signed
 
 
 def element_bytes(W: int) -> int:
-    """Bytes per element of an expected output in a vector record: 2 for element widths up
+    """Bytes per element of an expected output in a vector stream: 2 for element widths up
     to 16 bits, 4 up to 32, else 8."""
     return 2 if W <= 16 else 4 if W <= 32 else 8
 
 
 def element_port(port: dict, arr: np.ndarray, axes) -> np.ndarray:
-    """``arr`` as the sidecar ``port``'s elements for a vector record: an ``(n, count *
-    element_bytes(W))`` uint8 array of little-endian integers, element ``k`` (row-major over
-    the sidecar's dims) at bytes ``[k*B, (k+1)*B)``: signed (two's complement) if the port's
-    element is signed, else unsigned, so each holds the element's value exactly."""
+    """``arr`` as the sidecar ``port``'s elements as a vector stream encodes them (item-major
+    here; :func:`pack_chunk` writes them element-major): an ``(n, count * element_bytes(W))``
+    uint8 array of little-endian integers, element ``k`` (row-major over the sidecar's dims)
+    at bytes ``[k*B, (k+1)*B)``: signed (two's complement) if the port's element is signed,
+    else unsigned, so each holds the element's value exactly."""
     flat, W, signed = _port_elements(port, arr, axes)
     dt = np.dtype(f"<{'i' if signed else 'u'}{element_bytes(W)}")
     return np.ascontiguousarray(flat.astype(dt)).view(np.uint8)
@@ -265,25 +278,26 @@ def ports_line(sc) -> str:
             " ".join(f"{p['name']}:{p['width']}" for p in outs))
 
 
-def record_layout(sc) -> tuple[int, int]:
-    """(input bytes, record bytes) of a vector record for sidecar ``sc``: every input port
-    packed in ``ceil(width/32)`` uint32 words, then every expected output port as ``count``
-    elements of :func:`element_bytes` bytes each, then zero bytes up to a multiple of 8."""
+def chunk_layout(sc, n: int) -> tuple[int, int, int]:
+    """(input record bytes, expected output bytes per item, chunk bytes) of a vector-stream
+    chunk of ``n`` items for sidecar ``sc``: the 8-byte item count, ``n`` input records (every
+    input port packed in ``ceil(width/32)`` uint32 words), every expected output port as
+    ``count x n`` elements of :func:`element_bytes` bytes, zero bytes up to a multiple of 8."""
     ins, outs = _io(sc)
     in_bytes = 4 * sum((p["width"] + 31) // 32 for p in ins)
     out_bytes = sum(count * element_bytes(W) for W, _, count, _ in map(_layout, outs))
-    return in_bytes, -(-(in_bytes + out_bytes) // 8) * 8
+    return in_bytes, out_bytes, 8 + -(-n * (in_bytes + out_bytes) // 8) * 8
 
 
-def record_bytes(sc) -> int:
-    """Bytes per vector record (:func:`record_layout`)."""
-    return record_layout(sc)[1]
+def input_bytes(sc) -> int:
+    """Bytes of one item's input record (:func:`chunk_layout`)."""
+    return chunk_layout(sc, 0)[0]
 
 
 def stream_header(sc: dict) -> bytes:
     """The text header of a vector stream for sidecar ``sc`` (see the module doc)."""
     ins, outs = _io(sc)
-    lines = ["chebyshade-vectors/3", f"top {sc['top']} config {sc['config_hash']}",
+    lines = ["chebyshade-vectors/4", f"top {sc['top']} config {sc['config_hash']}",
              f"latency {int(sc['latency'])}", ports_line(sc)]
     for p in ins + outs:
         W, signed, count, dims = _layout(p)
@@ -292,26 +306,46 @@ def stream_header(sc: dict) -> bytes:
                              f"are not its {p['width']} bits")
         lines.append(f"port {p['name']} {p['width']} {W} {int(signed)} {count}" +
                      "".join(f" {d}={s}" for d, s in dims))
-    lines += [f"record_bytes {record_bytes(sc)}", "end"]
+    lines += [f"input_bytes {input_bytes(sc)}", "end"]
     return ("\n".join(lines) + "\n").encode()
 
 
-def pack_records(sc: dict, vectors: dict) -> np.ndarray:
-    """The ``(n, record_bytes)`` uint8 records of ``vectors`` (as from
-    :func:`model_vectors`) for sidecar ``sc`` (:func:`record_layout`)."""
+def pack_chunk(sc: dict, vectors: dict) -> np.ndarray:
+    """The vector-stream chunk (:func:`chunk_layout`; a 1-D uint8 array, empty for no items)
+    of ``vectors`` (as from :func:`model_vectors`) for sidecar ``sc``: the bytes of
+    :func:`pack_port` for every input, item by item, then every expected output's elements
+    (the values of :func:`element_port`) element-major, each port one converting copy from
+    the model's arrays (rows of items where, as the fast model's, they hold the items
+    innermost)."""
     ins, outs = _io(sc)
-    cols = []
-    for group, encode in ((ins, lambda *a: pack_port(*a).view(np.uint8)), (outs, element_port)):
-        for p in group:
-            if p["name"] not in vectors:
-                raise ValueError(f"no data for sidecar port {p['name']}")
-            arr, axes = vectors[p["name"]]
-            cols.append(encode(p, arr, axes))
-    if len({c.shape[0] for c in cols}) > 1:
-        raise ValueError(f"ports with different item counts: {[c.shape[0] for c in cols]}")
-    n, used = cols[0].shape[0], sum(c.shape[1] for c in cols)
-    cols.append(np.zeros((n, record_bytes(sc) - used), dtype=np.uint8))
-    return np.concatenate(cols, axis=1)
+    for p in ins + outs:
+        if p["name"] not in vectors:
+            raise ValueError(f"no data for sidecar port {p['name']}")
+    counts = [np.shape(vectors[p["name"]][0])[0] for p in ins + outs]
+    if len(set(counts)) > 1:
+        raise ValueError(f"ports with different item counts: {counts}")
+    n = counts[0]
+    in_b, _, total = chunk_layout(sc, n)
+    if n == 0:
+        return np.zeros(0, dtype=np.uint8)
+    buf = np.zeros(total, dtype=np.uint8)
+    buf[:8] = np.array([n], dtype="<u8").view(np.uint8)
+    recs = buf[8:8 + n * in_b].reshape(n, in_b)
+    off = 0
+    for p in ins:
+        words = pack_port(p, *vectors[p["name"]]).view(np.uint8)
+        recs[:, off:off + words.shape[1]] = words
+        off += words.shape[1]
+    pos = 8 + n * in_b
+    for p in outs:
+        view, W, signed = _port_view(p, *vectors[p["name"]])
+        size = element_bytes(W)
+        nb = _layout(p)[2] * n * size
+        block = buf[pos:pos + nb].view(f"<{'i' if signed else 'u'}{size}")
+        pos += nb
+        # element-major: (sidecar dims..., items); in range (checked), so the cast is exact
+        np.copyto(block.reshape(view.shape[1:] + (n,)), np.moveaxis(view, 0, -1), casting="unsafe")
+    return buf
 
 
 def _as_chunks(vectors):
@@ -326,9 +360,9 @@ def write_vectors(sc: dict, vectors, path) -> int:
     with open(path, "wb") as f:
         f.write(stream_header(sc))
         for v in _as_chunks(vectors):
-            rec = pack_records(sc, v)
-            f.write(rec.tobytes())
-            n += rec.shape[0]
+            ch = pack_chunk(sc, v)
+            f.write(ch.tobytes())
+            n += int(ch[:8].view("<u8")[0]) if ch.size else 0
     return n
 
 
@@ -620,12 +654,12 @@ def run_harness(exe, source, max_reports: int = 5, timeout=3600) -> dict:
 
 def _packed_chunk(args) -> np.ndarray:
     cfg, block, sc, size, seed, part = args
-    return pack_records(sc, model_vectors(cfg, block, size, seed, part))
+    return pack_chunk(sc, model_vectors(cfg, block, size, seed, part))
 
 
-def record_chunks(cfg, block: str, sc: dict, n: int, seed: int = 0, chunk: int = CHUNK,
+def packed_chunks(cfg, block: str, sc: dict, n: int, seed: int = 0, chunk: int = CHUNK,
                   jobs: int = 1, timing: dict | None = None):
-    """The packed records of :func:`vector_chunks`, chunk by chunk, in order.  ``jobs`` > 1
+    """The stream chunks (:func:`pack_chunk`) of :func:`vector_chunks`, in order.  ``jobs`` > 1
     computes chunks in that many forked worker processes (at most ``2 * jobs`` chunks in
     flight).  ``timing["vectors_seconds"]`` accumulates the time the consumer waited."""
     timing = timing if timing is not None else {}
@@ -695,7 +729,7 @@ def run_verilator(cfg, block: str = "processor", n: int = 1000, seed: int = 0,
         yield header
         if save:
             save.write(header)
-        for rec in record_chunks(cfg, block, sc, n, seed, chunk, jobs, timing):
+        for rec in packed_chunks(cfg, block, sc, n, seed, chunk, jobs, timing):
             if save:
                 save.write(rec.tobytes())
             yield rec

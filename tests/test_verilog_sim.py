@@ -105,14 +105,14 @@ def test_stream_in_chunks_and_workers(bb):
     """Many small chunks computed by two worker processes: the same records, in order, as
     computed inline, and the harness sees every item of every chunk."""
     cfg, d, sc = bb
-    inline = np.concatenate(list(gvl.record_chunks(cfg, "basic_block", sc, 1100, 7, chunk=300)))
-    forked = np.concatenate(list(gvl.record_chunks(cfg, "basic_block", sc, 1100, 7, chunk=300,
-                                                   jobs=2)))
-    assert inline.shape == (1100, gvl.record_bytes(sc)) and np.array_equal(inline, forked)
+    inline = list(gvl.packed_chunks(cfg, "basic_block", sc, 1100, 7, chunk=300))
+    forked = list(gvl.packed_chunks(cfg, "basic_block", sc, 1100, 7, chunk=300, jobs=2))
+    assert [len(c) for c in inline] == [gvl.chunk_layout(sc, k)[2] for k in (300, 300, 300, 200)]
+    assert len(forked) == 4 and all(np.array_equal(a, b) for a, b in zip(inline, forked))
     # part 0 is the unchunked stimulus; later parts are new items, not repeats
-    whole = gvl.pack_records(sc, gvl.model_vectors(cfg, "basic_block", 300, 7))
-    assert np.array_equal(inline[:300], whole)
-    assert not np.array_equal(inline[300:600], whole)
+    whole = gvl.pack_chunk(sc, gvl.model_vectors(cfg, "basic_block", 300, 7))
+    assert np.array_equal(inline[0], whole)
+    assert not np.array_equal(inline[1], whole)
     r = gvl.run_verilator(cfg, "basic_block", 1100, seed=7, build_dir=BUILD, vdir=d, chunk=300,
                           jobs=2)
     _check(r, 1100)
@@ -245,11 +245,12 @@ def test_vector_file_round_trip_and_truncation(bb, built, tmp_path):
     path = tmp_path / "v.bin"
     n = gvl.write_vectors(sc, gvl.vector_chunks(cfg, "basic_block", 250, 9, chunk=100), path)
     assert n == 250
-    assert path.stat().st_size == len(gvl.stream_header(sc)) + 250 * gvl.record_bytes(sc)
+    assert path.stat().st_size == len(gvl.stream_header(sc)) + sum(
+        gvl.chunk_layout(sc, k)[2] for k in (100, 100, 50))
     _check(dict(gvl.run_harness(exe, path), latency=sc["latency"]), 250)
     cut = tmp_path / "cut.bin"
     cut.write_bytes(path.read_bytes()[:-7])
-    with pytest.raises(RuntimeError, match="truncated record after item 249"):
+    with pytest.raises(RuntimeError, match="truncated chunk after item 200"):
         gvl.run_harness(exe, cut)
 
 
@@ -309,17 +310,83 @@ def test_expected_outputs_travel_as_extended_integers(W, signed):
             gvl.element_port(port, np.full((1, 3, 2), bad), ("b", "a"))
 
 
-def test_record_layout_pads_to_eight_bytes(bb):
-    cfg, d, sc = bb
-    in_bytes, rec = gvl.record_layout(sc)
+@pytest.mark.parametrize("seed", range(6))
+def test_pack_chunk_holds_the_port_by_port_packing(seed):
+    """A stream chunk holds the item count, then every item's input words of
+    :func:`gvl.pack_port`, then every expected output's :func:`gvl.element_port` values
+    (item-major, packed port by port) element-major, then zeros: on random ports (element
+    widths 1..64, signed or not, 1-3 dims), with the data given in another axis order and as
+    strided views with the items innermost (the fast model's layout); a value outside its
+    element range is still refused."""
+    rng = np.random.default_rng(seed)
+
+    def port(name, d, dims):
+        W = int(rng.integers(1, 65))
+        count = int(np.prod([s for _, s in dims], dtype=np.int64))
+        return {"name": name, "dir": d, "width": count * W, "count": count,
+                "element": {"width": W, "signed": bool(rng.integers(2)), "int_bits": 1, "frac_bits": 0},
+                "dims": [{"name": a, "size": s} for a, s in dims]}
+    dims3 = [("j", int(rng.integers(1, 5))), ("i", int(rng.integers(1, 5))), ("xyz", 3)]
+    ports = [{"name": "i_valid", "dir": "in", "width": 1}, port("i_x", "in", [("xyz", 3)]),
+             {"name": "o_valid", "dir": "out", "width": 1}, port("o_n", "out", dims3),
+             port("o_d", "out", dims3[:2]), {"name": "o_flag", "dir": "out", "width": 1}]
+    sc = {"top": "t", "ports": ports}
+    n = int(rng.integers(1, 40))
+    vectors = {}
+    for p in ports:
+        if "element" not in p:
+            vectors[p["name"]] = (rng.integers(0, 2, n), ())
+            continue
+        W, signed = p["element"]["width"], p["element"]["signed"]
+        lo, hi = (-(1 << (W - 1)), (1 << (W - 1)) - 1) if signed else (0, min((1 << W) - 1, (1 << 63) - 1))
+        names = [d["name"] for d in p["dims"]][::-1]              # reversed: the packer permutes
+        shape = [d["size"] for d in p["dims"]][::-1]
+        items_last = rng.integers(lo, hi, size=shape + [n], endpoint=True)
+        items_last.reshape(-1, n)[:, 0], items_last.reshape(-1, n)[:, -1] = lo, hi
+        arr = np.moveaxis(items_last, -1, 0)                       # (n, ...) view, items innermost
+        assert not arr.flags.c_contiguous or n == 1
+        vectors[p["name"]] = (arr, tuple(names))
+    got = gvl.pack_chunk(sc, vectors)
+    in_b, out_b, total = gvl.chunk_layout(sc, n)
+    assert got.shape == (total,) and got.dtype == np.uint8 and total % 8 == 0
+    assert int(got[:8].view("<u8")[0]) == n
     ins, outs = gvl._io(sc)
-    assert in_bytes == 4 * sum((p["width"] + 31) // 32 for p in ins)
+    words = np.concatenate([gvl.pack_port(p, *vectors[p["name"]]).view(np.uint8) for p in ins], axis=1)
+    assert in_b == words.shape[1] and np.array_equal(got[8:8 + n * in_b].reshape(n, in_b), words)
+    pos = 8 + n * in_b
+    for p in outs:
+        items = gvl.element_port(p, *vectors[p["name"]])             # (n, count * size)
+        size = items.shape[1] // p.get("count", 1)
+        block = got[pos:pos + items.size].reshape(-1, n, size)        # (count, n, size)
+        assert np.array_equal(block, items.reshape(n, -1, size).transpose(1, 0, 2)), p["name"]
+        pos += items.size
+    assert pos == 8 + n * (in_b + out_b) and not got[pos:].any()
+    p = ports[3]
+    W, signed = p["element"]["width"], p["element"]["signed"]
+    bad = -(1 << (W - 1)) - 1 if signed else (1 << W)
+    if -(1 << 63) <= bad < (1 << 63):
+        arr, axes = vectors["o_n"]
+        arr = arr.copy()
+        arr[-1, 0, 0, 0] = bad
+        with pytest.raises(ValueError, match="range"):
+            gvl.pack_chunk(sc, dict(vectors, o_n=(arr, axes)))
+
+
+def test_chunk_layout_pads_to_eight_bytes(bb):
+    cfg, d, sc = bb
+    ins, outs = gvl._io(sc)
     # the format's rule, written out: 2 bytes up to 16-bit elements, 4 up to 32, else 8
     size = lambda W: 2 if W <= 16 else 4 if W <= 32 else 8       # noqa: E731
-    used = in_bytes + sum(p.get("count", 1) * size(p.get("element", p)["width"]) for p in outs)
-    assert rec % 8 == 0 and used <= rec < used + 8
-    recs = gvl.pack_records(sc, gvl.model_vectors(cfg, "basic_block", 5, 0))
-    assert recs.shape == (5, rec) and not recs[:, used:].any()
+    in_b = 4 * sum((p["width"] + 31) // 32 for p in ins)
+    out_b = sum(p.get("count", 1) * size(p.get("element", p)["width"]) for p in outs)
+    assert gvl.input_bytes(sc) == in_b
+    for n in (1, 5, 7):
+        used = 8 + n * (in_b + out_b)
+        assert gvl.chunk_layout(sc, n)[:2] == (in_b, out_b)
+        total = gvl.chunk_layout(sc, n)[2]
+        assert total % 8 == 0 and used <= total < used + 8
+        ch = gvl.pack_chunk(sc, gvl.model_vectors(cfg, "basic_block", n, 0))
+        assert ch.shape == (total,) and int(ch[:8].view("<u8")[0]) == n and not ch[used:].any()
 
 
 @pytest.mark.parametrize("W", [1, 7, 18, 31, 32, 33, 45, 63, 64])

@@ -7,23 +7,26 @@
 //
 // Usage: Vsim VECTORS|- [max_reports]      ("-": read the stream from standard input)
 //
-// Vector stream: a text header of '\n'-terminated lines, then fixed-size binary records.
-//   chebyshade-vectors/3
+// Vector stream: a text header of '\n'-terminated lines, then binary chunks of items.
+//   chebyshade-vectors/4
 //   top <top> config <config hash>
 //   latency <L>
 //   ports in <name>:<width> ... | out <name>:<width> ...   (must equal PORTS_LINE below)
 //   port <name> <width> <element width> <signed 0|1> <count> [<dim>=<size> ...]  (one per port,
 //                                                            inputs then outputs, as above)
-//   record_bytes <B>
+//   input_bytes <B>
 //   end
-// Each record is B bytes: every input port packed in little-endian uint32 words, in the order
-// of the ports line (a port of width W takes ceil(W/32) words, bit b of the port is bit b%32
-// of word b/32, so element k sits at bits [k*ew, (k+1)*ew)); then every expected output port
-// as its count elements, each a little-endian integer of 2 bytes (ew <= 16), 4 (ew <= 32) or
-// 8, signed (two's complement) if the port is signed, else unsigned, element k (row-major over the
-// dims) at bytes [k*size, (k+1)*size); then zero bytes up to B, a multiple of 8.  The DUT's
+// Each chunk: its item count n (a little-endian uint64, n >= 1); then n input records of B
+// bytes, each every input port packed in little-endian uint32 words, in the order of the ports
+// line (a port of width W takes ceil(W/32) words, bit b of the port is bit b%32 of word b/32,
+// so element k sits at bits [k*ew, (k+1)*ew)); then per expected output port (in the order of
+// the ports line) its count x n elements, element-major: element k (row-major over the dims)
+// of item i at element position k*n + i, each a little-endian integer of 2 bytes (ew <= 16),
+// 4 (ew <= 32) or 8, signed (two's complement) if the port is signed, else unsigned; then zero
+// bytes up to a multiple of 8.  (Element-major blocks are the model's own layout, items
+// innermost, so the writer copies rows instead of transposing every element.)  The DUT's
 // outputs are decoded element by element and compared with these values.
-// The records end at end of file; a partial record is an error.
+// The chunks end at end of file; a partial chunk is an error.
 #include "V@TOP@.h"
 #include "verilated.h"
 #include <chrono>
@@ -31,6 +34,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <deque>
 #include <memory>
 #include <string>
 #include <type_traits>
@@ -88,7 +92,8 @@ static inline int64_t element(const uint32_t* w, long k, int ew, int sgn, int nw
 // each element is one unaligned 8-byte load at its first byte, a shift and a mask (the
 // buffer has 8 spare bytes past the port's last word)
 template <typename E>
-__attribute__((optimize("O3"))) static bool port_equal(const uint32_t* w, const uint8_t* e, long count, int ew, int sgn) {
+__attribute__((optimize("O3"))) static bool port_equal(const uint32_t* w, const uint8_t* e, long count, int ew, int sgn,
+                                                       long stride) {
     const uint8_t* wb = (const uint8_t*)w;
     const uint64_t mask = (1ULL << ew) - 1;
     const int up = 64 - ew;
@@ -100,32 +105,37 @@ __attribute__((optimize("O3"))) static bool port_equal(const uint32_t* w, const 
         v = (v >> (bit & 7)) & mask;
         const int64_t have = sgn ? (int64_t)(v << up) >> up : (int64_t)v;
         E x;
-        std::memcpy(&x, e + sizeof(E) * k, sizeof(E));
+        std::memcpy(&x, e + stride * k, sizeof(E));
         ok &= have == (int64_t)x;
     }
     return ok;
 }
 
-static bool port_equal(const uint32_t* w, const uint8_t* e, long count, int ew, int sgn, int size) {
+// expected element k of an item at e + k * stride (`size` bytes each)
+static bool port_equal(const uint32_t* w, const uint8_t* e, long count, int ew, int sgn, int size, long stride) {
     if (ew > 57) return false;                       // the element loop below decides
-    if (size == 2) return sgn ? port_equal<int16_t>(w, e, count, ew, 1) : port_equal<uint16_t>(w, e, count, ew, 0);
-    if (size == 4) return sgn ? port_equal<int32_t>(w, e, count, ew, 1) : port_equal<uint32_t>(w, e, count, ew, 0);
-    return port_equal<int64_t>(w, e, count, ew, sgn);
+    if (size == 2) return sgn ? port_equal<int16_t>(w, e, count, ew, 1, stride) : port_equal<uint16_t>(w, e, count, ew, 0, stride);
+    if (size == 4) return sgn ? port_equal<int32_t>(w, e, count, ew, 1, stride) : port_equal<uint32_t>(w, e, count, ew, 0, stride);
+    return port_equal<int64_t>(w, e, count, ew, sgn, stride);
 }
 
-// expected element k of an element block of `size` bytes each (little-endian host), signed
-// or unsigned as the port, returned as the same 64-bit pattern element() gives
-static inline int64_t expected(const uint8_t* e, long k, int size, int sgn) {
+// expected element k of an item (at e + k * stride, `size` bytes each, little-endian host),
+// signed or unsigned as the port, returned as the same 64-bit pattern element() gives
+static inline int64_t expected(const uint8_t* e, long k, int size, int sgn, long stride) {
+    e += stride * k;
     if (size == 2) {
-        if (sgn) { int16_t v; std::memcpy(&v, e + 2 * k, 2); return v; }
-        uint16_t v; std::memcpy(&v, e + 2 * k, 2); return v;
+        if (sgn) { int16_t v; std::memcpy(&v, e, 2); return v; }
+        uint16_t v; std::memcpy(&v, e, 2); return v;
     }
     if (size == 4) {
-        if (sgn) { int32_t v; std::memcpy(&v, e + 4 * k, 4); return v; }
-        uint32_t v; std::memcpy(&v, e + 4 * k, 4); return v;
+        if (sgn) { int32_t v; std::memcpy(&v, e, 4); return v; }
+        uint32_t v; std::memcpy(&v, e, 4); return v;
     }
-    int64_t v; std::memcpy(&v, e + 8 * k, 8); return v;
+    int64_t v; std::memcpy(&v, e, 8); return v;
 }
+
+// one chunk of the stream: items start .. start + n, inputs then element-major outputs
+struct Chunk { long start, n; std::vector<uint64_t> data; };
 
 static std::string index_of(const Layout& p, int k) {
     std::string out;
@@ -173,14 +183,14 @@ int main(int argc, char** argv) {
     long latency = -1, header_bytes = -1;
     int nport = 0;
     bool ports_ok = false;
-    if (!read_line(f, line) || line != "chebyshade-vectors/3")
-        return fail("not a chebyshade-vectors/3 stream; first line: ", line);
+    if (!read_line(f, line) || line != "chebyshade-vectors/4")
+        return fail("not a chebyshade-vectors/4 stream; first line: ", line);
     while (true) {
         if (!read_line(f, line)) return fail("header ends before 'end'", "");
         if (line == "end") break;
         if (line.rfind("top ", 0) == 0) continue;
         if (line.rfind("latency ", 0) == 0) { latency = std::atol(line.c_str() + 8); continue; }
-        if (line.rfind("record_bytes ", 0) == 0) { header_bytes = std::atol(line.c_str() + 13); continue; }
+        if (line.rfind("input_bytes ", 0) == 0) { header_bytes = std::atol(line.c_str() + 12); continue; }
         if (line.rfind("ports ", 0) == 0) {
             if (line != PORTS_LINE)
                 return fail("ports\n  ", line + "\ndo not match the harness\n  " + PORTS_LINE);
@@ -219,27 +229,44 @@ int main(int argc, char** argv) {
     if (!ports_ok) return fail("no ports line", "");
     if (nport != N_IN + N_OUT) return fail("missing port lines", "");
     if (latency < 0) return fail("no latency line", "");
-    std::vector<long> eoff(N_OUT);                // byte offset of each expected output
-    long rec_bytes = 4L * in_words;
-    for (int o = 0; o < N_OUT; o++) {
-        eoff[o] = rec_bytes;
-        rec_bytes += (long)lay[N_IN + o].count * elem_bytes(lay[N_IN + o].ew);
-    }
-    rec_bytes = (rec_bytes + 7) / 8 * 8;
-    if (header_bytes != rec_bytes)
-        return fail("record_bytes differs from the harness's ", std::to_string(rec_bytes));
+    const long in_bytes = 4L * in_words;          // one item's input record
+    long out_bytes = 0;                           // one item's expected outputs
+    for (int o = 0; o < N_OUT; o++) out_bytes += (long)lay[N_IN + o].count * elem_bytes(lay[N_IN + o].ew);
+    if (header_bytes != in_bytes)
+        return fail("input_bytes differs from the harness's ", std::to_string(in_bytes));
     const long LATENCY = latency;
 
     // --- simulation ----------------------------------------------------------------------
     std::unique_ptr<VerilatedContext> ctx(new VerilatedContext);
     std::unique_ptr<V@TOP@> dut(new V@TOP@(ctx.get()));
     V@TOP@& top = *dut;
-    const long R = LATENCY + 2;                      // records kept: item c and item c - LATENCY
-    // records as uint64 so every slot (a multiple of 8 bytes) is aligned for the input words
-    const long rec_u64 = rec_bytes / 8;
-    std::vector<uint64_t> ring((std::size_t)R * rec_u64), zero(rec_u64, 0);
+    // chunks kept from the one holding item c - LATENCY (being compared) to the one holding
+    // item c (being driven); data as uint64 so the input words are aligned
+    std::deque<Chunk> chunks;
+    std::vector<uint64_t> zero(in_bytes / 8 + 1, 0);
     std::vector<uint32_t> got(all_words + 2, 0);    // + 8 spare bytes for port_equal's loads
-    auto slot_of = [&](long c) { return (uint8_t*)&ring[(std::size_t)(c % R) * rec_u64]; };
+    long read_items = 0;                            // items in the chunks read so far
+    // reads the next chunk; false at a clean end of the stream, exits on a partial chunk
+    auto read_chunk = [&]() -> bool {
+        uint64_t cn = 0;
+        std::size_t k = std::fread(&cn, 1, 8, f);
+        if (k == 0 && std::feof(f)) return false;
+        if (k != 8 || cn == 0 || cn > (1UL << 32)) {
+            std::fprintf(stderr, "vector stream: %s after item %ld\n",
+                         std::ferror(f) ? "read error" : k != 8 ? "truncated chunk" : "bad chunk size", read_items);
+            std::exit(2);
+        }
+        const long bytes = ((long)cn * (in_bytes + out_bytes) + 7) / 8 * 8;
+        Chunk ch{read_items, (long)cn, std::vector<uint64_t>(bytes / 8)};
+        if (std::fread(ch.data.data(), 1, bytes, f) != (std::size_t)bytes) {
+            std::fprintf(stderr, "vector stream: %s after item %ld\n",
+                         std::ferror(f) ? "read error" : "truncated chunk", read_items);
+            std::exit(2);
+        }
+        read_items += (long)cn;
+        chunks.push_back(std::move(ch));
+        return true;
+    };
     auto apply = [&](const uint32_t* in) {
 @PUT@
     };
@@ -267,18 +294,15 @@ int main(int argc, char** argv) {
     auto t0 = std::chrono::steady_clock::now();
     for (long c = 0;; c++) {
         const uint32_t* in = (const uint32_t*)zero.data();
-        if (!eof) {
-            uint8_t* slot = slot_of(c);
+        if (!eof && c == read_items) {
             auto r0 = std::chrono::steady_clock::now();
-            std::size_t k = std::fread(slot, 1, rec_bytes, f);
+            if (!read_chunk()) eof = true;
             wait += std::chrono::duration<double>(std::chrono::steady_clock::now() - r0).count();
-            if (k == (std::size_t)rec_bytes) { in = (const uint32_t*)slot; n++; }
-            else if (k == 0 && std::feof(f)) eof = true;
-            else {
-                std::fprintf(stderr, "vector stream: %s after item %ld\n",
-                             std::ferror(f) ? "read error" : "truncated record", n);
-                return 2;
-            }
+        }
+        if (c < read_items) {
+            const Chunk& ch = chunks.back();
+            in = (const uint32_t*)((const uint8_t*)ch.data.data() + (c - ch.start) * in_bytes);
+            n++;
         }
         if (eof && c >= n + LATENCY + 2) { cycles = c; break; }
         apply(in);
@@ -297,16 +321,21 @@ int main(int argc, char** argv) {
             mismatches++;
         }
         if (want_valid) {
-            const uint8_t* rec = slot_of(idx);
+            while (chunks.front().start + chunks.front().n <= idx) chunks.pop_front();
+            const Chunk& ch = chunks.front();
+            const long i = idx - ch.start;
+            const uint8_t* blk = (const uint8_t*)ch.data.data() + ch.n * in_bytes;
             bool item_bad = false;
             for (int o = 0; o < N_OUT; o++) {
                 const uint32_t* g = gout + (offset[N_IN + o] - in_words);
                 const Layout& p = lay[N_IN + o];
                 const int nw = words[N_IN + o], size = elem_bytes(p.ew);
-                const uint8_t* e = rec + eoff[o];
-                if (port_equal(g, e, p.count, p.ew, p.sgn, size)) continue;
+                const long stride = ch.n * size;          // element k of this item: k * stride
+                const uint8_t* e = blk + i * size;
+                blk += p.count * stride;
+                if (port_equal(g, e, p.count, p.ew, p.sgn, size, stride)) continue;
                 for (long k = 0; k < p.count; k++) {
-                    const int64_t want = expected(e, k, size, p.sgn), have = element(g, k, p.ew, p.sgn, nw);
+                    const int64_t want = expected(e, k, size, p.sgn, stride), have = element(g, k, p.ew, p.sgn, nw);
                     if (want == have) continue;
                     if (mismatches < max_reports)
                         std::printf("MISMATCH item=%ld port=%s element=%ld index=%s expected=%lld got=%lld\n",
