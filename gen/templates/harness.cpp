@@ -24,8 +24,9 @@
 // of item i at element position k*n + i, each a little-endian integer of 2 bytes (ew <= 16),
 // 4 (ew <= 32) or 8, signed (two's complement) if the port is signed, else unsigned; then zero
 // bytes up to a multiple of 8.  (Element-major blocks are the model's own layout, items
-// innermost, so the writer copies rows instead of transposing every element.)  The DUT's
-// outputs are decoded element by element and compared with these values.
+// innermost, so the writer copies rows instead of transposing every element; the harness
+// reorders each chunk's expected values item by item once, in cache-sized tiles, as it reads
+// the chunk.)  The DUT's outputs are decoded element by element and compared with these values.
 // The chunks end at end of file; a partial chunk is an error.
 #include "V@TOP@.h"
 #include "verilated.h"
@@ -135,7 +136,25 @@ static inline int64_t expected(const uint8_t* e, long k, int size, int sgn, long
 }
 
 // one chunk of the stream: items start .. start + n, inputs then element-major outputs
-struct Chunk { long start, n; std::vector<uint64_t> data; };
+// (data, as read), and the expected outputs item-major (exp: item i's port o at
+// i * out_bytes + eoff[o], its element k at + k * size), so each item's comparison reads
+// contiguous memory
+struct Chunk { long start, n; std::vector<uint64_t> data, exp; };
+
+// element-major (count x n) -> item-major (n items of `stride` bytes, the port's elements
+// at `off`), in tiles that stay in cache
+template <typename E>
+__attribute__((optimize("O3"))) static void to_items(const uint8_t* src, uint8_t* dst, long count, long n,
+                                                     long stride, long off) {
+    const long T = 32;
+    for (long k0 = 0; k0 < count; k0 += T)
+        for (long i0 = 0; i0 < n; i0 += T) {
+            const long k1 = k0 + T < count ? k0 + T : count, i1 = i0 + T < n ? i0 + T : n;
+            for (long k = k0; k < k1; k++)
+                for (long i = i0; i < i1; i++)
+                    std::memcpy(dst + i * stride + off + k * (long)sizeof(E), src + (k * n + i) * (long)sizeof(E), sizeof(E));
+        }
+}
 
 static std::string index_of(const Layout& p, int k) {
     std::string out;
@@ -231,7 +250,11 @@ int main(int argc, char** argv) {
     if (latency < 0) return fail("no latency line", "");
     const long in_bytes = 4L * in_words;          // one item's input record
     long out_bytes = 0;                           // one item's expected outputs
-    for (int o = 0; o < N_OUT; o++) out_bytes += (long)lay[N_IN + o].count * elem_bytes(lay[N_IN + o].ew);
+    std::vector<long> eoff(N_OUT);                // byte offset of each port in them
+    for (int o = 0; o < N_OUT; o++) {
+        eoff[o] = out_bytes;
+        out_bytes += (long)lay[N_IN + o].count * elem_bytes(lay[N_IN + o].ew);
+    }
     if (header_bytes != in_bytes)
         return fail("input_bytes differs from the harness's ", std::to_string(in_bytes));
     const long LATENCY = latency;
@@ -262,6 +285,17 @@ int main(int argc, char** argv) {
             std::fprintf(stderr, "vector stream: %s after item %ld\n",
                          std::ferror(f) ? "read error" : "truncated chunk", read_items);
             std::exit(2);
+        }
+        ch.exp.resize(((long)cn * out_bytes + 7) / 8);
+        const uint8_t* src = (const uint8_t*)ch.data.data() + (long)cn * in_bytes;
+        uint8_t* dst = (uint8_t*)ch.exp.data();
+        for (int o = 0; o < N_OUT; o++) {
+            const long count = lay[N_IN + o].count;
+            const int size = elem_bytes(lay[N_IN + o].ew);
+            if (size == 2) to_items<uint16_t>(src, dst, count, (long)cn, out_bytes, eoff[o]);
+            else if (size == 4) to_items<uint32_t>(src, dst, count, (long)cn, out_bytes, eoff[o]);
+            else to_items<uint64_t>(src, dst, count, (long)cn, out_bytes, eoff[o]);
+            src += count * (long)cn * size;
         }
         read_items += (long)cn;
         chunks.push_back(std::move(ch));
@@ -323,16 +357,14 @@ int main(int argc, char** argv) {
         if (want_valid) {
             while (chunks.front().start + chunks.front().n <= idx) chunks.pop_front();
             const Chunk& ch = chunks.front();
-            const long i = idx - ch.start;
-            const uint8_t* blk = (const uint8_t*)ch.data.data() + ch.n * in_bytes;
+            const uint8_t* rec = (const uint8_t*)ch.exp.data() + (idx - ch.start) * out_bytes;
             bool item_bad = false;
             for (int o = 0; o < N_OUT; o++) {
                 const uint32_t* g = gout + (offset[N_IN + o] - in_words);
                 const Layout& p = lay[N_IN + o];
                 const int nw = words[N_IN + o], size = elem_bytes(p.ew);
-                const long stride = ch.n * size;          // element k of this item: k * stride
-                const uint8_t* e = blk + i * size;
-                blk += p.count * stride;
+                const long stride = size;                 // element k of this item: k * stride
+                const uint8_t* e = rec + eoff[o];
                 if (port_equal(g, e, p.count, p.ew, p.sgn, size, stride)) continue;
                 for (long k = 0; k < p.count; k++) {
                     const int64_t want = expected(e, k, size, p.sgn, stride), have = element(g, k, p.ew, p.sgn, nw);
