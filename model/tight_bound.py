@@ -37,9 +37,13 @@ depends on.
    (box inputs) -> the midpoint error; columns from (vertex or midpoint) pairs; rows from
    column outputs.  An inner block's end error enters as a radial part (a scalar symbol
    times the end) plus a tangential *ball* (any vector orthogonal to the end with that
-   norm); the projections of a ball or a box symbol on the ends (through ``x = A.B``) are
-   grouped with its direct term into one operator per symbol whose norm is computed in
-   the block's own frame, so the correlation of a wrong end and a wrong angle is kept.  Each level is
+   norm), and again as one *sphere* (any vector of the end's 2-norm bound, which is below
+   the sum of the radial and tangential bounds); both are sound, each metric takes the
+   smaller per sub-interval (NARROW at 1,024 sub-intervals: angle 0.982 -> 0.827 deg,
+   length 0.0195 -> 0.0124).  The projections of a ball or a box symbol on the ends
+   (through ``x = A.B``) are grouped with its direct term into one operator per symbol
+   whose norm is computed in the block's own frame, so the correlation of a wrong end and
+   a wrong angle is kept.  Each level is
    evaluated over the widest pair it can see, proven by :func:`level_spans` (dichotomy
    ``theta_max``; columns the midsegment bound, 60 deg at 90 deg; rows a branch and bound
    over the triangle's side lengths, 61.1 deg at 90 deg).
@@ -622,15 +626,22 @@ def _theta_frame(theta_max_deg, n):
 def _end(be, kind, which, fmt_n, bounds, n):
     """End normal ``which`` (0 = A, 1 = B) of a block with an input error of ``kind``:
     ``box`` (a processor input rounded half-up: half an ulp per component) or ``ball`` (an
-    inner normal's error, ``bounds = (E_rad, E_tan, E_inf)``: a radial part ``e_r X``,
+    inner normal's error, ``bounds = (E_rad, E_tan, E_inf, E2)``: a radial part ``e_r X``,
     ``|e_r| <= E_rad``, a scalar symbol, plus a tangential vector ``eps``, ``eps . X = 0``,
-    ``|eps| <= E_tan``, with ``X`` the exact end)."""
+    ``|eps| <= E_tan``, with ``X`` the exact end) or ``sphere`` (the same error as one
+    vector ``delta``, ``|delta| <= E2``, in any direction: where ``E2 < E_rad + E_tan`` it
+    is the smaller set, but it forgets the split into radial and tangential parts)."""
     val = [Af(1.0), Af(0.0)] if which == 0 else [Af(0.0), Af(1.0)]
     z = np.zeros(n)
     if kind == "box":
         half = fmt_n.ulp / 2
         return V(val, {}, {("in", which): Af(half)}, {}, z, fmt_n)
-    er, et, ei = bounds
+    er, et, ei, e2 = bounds
+    if kind == "sphere":
+        key = ("sph", which)
+        be.balls[key] = (e2, min(e2, ei))
+        return V(val, {}, {}, {key: Af(1.0)}, z, fmt_n)
+    assert kind == "ball", kind
     key = ("eps", which)
     be.balls[key] = (et, min(et, ei + er))
     rad = [Af(er), Af(0.0)] if which == 0 else [Af(0.0), Af(er)]
@@ -856,26 +867,39 @@ def level_spans(theta_max_deg: float, w: int = 9) -> dict:
     return {"dichotomy": theta_max_deg, "columns": max(theta_max_deg / 2, mid), "rows": rows}
 
 
+def _block_bound_min(cfg: Config, ends, bounds, n, span_deg):
+    """:func:`block_bound` of a basic block with every ``ball`` end taken both ways (``ball``
+    and ``sphere``, :func:`_end`): each is a sound model of the same end error, so each
+    metric of each output is bounded by the smaller of the two, per sub-interval."""
+    alts = [ends, tuple("sphere" if e == "ball" else e for e in ends)]
+    best = None
+    for a in alts:
+        r = block_bound(cfg, basic_block, a, bounds, n, span_deg)
+        best = r if best is None else [tuple(np.minimum(p, q) for p, q in zip(x, y))
+                                       for x, y in zip(best, r)]
+    return best
+
+
 def _cheb_levels(cfg: Config, n):
     fn = cfg.derived.formats["normal"]
     u = fn.ulp
     s3 = math.sqrt(3) * u / 2
     vin = (s3, u / 2, s3, s3)                       # (E2, Einf, Erad, Etan) of a rounded input
     mid = _mx(block_bound(cfg, dichotomy, ("box", "box"), n=n)[0])
-    e_mid = (mid[2], mid[3], mid[1])
+    e_mid = (mid[2], mid[3], mid[1], mid[0])
     # columns: (vertex, midpoint), (midpoint, midpoint), (midpoint, vertex)
     cols = None
     spans = level_spans(cfg.theta_max_deg, cfg.w)
     for ends in (("box", "ball"), ("ball", "ball"), ("ball", "box")):
-        r = [_mx(o) for o in block_bound(cfg, basic_block, ends, (e_mid, e_mid), n,
-                                         spans["columns"])]
+        r = [_mx(o) for o in _block_bound_min(cfg, ends, (e_mid, e_mid), n, spans["columns"])]
         cols = r if cols is None else [tuple(max(p, q) for p, q in zip(a, b))
                                        for a, b in zip(cols, r)]
     # row inputs: any column output (its ends are vertices or midpoints)
     allc = cols + [vin, mid]
-    e_col = (max(c[2] for c in allc), max(c[3] for c in allc), max(c[1] for c in allc))
-    rows = [_mx(r) for r in block_bound(cfg, basic_block, ("ball", "ball"), (e_col, e_col), n,
-                                        spans["rows"])]
+    e_col = (max(c[2] for c in allc), max(c[3] for c in allc), max(c[1] for c in allc),
+             max(c[0] for c in allc))
+    rows = [_mx(r) for r in _block_bound_min(cfg, ("ball", "ball"), (e_col, e_col), n,
+                                             spans["rows"])]
     # lattice normals: vertices, midpoints, column outputs, row outputs
     every = [vin, mid] + cols + rows[1:-1]
     return {"inputs": vin, "dichotomy": mid, "columns": cols, "rows": rows}, every
