@@ -785,17 +785,36 @@ class Evaluator:
         return self._exact[key]
 
     def _worst(self, cfg: Config, early_exit: bool) -> dict:
-        from .worst_light import worst_light
+        """The worst-light criterion.  Where :func:`model.worst_light.point_bounds` covers
+        the configuration, one pruned search over every triangle (``worst_light(...,
+        prune=True)``: points in order of their proven per-point bound, so that only those
+        that can hold the maximum are searched; a failing configuration stops at the first
+        batch over the target); else chunk by chunk, the widest triangles first."""
+        from .worst_light import prunable, worst_light
         dmax = smax = 0.0
         done = 0
         worst = {}
         light0 = self.lights[0]
-        for c, (a, b) in enumerate(self._chunks()):
+        chunks = self._chunks()
+        stop = (self.target.diffuse_lsb, self.target.specular_lsb) if early_exit else None
+
+        def raw_of(a, b):
             lt = _take_light(light0, np.arange(a, b), len(self.tris))
-            raw = run_raw(quantise_inputs(self.tris[a:b], cfg, lt), cfg)
-            r = worst_light(cfg, self.tris[a:b], raw_normals=raw.normals,
-                            exact=self.exact(cfg.w, c), material=self.material,
-                            seed=c)
+            return run_raw(quantise_inputs(self.tris[a:b], cfg, lt), cfg).normals
+
+        pruned = prunable(cfg)
+        if pruned:
+            raw = np.concatenate([raw_of(a, b) for a, b in chunks])
+            ex = np.concatenate([self.exact(cfg.w, c) for c in range(len(chunks))])
+            runs = [(0, lambda: worst_light(cfg, self.tris, raw_normals=raw, exact=ex,
+                                            material=self.material, seed=0, prune=True,
+                                            stop_above=stop))]
+        else:
+            runs = [(a, lambda a=a, b=b, c=c: worst_light(
+                cfg, self.tris[a:b], raw_normals=raw_of(a, b), exact=self.exact(cfg.w, c),
+                material=self.material, seed=c)) for c, (a, b) in enumerate(chunks)]
+        for a, run in runs:
+            r = run()
             best = {"diffuse": dmax, "specular": smax}
             for key in ("diffuse", "specular"):
                 v = r[key]["worst_light_max_lsb"]
@@ -808,13 +827,15 @@ class Evaluator:
                     worst[key] = e
                     best[key] = max(best[key], v)
             dmax, smax = best["diffuse"], best["specular"]
-            done = b
+            done = a + r["triangles"]
             if self.progress:
                 self.progress(done, len(self.tris))
             if early_exit and not self.target.met({"diffuse_lsb": dmax, "specular_lsb": smax}):
                 break
         m = {"diffuse_lsb": dmax, "specular_lsb": smax, "triangles_checked": int(done),
              "triangles": int(len(self.tris)), "lights": "worst", "worst_light": worst}
+        if pruned:
+            m["points"] = r["points"]
         return m
 
     def __call__(self, cfg: Config, early_exit: bool = True) -> dict:

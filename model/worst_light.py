@@ -59,6 +59,17 @@ evaluations and ~4,000 float ones (the scans and dot-table predictions); fixed m
 vectorised over chunks of 8 triangles: ``chebyshade error`` prints the measured time per
 triangle (``worst_light.ms_per_triangle`` in its JSON).  The dot tables cost one shade
 evaluation per value of ``normal`` (2^(F+1)), once per configuration and material.
+
+**Pruning** (``worst_light(..., prune=True)``, what ``chebyshade scene`` uses): for the
+maximum over many triangles only the points whose error *can* reach it matter.
+:func:`point_bounds` proves per point an upper bound of the error under any light (from
+``|N_hw - N|`` and its radial and tangential parts, the roundings of L, H, the dots, the
+power chain and the output); points are searched in order of that bound, worst first, and
+the search ends once every remaining bound is at most the largest error found.  The
+maximum is the full search's (up to its randomness: the points it decides are searched in
+full).  Measured (2 shared cores, loaded): default preset, icosphere-2's 320 triangles, scene
+material: 114 -> 6.9 ms a triangle (256 + 3,584 of 72,000 points searched); teapot (6,482
+split triangles, w = 5): one evaluation 20 min (extrapolated, 190 ms a triangle) -> 8.5 s.
 """
 from __future__ import annotations
 
@@ -73,9 +84,9 @@ from .config import Config
 from .fixed import IntBackend, quantise_real
 from .lattice import lattice_map
 
-__all__ = ["worst_light", "bittrue_shade", "exact_shade", "diffuse_candidates",
-           "specular_frame", "dot_table", "alpha_max", "hardware_normals", "light_of",
-           "WORST_LIGHT_NOTE"]
+__all__ = ["worst_light", "point_bounds", "prunable", "bittrue_shade", "exact_shade",
+           "diffuse_candidates", "specular_frame", "dot_table", "alpha_max", "hardware_normals",
+           "light_of", "WORST_LIGHT_NOTE"]
 
 #: a sentence for reports: what the worst-light figure is
 WORST_LIGHT_NOTE = ("max over lattice points of the error under the worst light found per point "
@@ -468,32 +479,40 @@ def _search_chunk(cfg: Config, nraw, N, rng, material=None):
     """Per point (T, P) worst diffuse and specular errors and their lights (``_Best``).
     ``material``: None (I_l = 1 and the k's chosen per point) or a fixed
     ``(I_l, k_a, k_d, k_s)`` (directions only)."""
-    fn = cfg.derived.formats["normal"]
+    return (_search_kind(cfg, nraw, N, rng, material, "diffuse"),
+            _search_kind(cfg, nraw, N, rng, material, "specular"))
+
+
+def _search_kind(cfg: Config, nraw, N, rng, material, which):
+    """The search of :func:`_search_chunk` for one term (``diffuse`` or ``specular``)."""
     if material is not None:
-        return _search_fixed(cfg, nraw, N, rng, material)
+        return _search_fixed(cfg, nraw, N, rng, material, which)
+    fn = cfg.derived.formats["normal"]
     Nh = nraw * fn.ulp
     n = cfg.spec_exp
-    # --- diffuse: analytic candidates, then perturbations, then rounding alignment
-    bd = _Best(N.shape[:-1])
-    Lc = diffuse_candidates(N, Nh)                                  # (T, P, 8, 3)
-    dh = np.maximum(0, _dot(Nh[..., None, :], Lc))
-    de = np.maximum(0, _dot(N[..., None, :], Lc))
-    kd = _kmax(cfg, dh, de)
-    k = np.stack([np.zeros_like(kd), kd, np.zeros_like(kd)], axis=-1)
-    _evaluate(cfg, nraw, N, bd, "diffuse", Lc, k)
-    Lp = _perturb(rng, bd.L, fn.ulp, REFINE)
-    kp = np.broadcast_to(bd.k[..., None, :], Lp.shape).copy()
-    kp[..., 1] = _kmax(cfg, np.maximum(0, _dot(Nh[..., None, :], Lp)),
-                       np.maximum(0, _dot(N[..., None, :], Lp)))
-    _evaluate(cfg, nraw, N, bd, "diffuse", Lp, kp)
-    ka = _align_ks(cfg, bd.k, "diffuse", 2 * ALIGN)
-    Lb = np.broadcast_to(bd.L[..., None, :], ka.shape)
-    _evaluate(cfg, nraw, N, bd, "diffuse", Lb, ka)
-    _table_stage(cfg, nraw, N, bd, "diffuse", 1.0, (0.0, 1.0, 0.0))
-    Lp = _perturb(rng, bd.L, fn.ulp, 2 * REFINE)                    # at the aligned k's
-    kp = np.broadcast_to(bd.k[..., None, :], Lp.shape)
-    _evaluate(cfg, nraw, N, bd, "diffuse", Lp, kp)
-    # --- specular: 1-D in the angle a between H and N, per sign of the lean
+    if which == "diffuse":
+        # analytic candidates, then perturbations, then rounding alignment
+        bd = _Best(N.shape[:-1])
+        Lc = diffuse_candidates(N, Nh)                                  # (T, P, 8, 3)
+        dh = np.maximum(0, _dot(Nh[..., None, :], Lc))
+        de = np.maximum(0, _dot(N[..., None, :], Lc))
+        kd = _kmax(cfg, dh, de)
+        k = np.stack([np.zeros_like(kd), kd, np.zeros_like(kd)], axis=-1)
+        _evaluate(cfg, nraw, N, bd, "diffuse", Lc, k)
+        Lp = _perturb(rng, bd.L, fn.ulp, REFINE)
+        kp = np.broadcast_to(bd.k[..., None, :], Lp.shape).copy()
+        kp[..., 1] = _kmax(cfg, np.maximum(0, _dot(Nh[..., None, :], Lp)),
+                           np.maximum(0, _dot(N[..., None, :], Lp)))
+        _evaluate(cfg, nraw, N, bd, "diffuse", Lp, kp)
+        ka = _align_ks(cfg, bd.k, "diffuse", 2 * ALIGN)
+        Lb = np.broadcast_to(bd.L[..., None, :], ka.shape)
+        _evaluate(cfg, nraw, N, bd, "diffuse", Lb, ka)
+        _table_stage(cfg, nraw, N, bd, "diffuse", 1.0, (0.0, 1.0, 0.0))
+        Lp = _perturb(rng, bd.L, fn.ulp, 2 * REFINE)                    # at the aligned k's
+        kp = np.broadcast_to(bd.k[..., None, :], Lp.shape)
+        _evaluate(cfg, nraw, N, bd, "diffuse", Lp, kp)
+        return bd
+    # specular: 1-D in the angle a between H and N, per sign of the lean
     bs = _Best(N.shape[:-1])
     Hc = _specular_candidates(cfg, N, Nh)
 
@@ -516,11 +535,11 @@ def _search_chunk(cfg: Config, nraw, N, rng, material=None):
     Hp = _perturb(rng, bs.H, fn.ulp, 2 * REFINE)
     kp = np.broadcast_to(bs.k[..., None, :], Hp.shape)
     _evaluate(cfg, nraw, N, bs, "specular", Hp, kp)
-    return bd, bs
+    return bs
 
 
-def _search_fixed(cfg: Config, nraw, N, rng, material):
-    """:func:`_search_chunk` for a fixed material: the same direction candidates, then the
+def _search_fixed(cfg: Config, nraw, N, rng, material, which):
+    """:func:`_search_kind` for a fixed material: the same direction candidates, then the
     dot-table refinement (:func:`_table_stage`: directions are all that can move the
     output rounding) and small perturbations."""
     fn = cfg.derived.formats["normal"]
@@ -545,9 +564,94 @@ def _search_fixed(cfg: Config, nraw, N, rng, material):
         best.update(e, V, V, kk)
         return best
 
-    bd = stages("diffuse", diffuse_candidates(N, Nh))
-    bs = stages("specular", _specular_candidates(cfg, N, Nh, I_l * k3[2]))
-    return bd, bs
+    if which == "diffuse":
+        return stages("diffuse", diffuse_candidates(N, Nh))
+    return stages("specular", _specular_candidates(cfg, N, Nh, I_l * k3[2]))
+
+
+def prunable(cfg: Config) -> bool:
+    """Whether :func:`point_bounds` covers ``cfg`` (not the shading options)."""
+    return (cfg.shade_frac, cfg.shade_products, cfg.spec_table) == (0, "point", 0)
+
+
+#: angle cells (between H and the exact normal, over [0, pi/2]) of :func:`point_bounds`;
+#: the pruned search bounds every point with ``COARSE_CELLS`` first, then with
+#: ``BOUND_CELLS`` only the points that the coarse bound does not already rule out
+BOUND_CELLS = 96
+COARSE_CELLS = 12
+
+
+def point_bounds(cfg: Config, nraw, N, material=None, cells: int = BOUND_CELLS):
+    """Upper bounds (LSB) of the diffuse and the specular error that *any* light can give
+    at each lattice point, from its hardware normal ``nraw`` (raw, ``normal``) and exact
+    unit normal ``N`` (..., 3) -- a proof per point, used to skip points whose error cannot
+    exceed the largest found (:func:`worst_light` with ``prune``).  ``material`` fixed
+    ``(I_l, k_a, k_d, k_s)`` or None (any in [0, 1]).  Returns ``None`` for the shading
+    options (``shade_frac``, ``shade_products = triangle``, ``spec_table``), which it does
+    not cover.
+
+    With ``delta = N_hw - N`` (radial part ``d_r``, tangential ``d_t``), the light rounded
+    half-up into ``normal`` (``|N_hw.(L_q - L)| <= |N_hw|_1 u / 2 = e_L``) and the dot
+    rounded (``rho``: half an ulp of ``dot``, an ulp for ``floor``), ``|d_hw - d| <= |delta| +
+    e_L + rho = e`` for either dot (``max(0, .)`` is 1-Lipschitz), so
+
+    - diffuse ``<= |I^ k_a^ - I k_a| + |I^ k_d^ - I k_d| (1 + e) + I k_d e + rho_out`` (the
+      products of the rounded ``I_l``, ``k`` are exact; the output's clamp to [0, top] is
+      1-Lipschitz, as the reference's);
+    - specular: per cell ``[psi0, psi1]`` of the angle between ``H`` and ``N`` (and one cell
+      for ``psi > 90 deg``, where ``N.H <= 0``), ``h = cos psi <= cos psi0 = h1`` and
+      ``|delta.H| <= |d_r| cos psi0 + |d_t| sin psi1``; the square-and-multiply chain, every
+      product rounded (``rho``) and clamped into the dot format that holds the exact
+      power: ``err' = err (2 h1^k + err) + rho`` (square), ``err (h1 + e) + h1^k e + rho``
+      (times ``h``); then ``|I^ k_s^ - I k_s| (h1^n + err) + I k_s err + rho_out``.
+
+    Free material: ``I k <= 1`` and ``|I^ k^ - I k| <= 2 l + l^2`` (``l`` half an ulp of
+    ``light``).  ``cells``: the number of cells over [0, 90 deg]; the bound of a cell holds
+    for its sub-cells, so fewer cells give a larger (still sound) bound, sooner."""
+    if not prunable(cfg):
+        return None
+    fm = cfg.derived.formats
+    fn, fl = fm["normal"], fm["light"]
+    rho = (lambda f: f.ulp if cfg.rounding == "floor" else f.ulp / 2)  # noqa: E731
+    rd, ro = rho(fm["dot"]), rho(fm["out"])
+    if material is None:
+        ul = fl.ulp / 2
+        dk = 2 * ul + ul * ul
+        da = dd = ds = dk
+        ikd = iks = 1.0
+    else:
+        I, ka, kd, ks = (float(v) for v in material)
+        q = lambda v: float(quantise_real(np.float64(v), fl)) * fl.ulp  # noqa: E731
+        Iq = q(I)
+        da, dd, ds = (abs(Iq * q(k) - I * k) for k in (ka, kd, ks))
+        ikd, iks = I * kd, I * ks
+    Nh = np.asarray(nraw, dtype=np.float64) * fn.ulp
+    delta = Nh - N
+    dn = np.linalg.norm(delta, axis=-1)
+    dr = np.abs(_dot(delta, N))
+    dt = np.sqrt(np.maximum(dn * dn - dr * dr, 0.0))
+    eL = np.abs(Nh).sum(axis=-1) * fn.ulp / 2
+    pad = 1 + 1e-12
+    e = (dn + eL + rd) * pad
+    ud = (da + dd * (1 + e) + ikd * e + ro) * pad
+    # specular cells, on a trailing axis
+    ps = np.linspace(0.0, math.pi / 2, cells + 1)
+    c0 = np.minimum(1.0, np.cos(ps[:-1]) * pad)
+    h1 = np.append(c0, 0.0)                    # beyond 90 deg the exact N.H is clipped to 0
+    hr = np.append(c0, 1.0)                    # and |cos psi| <= 1 there
+    s1 = np.append(np.minimum(1.0, np.sin(ps[1:]) * pad), 1.0)
+    eh = ((dr[..., None] * hr + dt[..., None] * s1) + (eL + rd)[..., None]) * pad
+    err, k = eh, 1
+    for bit in bin(cfg.spec_exp)[3:]:
+        err = (err * (2 * h1 ** k * pad + err) + rd) * pad
+        k *= 2
+        if bit == "1":
+            err = (err * (h1 + eh) + h1 ** k * pad * eh + rd) * pad
+            k += 1
+    us = ((ds * (h1 ** k * pad + err) + iks * err + ro) * pad).max(axis=-1)
+    top = 1.0 - fm["out"].ulp
+    scale = 2.0 ** cfg.out_bits
+    return np.minimum(ud, top) * scale * pad, np.minimum(us, top) * scale * pad
 
 
 def hardware_normals(cfg: Config, tris, engine: str = "fast") -> np.ndarray:
@@ -557,7 +661,8 @@ def hardware_normals(cfg: Config, tris, engine: str = "fast") -> np.ndarray:
 
 
 def worst_light(cfg: Config, tris, raw_normals=None, exact=None, seed: int = 0,
-                chunk: int = 8, progress=None, stop_above=None, material=None) -> dict:
+                chunk: int = 8, progress=None, stop_above=None, material=None,
+                prune: bool = False) -> dict:
     """Worst light per triangle and lattice point (module docstring) for triangles ``tris``
     (T, 3, 3) [triangle][A, B, C][xyz], unit vertex normals.
 
@@ -569,6 +674,15 @@ def worst_light(cfg: Config, tris, raw_normals=None, exact=None, seed: int = 0,
     direction for that material, e.g. a scene's).
     ``progress(done, total)`` is called after every chunk; ``stop_above = (d, s)`` stops
     after the first chunk whose diffuse or specular maximum exceeds it (``stopped`` set).
+
+    ``prune``: search only the points that can matter for the maximum -- points are taken
+    in order of their proven per-point bound (:func:`point_bounds`), worst first, in
+    batches of ``chunk`` x 32 points, and the search stops once every remaining point's
+    bound is at most the largest error found (it cannot exceed it).  The maxima (and the
+    reported triangle, point and light) are then those of the full search up to its
+    randomness; ``per_triangle`` holds the maxima of the searched points only (NaN where
+    none of a triangle's points was searched), ``points`` what was searched.  Falls back
+    to the full search where :func:`point_bounds` does not apply.
 
     Returns a dict: ``diffuse`` / ``specular`` each with ``worst_light_max_lsb``, the worst
     ``triangle`` (index and vertex normals ``A``, ``B``, ``C``), lattice point ``point``
@@ -588,25 +702,23 @@ def worst_light(cfg: Config, tris, raw_normals=None, exact=None, seed: int = 0,
     worst = {"diffuse": None, "specular": None}
     done = 0
     stopped = False
-    for a in range(0, T, chunk):
+    bounds = None
+    if prune and T:
+        nraw_all, N_all, ij = _points(cfg, raw_normals, exact)
+        bounds = point_bounds(cfg, nraw_all, N_all, material, COARSE_CELLS)
+    if bounds is not None:
+        done, stopped, points = _pruned(cfg, tris, nraw_all, N_all, ij, bounds, rng, material,
+                                        32 * chunk, stop_above, per, worst)
+        if progress:
+            progress(done, T)
+    for a in range(0, T if bounds is None else 0, chunk):
         b = min(T, a + chunk)
         nraw, N, ij = _points(cfg, raw_normals[a:b], exact[a:b])
         bd, bs = _search_chunk(cfg, nraw, N, rng, material)
         for key, best in (("diffuse", bd), ("specular", bs)):
             per[key][a:b] = best.err.max(axis=-1)
             t, p = np.unravel_index(int(np.argmax(best.err)), best.err.shape)
-            e = float(best.err[t, p])
-            if worst[key] is None or e > worst[key]["worst_light_max_lsb"]:
-                L, H, k = best.L[t, p], best.H[t, p], best.k[t, p]
-                worst[key] = {
-                    "worst_light_max_lsb": e,
-                    "triangle": {"index": int(a + t), "A": tris[a + t, 0].tolist(),
-                                 "B": tris[a + t, 1].tolist(), "C": tris[a + t, 2].tolist()},
-                    "point": [int(ij[p, 0]), int(ij[p, 1])],
-                    "light": {"L": L.tolist(), "H": H.tolist(), "V": (2 * _dot(L, H) * H - L).tolist(),
-                              "I_l": 1.0 if material is None else float(material[0]),
-                              "k_a": float(k[0]), "k_d": float(k[1]), "k_s": float(k[2])},
-                }
+            _record(worst, key, best, t, p, a + t, tris, ij[p], material)
         done = b
         if progress:
             progress(done, T)
@@ -623,11 +735,81 @@ def worst_light(cfg: Config, tris, raw_normals=None, exact=None, seed: int = 0,
                      "H = V = L (diffuse)"}
     if stopped:
         out["stopped"] = True
+    if bounds is not None:
+        out["points"] = points
     for key in ("diffuse", "specular"):
         w = worst[key] or {"worst_light_max_lsb": 0.0}
         w["per_triangle"] = per[key][:done]
         out[key] = w
     return out
+
+
+def _record(worst, key, best, t, p, tri, tris, ij, material):
+    """Keep ``best``'s entry (t, p) -- triangle ``tri``, lattice point ``ij`` -- as the worst
+    of ``key`` if it is."""
+    e = float(best.err[t, p])
+    if worst[key] is None or e > worst[key]["worst_light_max_lsb"]:
+        L, H, k = best.L[t, p], best.H[t, p], best.k[t, p]
+        worst[key] = {
+            "worst_light_max_lsb": e,
+            "triangle": {"index": int(tri), "A": tris[tri, 0].tolist(),
+                         "B": tris[tri, 1].tolist(), "C": tris[tri, 2].tolist()},
+            "point": [int(ij[0]), int(ij[1])],
+            "light": {"L": L.tolist(), "H": H.tolist(), "V": (2 * _dot(L, H) * H - L).tolist(),
+                      "I_l": 1.0 if material is None else float(material[0]),
+                      "k_a": float(k[0]), "k_d": float(k[1]), "k_s": float(k[2])},
+        }
+
+
+def _pruned(cfg, tris, nraw, N, ij, bounds, rng, material, batch, stop_above, per, worst):
+    """The pruned search of :func:`worst_light` (``prune``): per term, points in order of
+    their bound, worst first, in batches, until the next bound is at most the largest error
+    found (or ``stop_above`` is exceeded).  Fills ``per`` and ``worst``; returns ``(done,
+    stopped, points)``: triangles covered, whether it stopped early, and per term the
+    points searched, the points in all and the largest bound of the points not searched."""
+    T, P = N.shape[:2]
+    ud, us = bounds
+    points = {"total": int(T * P)}
+    stopped = False
+    seen = np.zeros(T, dtype=bool)
+    nr2, N2 = nraw.reshape(-1, 3), N.reshape(-1, 3)
+    for key, U in (("specular", us), ("diffuse", ud)):
+        flat = U.reshape(-1).copy()
+        done_pt = np.zeros(len(flat), dtype=bool)
+        refined = key == "diffuse"              # the specular bounds are coarse at first
+        cur = -1.0
+        n_searched = 0
+        limit = None if stop_above is None else stop_above[0 if key == "diffuse" else 1]
+        while not stopped:
+            open_ = np.flatnonzero(~done_pt & (flat > cur))
+            if not len(open_):
+                break
+            if not refined and n_searched:
+                # the fine bounds, only where the coarse ones leave the point open
+                fine = point_bounds(cfg, nr2[open_], N2[open_], material, BOUND_CELLS)[1]
+                flat[open_] = np.minimum(flat[open_], fine)
+                refined = True
+                continue
+            sel = open_[np.argsort(-flat[open_], kind="stable")[:batch]]
+            done_pt[sel] = True
+            n_searched += len(sel)
+            t, p = np.divmod(sel, P)
+            best = _search_kind(cfg, nraw[t, p][None], N[t, p][None], rng, material, key)
+            err = best.err[0]
+            np.fmax.at(per[key], t, err)
+            seen[t] = True
+            j = int(np.argmax(err))
+            _record(worst, key, best, 0, j, t[j], tris, ij[p[j]], material)
+            cur = max(cur, float(err[j]))
+            if limit is not None and cur > limit:
+                stopped = True
+        rest = flat[~done_pt]
+        points[key] = {"searched": int(n_searched),
+                       "largest_bound_not_searched": float(rest.max()) if len(rest) else 0.0}
+        if stopped:
+            break
+    done = int(seen.sum()) if stopped else T
+    return done, stopped, points
 
 
 def light_of(entry: dict) -> Light:

@@ -48,10 +48,11 @@ def test_analytic_diffuse_maximiser_agrees_with_brute_force():
         assert best <= np.linalg.norm(d) + 1e-15
 
 
-def dense_sample(cfg, tris, m, seed, material=None):
+def dense_sample(cfg, tris, m, seed, material=None, per_point=False):
     """Max bit-true error over ``m`` independent random lights per lattice point: L uniform
     on the sphere; H within 40 deg of the exact normal (where N.H^n is not negligible);
-    with ``material`` None, k_a in [0, 0.3], k_d, k_s in [0, 1] on the light grid."""
+    with ``material`` None, k_a in [0, 0.3], k_d, k_s in [0, 1] on the light grid.
+    ``per_point``: the maxima per triangle and point, (T, P) arrays."""
     rng = np.random.default_rng(seed)
     raw = hardware_normals(cfg, tris)
     ex = ref.normal_block(tris[:, 0], tris[:, 1], tris[:, 2], cfg.w)
@@ -60,6 +61,8 @@ def dense_sample(cfg, tris, m, seed, material=None):
     Nm = N[:, :, None, :]
     scale = 2.0 ** cfg.out_bits
     bd = bs = 0.0
+    pd = np.zeros(N.shape[:2])
+    ps = np.zeros(N.shape[:2])
     for _ in range(m // 100):
         sh = N.shape[:2] + (100,)
         L = rng.standard_normal(sh + (3,))
@@ -78,7 +81,9 @@ def dense_sample(cfg, tris, m, seed, material=None):
         ed, es = exact_shade(cfg, Nm, L, H, *mat)
         bd = max(bd, float(np.abs(rd - ed * scale).max()))
         bs = max(bs, float(np.abs(rs - es * scale).max()))
-    return bd, bs
+        pd = np.maximum(pd, np.abs(rd - ed * scale).max(axis=-1))
+        ps = np.maximum(ps, np.abs(rs - es * scale).max(axis=-1))
+    return (pd, ps) if per_point else (bd, bs)
 
 
 CONFIGS = {
@@ -170,3 +175,61 @@ def test_progress_and_early_stop():
                     stop_above=(0.0, 0.0))
     assert seen == [(4, 20)] and r["stopped"] and r["triangles"] == 4
     assert len(r["diffuse"]["per_triangle"]) == 4
+
+
+# --- the per-point bound and the pruned search -------------------------------------------------
+BOUND_CONFIGS = dict(CONFIGS, floor=lambda: model.preset("default").replace(
+    name="floor", rounding="floor"), w5=lambda: model.preset("default").replace(name="w5", w=5),
+    n64=lambda: model.preset("default").replace(name="n64", spec_exp=64, out_bits=10))
+
+
+@pytest.mark.parametrize("name", list(BOUND_CONFIGS))
+@pytest.mark.parametrize("material", [None, SCENE_MATERIAL], ids=["any-material", "scene-material"])
+def test_point_bounds_hold_at_every_point(name, material):
+    """The proven per-point bound of ``point_bounds`` is at least, at every lattice point,
+    the worst the search finds there and the worst of 600 independent random lights (an
+    independent sampler: uniform L, H within 40 deg of N, random k's); and it is not loose
+    for the scene material (within 1.5x of the search's worst at most points)."""
+    from chebyshade.model.worst_light import _points, _search_chunk, point_bounds
+    cfg = BOUND_CONFIGS[name]()
+    tris = random_triangles(3, cfg.theta_max_deg, 21, spread="wide")
+    raw = hardware_normals(cfg, tris)
+    ex = ref.normal_block(tris[:, 0], tris[:, 1], tris[:, 2], cfg.w)
+    nr, N, _ = _points(cfg, raw, ex)
+    for cells in (12, 96):
+        ud, us = point_bounds(cfg, nr, N, material, cells)
+        bd, bs = _search_chunk(cfg, nr, N, np.random.default_rng(1), material)
+        assert np.all(ud >= bd.err) and np.all(us >= bs.err)
+        pd, ps = dense_sample(cfg, tris, 600, seed=77, material=material, per_point=True)
+        assert np.all(ud >= pd) and np.all(us >= ps)
+    if material is not None:
+        assert np.median(ud / bd.err) < 1.5 and np.median(us / np.maximum(bs.err, 0.25)) < 1.5
+
+
+@pytest.mark.parametrize("material", [None, SCENE_MATERIAL], ids=["any-material", "scene-material"])
+def test_the_pruned_search_searches_few_points_and_finds_the_worst(material):
+    """``prune=True``: the points not searched have bounds at most the maximum found (so
+    none can exceed it), the maximum is at least a dense independent sample's, the light
+    reported reproduces through the API, and for the scene material under a quarter of the
+    points are searched."""
+    cfg = model.preset("default")
+    tris = random_triangles(24, cfg.theta_max_deg, 5, spread="wide")
+    w = worst_light(cfg, tris, material=material, prune=True)
+    d, s = dense_sample(cfg, tris[:6], 300, seed=4321, material=material)
+    pts = w["points"]
+    for key, dense in (("diffuse", d), ("specular", s)):
+        m = w[key]["worst_light_max_lsb"]
+        assert m >= dense
+        assert pts[key]["largest_bound_not_searched"] <= m
+        e = w[key]
+        t = np.asarray([[e["triangle"]["A"], e["triangle"]["B"], e["triangle"]["C"]]])
+        lt = light_of(e)
+        c = compare(cfg, t, lt, run_raw(quantise_inputs(t, cfg, lt), cfg))
+        assert c[key]["max_lsb"] >= m - 1e-9
+        assert np.nanmax(w[key]["per_triangle"]) == pytest.approx(m)
+    assert w["triangles"] == 24 and pts["total"] == 24 * len(lattice_map(cfg.w)[3].nonzero()[0])
+    if material is not None:
+        assert pts["specular"]["searched"] + pts["diffuse"]["searched"] < 0.25 * 2 * pts["total"]
+    # and it stops at the first batch over a target
+    r = worst_light(cfg, tris, material=material, prune=True, stop_above=(0.0, 0.0))
+    assert r["stopped"] and r["points"]["specular"]["searched"] <= 256
