@@ -806,18 +806,25 @@ class Evaluator:
         if pruned:
             raw = np.concatenate([raw_of(a, b) for a, b in chunks])
             ex = np.concatenate([self.exact(cfg.w, c) for c in range(len(chunks))])
+            tgt = (self.target.diffuse_lsb, self.target.specular_lsb)
             runs = [(0, lambda: worst_light(cfg, self.tris, raw_normals=raw, exact=ex,
                                             material=self.material, seed=0, prune=True,
-                                            stop_above=stop))]
+                                            stop_above=stop, prune_below=tgt))]
         else:
             runs = [(a, lambda a=a, b=b, c=c: worst_light(
                 cfg, self.tris[a:b], raw_normals=raw_of(a, b), exact=self.exact(cfg.w, c),
                 material=self.material, seed=c)) for c, (a, b) in enumerate(chunks)]
+        found = {"diffuse": 0.0, "specular": 0.0}
         for a, run in runs:
             r = run()
             best = {"diffuse": dmax, "specular": smax}
             for key in ("diffuse", "specular"):
                 v = r[key]["worst_light_max_lsb"]
+                found[key] = max(found[key], v)
+                if pruned and key in r["points"]:
+                    # the points not searched are bounded (below the target): the figure is
+                    # the larger of the worst found and that bound
+                    v = max(v, r["points"][key]["largest_bound_not_searched"])
                 if key not in worst or v > best[key]:
                     e = {k: r[key][k] for k in ("worst_light_max_lsb", "point", "light")
                          if k in r[key]}
@@ -836,6 +843,10 @@ class Evaluator:
              "triangles": int(len(self.tris)), "lights": "worst", "worst_light": worst}
         if pruned:
             m["points"] = r["points"]
+            m["worst_found_lsb"] = found
+            m["figure"] = ("per term the larger of the worst light found on the points searched "
+                           "and the proven bound (model.worst_light.point_bounds) of the points "
+                           "not searched, whose bound is at most the target")
         return m
 
     def __call__(self, cfg: Config, early_exit: bool = True) -> dict:

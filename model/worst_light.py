@@ -662,7 +662,7 @@ def hardware_normals(cfg: Config, tris, engine: str = "fast") -> np.ndarray:
 
 def worst_light(cfg: Config, tris, raw_normals=None, exact=None, seed: int = 0,
                 chunk: int = 8, progress=None, stop_above=None, material=None,
-                prune: bool = False) -> dict:
+                prune: bool = False, prune_below=None) -> dict:
     """Worst light per triangle and lattice point (module docstring) for triangles ``tris``
     (T, 3, 3) [triangle][A, B, C][xyz], unit vertex normals.
 
@@ -682,7 +682,10 @@ def worst_light(cfg: Config, tris, raw_normals=None, exact=None, seed: int = 0,
     reported triangle, point and light) are then those of the full search up to its
     randomness; ``per_triangle`` holds the maxima of the searched points only (NaN where
     none of a triangle's points was searched), ``points`` what was searched.  Falls back
-    to the full search where :func:`point_bounds` does not apply.
+    to the full search where :func:`point_bounds` does not apply.  ``prune_below = (d, s)``
+    (with ``prune``): skip, too, every point whose bound is at most that (a target: such a
+    point provably meets it); the maximum is then that of the points searched, and
+    ``points[...]["largest_bound_not_searched"]`` bounds every other point.
 
     Returns a dict: ``diffuse`` / ``specular`` each with ``worst_light_max_lsb``, the worst
     ``triangle`` (index and vertex normals ``A``, ``B``, ``C``), lattice point ``point``
@@ -708,7 +711,7 @@ def worst_light(cfg: Config, tris, raw_normals=None, exact=None, seed: int = 0,
         bounds = point_bounds(cfg, nraw_all, N_all, material, COARSE_CELLS)
     if bounds is not None:
         done, stopped, points = _pruned(cfg, tris, nraw_all, N_all, ij, bounds, rng, material,
-                                        32 * chunk, stop_above, per, worst)
+                                        32 * chunk, stop_above, per, worst, prune_below)
         if progress:
             progress(done, T)
     for a in range(0, T if bounds is None else 0, chunk):
@@ -761,7 +764,8 @@ def _record(worst, key, best, t, p, tri, tris, ij, material):
         }
 
 
-def _pruned(cfg, tris, nraw, N, ij, bounds, rng, material, batch, stop_above, per, worst):
+def _pruned(cfg, tris, nraw, N, ij, bounds, rng, material, batch, stop_above, per, worst,
+            below=None):
     """The pruned search of :func:`worst_light` (``prune``): per term, points in order of
     their bound, worst first, in batches, until the next bound is at most the largest error
     found (or ``stop_above`` is exceeded).  Fills ``per`` and ``worst``; returns ``(done,
@@ -778,10 +782,11 @@ def _pruned(cfg, tris, nraw, N, ij, bounds, rng, material, batch, stop_above, pe
         done_pt = np.zeros(len(flat), dtype=bool)
         refined = key == "diffuse"              # the specular bounds are coarse at first
         cur = -1.0
+        floor = -1.0 if below is None else float(below[0 if key == "diffuse" else 1])
         n_searched = 0
         limit = None if stop_above is None else stop_above[0 if key == "diffuse" else 1]
         while not stopped:
-            open_ = np.flatnonzero(~done_pt & (flat > cur))
+            open_ = np.flatnonzero(~done_pt & (flat > max(cur, floor)))
             if not len(open_):
                 break
             if not refined and n_searched:

@@ -14,8 +14,9 @@ from chebyshade.model import reference as ref
 from chebyshade.model.errors import compare
 from chebyshade.model.api import quantise_inputs, run_raw
 
-MESH_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..",
-                        "shared", "meshes")
+#: the shared meshes next to the clone (``CHEBYSHADE_MESHES`` overrides, e.g. for a worktree)
+MESH_DIR = os.environ.get("CHEBYSHADE_MESHES") or os.path.join(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "meshes")
 
 
 def write_obj(path, verts, faces, normals=None):
@@ -658,15 +659,14 @@ def test_search_under_the_worst_light_meets_the_target_under_unseen_lights():
             assert c["metrics"]["lights"] == "worst" and c["fails"]
 
 
-#: meshes small enough for the slow tier under the worst-light search (~0.5 s of CPU a
-#: triangle per search on 2 shared cores); the larger built-ins (icosphere-3/4, torus,
-#: capsule) and the shared teapot and spot take hours this way
-WORST_SCENES = ["icosphere-1", "icosphere-2", "suzanne"]
+#: every built-in scene and the shared meshes, sized under the worst light (the pruned search
+#: of model.worst_light: about 0.5-3 min of wall time each on 2 shared cores)
+WORST_SCENES = ["icosphere-1", "icosphere-2", "icosphere-3", "icosphere-4", "torus", "capsule",
+                "suzanne", "teapot", "spot"]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [n if n == "icosphere-1" else pytest.param(n, marks=pytest.mark.soak)
-                                  for n in WORST_SCENES])   # icosphere-2 ~8 min, suzanne longer
+@pytest.mark.parametrize("name", WORST_SCENES)
 def test_scene_choice_meets_the_target_under_unseen_lights(name, tmp_path):
     """``chebyshade scene`` on a built-in or shared mesh (default --lights worst): the chosen
     configuration meets the target on the split scene triangles under seeded lights the
@@ -689,5 +689,9 @@ def test_scene_choice_meets_the_target_under_unseen_lights(name, tmp_path):
     cfg = Config.load(out / "config.json")
     prep = sc.prepare(sc.load_mesh(spec), allow_nonmanifold=bool(extra))
     _, nrm, _, _ = sc.split_triangles(prep.tri_pos, prep.tri_nrm, cfg.theta_max_deg)
-    d, s = independent_max(cfg, nrm, independent_lights(nrm, 3, seed=77))
+    d, s = independent_max(cfg, nrm, independent_lights(nrm, 8, seed=77))
     assert d <= 1.0 and s <= 2.0
+    # the figures the search reports are the worst-light maxima of the chosen configuration
+    ch = rep["chosen"]["metrics"]
+    assert ch["lights"] == "worst" and ch["triangles_checked"] == ch["triangles"] == len(nrm)
+    assert d <= ch["diffuse_lsb"] + 1e-9 and s <= ch["specular_lsb"] + 1e-9

@@ -233,3 +233,11 @@ def test_the_pruned_search_searches_few_points_and_finds_the_worst(material):
     # and it stops at the first batch over a target
     r = worst_light(cfg, tris, material=material, prune=True, stop_above=(0.0, 0.0))
     assert r["stopped"] and r["points"]["specular"]["searched"] <= 256
+    # below a target (prune_below): the points skipped are proven within it, the decision
+    # (over the target or not) is the full search's
+    for tgt in ((1.0, 2.0), (0.5, 0.5)):
+        r = worst_light(cfg, tris, material=material, prune=True, prune_below=tgt)
+        for key, t in zip(("diffuse", "specular"), tgt):
+            m = r[key]["worst_light_max_lsb"]
+            assert r["points"][key]["largest_bound_not_searched"] <= max(t, m)
+            assert (m > t) == (w[key]["worst_light_max_lsb"] > t)
