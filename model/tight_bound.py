@@ -61,7 +61,9 @@ where the errors are small (every configuration a user would build: within 3x of
 worst found for default, paper, wide, w = 5 and lerp) and loose where they are large
 (``paper`` at F = 10: 11 deg against 2.7 deg measured).  Each level takes the worst case
 of the level below for both row ends independently, and sums of many roundings of
-similar size are bounded as if aligned (NARROW, F = 10 C = 12: 4.8x on the angle).
+similar size are bounded as if aligned (NARROW, F = 10 C = 12: 3.1x on the angle against
+the strongest search tried, 0.827 against 0.265-0.267 deg; its length, ulp and shading
+within 3x).
 
 The lerp baseline (``arch = "lerp"``) is a different datapath: its bound runs the same
 :func:`model.blocks.normalise` on this backend over sub-intervals of ``q = |p|^2`` in
@@ -1033,11 +1035,13 @@ def _in_range(cfg, tris):
 
 
 def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int = 64,
-                   seed: int = 0) -> dict:
+                   seed: int = 0, focus_rounds: int = 0) -> dict:
     """The largest errors found by a seeded, targeted search (model vs exact maths, the
     architecture's own for ``lerp``): random triangles (uniform and wide spreads), rotated
     equilateral and isosceles triangles at ``theta_max``, then ``rounds`` of hill climbing
-    (the ``pop`` worst triangles of each metric, rotated and jittered); then, at the worst
+    (the ``pop`` worst triangles of each metric, rotated and jittered) and ``focus_rounds``
+    more of the angle alone (NARROW: 0.204 deg after 8 rounds, 0.265 with 300 more of the
+    angle, 0.266 with 1,000; 0.267 after 200 rounds of all metrics); then, at the worst
     lattice point of the worst triangles, the lights of :func:`_lit_search`.  Returns each
     metric's maximum and the numbers of triangles run (``triangles``, ``lit_triangles``)."""
     from .triangles import random_triangles, extreme_triangles
@@ -1065,9 +1069,11 @@ def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int 
     best = {}
     worst_tris = {}
 
-    def absorb(t):
+    def absorb(t, keys=None):
         sc, _ = _tri_scores(cfg, t)
         for k, v in sc.items():
+            if keys is not None and k not in keys:
+                continue
             per = v.max(axis=-1)
             order = np.argsort(-per)[:pop]
             cand = np.concatenate([worst_tris.get(k, np.empty((0, 3, 3))), t[order]])
@@ -1093,6 +1099,21 @@ def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int 
         kids = np.concatenate(kids)
         total += len(kids)
         absorb(kids)
+    # focus: the angle alone (its worst case needs many roundings aligned at once): a hill
+    # climb of the worst angle triangles, every kid jittered at its own log-uniform scale
+    # from a tenth of an ulp of normal to the first round's scale, every third round with its
+    # worst point turned onto a diagonal first
+    un = cfg.derived.formats["normal"].ulp
+    for r in range(focus_rounds):
+        t = np.repeat(worst_tris["angle_deg"], 4, axis=0)
+        if r % 3 == 0:
+            t = _to_diagonal(cfg, t, "angle_deg", rng)
+        jit = np.exp(rng.uniform(math.log(un / 10), math.log(max(scale, un)), (len(t), 1, 1)))
+        t = t + rng.normal(size=t.shape) * jit
+        t /= np.linalg.norm(t, axis=-1, keepdims=True)
+        t = t[_in_range(cfg, t)]
+        total += len(t)
+        absorb(t, ("angle_deg",))
     out = {k: float(best[k + "_all"][0]) for k in ("angle_deg", "normal_ulp")}
     out["length"] = float(max(best["len_pos_all"][0], best["len_neg_all"][0]))
     # shading: at the worst point of the worst triangles, the lights that expose its error
@@ -1164,20 +1185,22 @@ def _lit_search(cfg: Config, worst_tris: dict, rng) -> dict:
     return best
 
 
-def bound_vs_measured(cfg: Config, rounds: int = 8, seed: int = 7, n: int = NSUB) -> dict:
+def bound_vs_measured(cfg: Config, rounds: int = 8, seed: int = 7, n: int = NSUB,
+                      focus_rounds: int = 0) -> dict:
     """The proven bound beside the worst measured error, per metric: ``{metric: {"bound",
     "sample_max", "ratio"}}`` plus ``"bound_method"``, ``"bound_seconds"`` and ``"sample"``
     (how the sample was drawn: :func:`worst_measured`, its triangles and seed), ready for a
     sidecar or ``error --json`` that keeps the two apart."""
     b = tight_bound(cfg, n)
-    m = worst_measured(cfg, rounds=rounds, seed=seed)
+    m = worst_measured(cfg, rounds=rounds, seed=seed, focus_rounds=focus_rounds)
     out = {k: {"bound": b[k], "sample_max": m[k], "ratio": b[k] / m[k] if m[k] > 0 else math.inf}
            for k in ("angle_deg", "length", "normal_ulp", "diffuse_lsb", "specular_lsb")}
     out["bound_method"] = b["method"]
     out["bound_seconds"] = b["seconds"]
     out["sample"] = {"method": "model.tight_bound.worst_measured: seeded targeted search "
                                "(random, equilateral and isosceles triangles at theta_max, "
-                               f"{rounds} rounds of hill climbing, lights along the error)",
+                               f"{rounds} rounds of hill climbing, {focus_rounds} more of "
+                               "the angle alone, lights along the error)",
                      "triangles": m["triangles"], "lit_triangles": m["lit_triangles"],
                      "seed": seed}
     return out

@@ -172,14 +172,17 @@ def test_a_site_that_may_overflow():
 
 # --- tightness (slow: the targeted search) --------------------------------------------------
 #: (configuration, metric) -> the achieved ratio (+5 %) where 3 is missed, so that the test
-#: still fails if it grows.  NARROW (F = 10, C = 12, G = 2, orthogonal): achieved 4.81
-#: (angle), 3.19 (length), 4.11 (ulp), 3.78 (specular).  Why: its error is a sum of many
-#: roundings of similar size (T_j and s with only two bits more than the normals, K, D, the
-#: three levels) whose worst-case alignment the proof must assume and no search produces,
-#: and the row ends' length errors, which bend a row, are bounded as if the two columns had
-#: opposite worst signs.  Per level the bound is within 1.5-2x of a 200,000-pair sample.
-MISSES = {("narrow", "angle_deg"): 5.05, ("narrow", "length"): 3.35,
-          ("narrow", "normal_ulp"): 4.35, ("narrow", "specular_lsb"): 4.0}
+#: still fails if it grows.  NARROW (F = 10, C = 12, G = 2, orthogonal), angle: bound 0.827
+#: deg (an inner end's error taken as one vector of its 2-norm bound as well, 0.982 before)
+#: against 0.265 deg found with 300 more rounds of the angle alone (FOCUS): 3.12.  Why: the
+#: row outputs next to an end carry that end's error (a column output bounded at 8.4e-3,
+#: 4.3e-3 the largest of 40,000 random triangles) plus their own T_j roundings (2.5e-3,
+#: nearly reached: the worst x code of the column gives 24.8 of the 28 half-ulps the
+#: recurrence can align), and each level takes the worst of the level below for both ends.
+#: Length (2.0), ulp (2.6) and specular (2.4) meet 3 since that change.
+MISSES = {("narrow", "angle_deg"): 3.3}
+#: more rounds of the angle alone where the worst angle needs them (a stronger sample)
+FOCUS = {"narrow": 300}
 
 
 @pytest.mark.slow
@@ -187,7 +190,7 @@ MISSES = {("narrow", "angle_deg"): 5.05, ("narrow", "length"): 3.35,
 def test_bound_is_sound_and_within_3x_of_the_worst_found(name):
     """Per metric, the worst error a targeted search finds (about 9,000 triangles) is
     within the bound, and the bound is at most 3x it (MISSES: the achieved ratio)."""
-    r = tb.bound_vs_measured(SIX[name], rounds=8, seed=7)
+    r = tb.bound_vs_measured(SIX[name], rounds=8, seed=7, focus_rounds=FOCUS.get(name, 0))
     assert r["sample"]["triangles"] > 5000 and "proof" in r["bound_method"]
     for k in KEYS:
         b, m = r[k]["bound"], r[k]["sample_max"]
