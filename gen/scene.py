@@ -423,7 +423,15 @@ def _err(m: dict) -> str:
     if not m or "error" in m:
         return (m or {}).get("error", "-")
     ge = ">= " if m.get("early_exit") else ""
-    return f"diffuse {ge}{m['diffuse_lsb']:.3f}, specular {ge}{m['specular_lsb']:.3f} LSB"
+    out = f"diffuse {ge}{m['diffuse_lsb']:.3f}, specular {ge}{m['specular_lsb']:.3f} LSB"
+    wf = m.get("worst_found_lsb")      # the worst-light figure of a pruned search (model.scene)
+    if wf and not ge and (wf["diffuse"] < m["diffuse_lsb"] or wf["specular"] < m["specular_lsb"]):
+        pts = m.get("points", {})
+        got = [f"{wf[k]:.3f}" if pts.get(k, {}).get("searched") else "-"
+               for k in ("diffuse", "specular")]
+        out += (f" (worst light found {got[0]} / {got[1]}; the points not searched: "
+                f"their proven bound)")
+    return out
 
 
 def _check_rows(rep: dict) -> list:

@@ -37,8 +37,13 @@ being ``model.reference``'s equal-angle block and exact shading, saturated at th
 code as in ``model.errors.compare`` (the tests check that the two agree).  Lights
 (``Evaluator(mode=...)``): ``worst`` (the default of ``chebyshade scene``) -- per lattice
 point the worst light direction found for the scene's material
-(:func:`model.worst_light.worst_light`), so the target holds for every light position;
-``scene`` -- the scene light and ``probe_lights`` extra seeded lights only.
+(:func:`model.worst_light.worst_light`), so the target holds for every light position --
+searched only where it can matter: points whose proven per-point bound
+(:func:`model.worst_light.point_bounds`) is within the target or below the worst found are
+skipped, and the figure is the larger of the worst found and the bound of the skipped points
+(the pass/fail decision is the full search's; each of the built-in scenes and the shared
+meshes is sized in 8-45 s); ``scene`` -- the scene light and ``probe_lights`` extra seeded
+lights only.
 """
 from __future__ import annotations
 
@@ -771,7 +776,11 @@ class Evaluator:
             return {"mode": "worst", "material": dict(zip(("I_l", "k_a", "k_d", "k_s"),
                                                           self.material)),
                     "what": "the worst light direction found per lattice point for the scene's "
-                            "material (model.worst_light): " + WORST_LIGHT_NOTE}
+                            "material (model.worst_light): " + WORST_LIGHT_NOTE + "; without "
+                            "the shading options, points "
+                            "whose proven bound (model.worst_light.point_bounds) is within the "
+                            "target or the worst found are not searched, the figure is then the "
+                            "larger of the worst found and their bound"}
         return {"mode": "scene", "lights": len(self.lights),
                 "what": "the scene light and the seeded probe lights only"}
 
