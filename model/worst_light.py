@@ -69,7 +69,10 @@ the search ends once every remaining bound is at most the largest error found.  
 maximum is the full search's (up to its randomness: the points it decides are searched in
 full).  Measured (2 shared cores, loaded): default preset, icosphere-2's 320 triangles, scene
 material: 114 -> 6.9 ms a triangle (256 + 3,584 of 72,000 points searched); teapot (6,482
-split triangles, w = 5): one evaluation 20 min (extrapolated, 190 ms a triangle) -> 8.5 s.
+split triangles, w = 5, the configuration its scene search chooses): one evaluation 20 min
+(extrapolated at 190 ms a triangle) -> 8.5 s, and 3.4 s (0.5 ms a triangle) with
+``prune_below`` at the scene target, as ``chebyshade scene`` runs it (the specular bound of
+every point first with ``COARSE_CELLS`` cells: 8.8 s of the 16 s with ``BOUND_CELLS`` for all).
 """
 from __future__ import annotations
 
