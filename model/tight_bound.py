@@ -33,6 +33,12 @@ depends on.
    value with its error may leave its format is refused (``OverflowError`` naming it) with
    ``overflow = wrap``; with ``saturate`` (and the exact value inside) it becomes a fresh
    symbol of the error plus the rounding (clipping never moves a value further away).
+   The Chebyshev coefficients ``U_j``, ``T_j`` (paper and orthogonal forms) are the one
+   exception to "a symbol per rounding": their recurrence's roundings depend on its input
+   code (``s`` or ``c``) alone, so each site carries one symbol of the largest accumulated
+   rounding over the codes the input can take in the sub-interval, enumerated bit-true
+   (:meth:`ErrorBackend._chain_rounding`; NARROW: T_7 reaches 19 of the 26 half-ulps at
+   55-62 deg that independent symbols would align).
 3. **Levels of the S x S block** (DESIGN §3).  Dichotomy from two rounded vertices
    (box inputs) -> the midpoint error; columns from (vertex or midpoint) pairs; rows from
    column outputs.  An inner block's end error enters as a radial part (a scalar symbol
@@ -61,9 +67,8 @@ where the errors are small (every configuration a user would build: within 3x of
 worst found for default, paper, wide, w = 5 and lerp) and loose where they are large
 (``paper`` at F = 10: 11 deg against 2.7 deg measured).  Each level takes the worst case
 of the level below for both row ends independently, and sums of many roundings of
-similar size are bounded as if aligned (NARROW, F = 10 C = 12: 3.1x on the angle against
-the strongest search tried, 0.827 against 0.265-0.267 deg; its length, ulp and shading
-within 3x).
+similar size are bounded as if aligned (NARROW, F = 10 C = 12: 2.7x on the angle, 0.707
+against 0.265 deg found, the largest ratio of the configurations tested).
 
 The lerp baseline (``arch = "lerp"``) is a different datapath: its bound runs the same
 :func:`model.blocks.normalise` on this backend over sub-intervals of ``q = |p|^2`` in
@@ -80,6 +85,7 @@ options (``shade_frac``,
 from __future__ import annotations
 
 import math
+import re
 import time
 from functools import lru_cache
 
@@ -292,6 +298,7 @@ class ErrorBackend(Backend):
         self.balls = dict(balls)
         self.n = n
         self.sites = {}
+        self.exact_chain = cfg.form != "recurrence"     # _chain_rounding (U_j, T_j sites)
         self._k = 0
         self.zero = np.zeros(n)
 
@@ -452,8 +459,43 @@ class ErrorBackend(Backend):
         else:
             a = S(a.val, a.lin, a.rem, fmt) if isinstance(a, S) else \
                 V(a.val, a.slin, a.box, a.ball, a.rem, fmt)
+        if isinstance(a, S) and _CHEB_SITE.match(name) and self.exact_chain:
+            a = self._chain_rounding(a, name)
         self.sites[name] = a
         return a
+
+    def _chain_rounding(self, a: S, name: str) -> S:
+        """``U_j`` / ``T_j`` (:func:`model.blocks.cheb`): their own roundings depend on the
+        chain's input code alone (``s`` or ``c``), so instead of one independent symbol per
+        rounding of the recurrence (which the proof must align), one symbol per site of
+        the largest accumulated rounding ``R_j = hw_j(code) - rec_j(code)`` over the codes
+        the input can take in the sub-interval (its exact value and error): ``hw_j`` the
+        bit-true recurrence (:class:`model.fixed.IntBackend`), ``rec_j`` the same
+        recurrence in exact arithmetic from the same code.  What is left of the error form
+        -- the input's error through the recurrence, the second-order remainders -- is the
+        analysis of ``rec_j`` of the hardware input, so the two add up to a bound of
+        ``hw_j``."""
+        letter, j = name[0], int(name[1:])
+        own = re.compile(rf"^(rho_{letter}|q_{letter}[0-9]+)$")
+        mine = [k for k in a.lin if isinstance(k, tuple) and isinstance(k[0], str)
+                and own.match(k[0])]
+        if not mine:
+            return a
+        var = "c" if self.cfg.var == "c" else "s"
+        src = self.sites[var]
+        fmt = src.fmt
+        m = src.errmag()
+        lo = np.floor((src.val.lo - m) / fmt.ulp).astype(np.int64) - 1
+        hi = np.ceil((src.val.hi + m) / fmt.ulp).astype(np.int64) + 1
+        lo, hi = np.maximum(lo, fmt.min_raw), np.minimum(hi, fmt.max_raw)
+        if int(hi.max()) - int(lo.min()) > CHAIN_CODES:
+            return a                                # too many codes: the symbols as they are
+        R = _chain_residues(self.cfg, int(lo.min()), int(hi.max()))[name]
+        base = int(lo.min())
+        rho = _window_max(np.abs(R), lo - base, hi - base) * (1 + 1e-9) + 1e-13
+        lin = {k: c for k, c in a.lin.items() if k not in mine}
+        lin[self._sym(f"rho_{letter}")] = Af(rho)
+        return S(a.val, lin, a.rem, a.fmt)
 
     def _symbolic_rem(self, a):
         """The remainder as a fresh symbol (scalar) or a fresh unit-ball vector with the
@@ -527,6 +569,64 @@ class ErrorBackend(Backend):
         for r, f in zip(reversed(p.coef_raw), reversed(p.coef_fmt)):
             acc = acc * v + r * f.ulp
         return fval, (acc - fval).mag()
+
+
+_CHEB_SITE = re.compile(r"^[TU][0-9]+$")
+#: the most input codes :meth:`ErrorBackend._chain_rounding` enumerates (NARROW: 2,518 codes of
+#: s, paper: 20,148 of c; WIDE's 10 M keep their independent rounding symbols)
+CHAIN_CODES = 1 << 18
+
+
+@lru_cache(maxsize=64)
+def _chain_residues(cfg: Config, lo: int, hi: int) -> dict:
+    """Per ``U_j`` / ``T_j`` site, ``R_j = hw_j - rec_j`` (float64 arrays) over the raw codes
+    ``lo .. hi`` of the chain's input (``s`` or ``c``): ``hw_j`` by
+    :func:`model.blocks.cheb` on the integer engine, ``rec_j`` the recurrence in exact
+    arithmetic from the same code (float64: its rounding, ~1e-15, is far below the pad of
+    :meth:`ErrorBackend._chain_rounding`)."""
+    from .blocks import cheb
+    from .fixed import IntBackend
+    var = "c" if cfg.var == "c" else "s"
+    fmt = cfg.derived.formats[var]
+    be = IntBackend(cfg.rounding, cfg.overflow)
+    codes = np.arange(lo, hi + 1, dtype=np.int64)
+    U, T = cheb(be, cfg, be.value(codes, fmt))
+    v = codes.astype(np.float64) * fmt.ulp
+    out = {}
+    for letter, vals in (("U", U), ("T", T)):
+        if var == "c":
+            r = {0: np.ones_like(v), 1: 2 * v if letter == "U" else v}
+        else:
+            r = {0: np.ones_like(v), 1: 2 - 2 * v if letter == "U" else 1 - v}
+        for j in sorted(k for k in vals if k):
+            while j not in r:
+                i = max(r)
+                r[i + 1] = (2 * v * r[i] if var == "c" else 2 * r[i] - 2 * v * r[i]) - r[i - 1]
+            hw = be.raw_of(vals[j]).astype(np.float64) * vals[j].fmt.ulp
+            out[f"{letter}{j}"] = hw - r[j]
+    return out
+
+
+def _window_max(a, lo, hi):
+    """``max(a[lo_i : hi_i + 1])`` per window (sparse table; windows clipped to ``a``)."""
+    n = len(a)
+    lo = np.clip(lo, 0, n - 1)
+    hi = np.clip(hi, lo, n - 1)
+    table = [a]
+    k = 1
+    while 2 * k <= n:
+        prev = table[-1]
+        table.append(np.maximum(prev[:-k], prev[k:]))
+        k *= 2
+    ln = hi - lo + 1
+    lev = np.floor(np.log2(ln)).astype(np.int64)
+    out = np.empty(len(lo))
+    for L in np.unique(lev):
+        sel = lev == L
+        t = table[L]
+        w = 1 << L
+        out[sel] = np.maximum(t[lo[sel]], t[hi[sel] - w + 1])
+    return out
 
 
 def _exact_fn(func, cfg, var, param: Af) -> Af:

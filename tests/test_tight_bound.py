@@ -172,15 +172,12 @@ def test_a_site_that_may_overflow():
 
 # --- tightness (slow: the targeted search) --------------------------------------------------
 #: (configuration, metric) -> the achieved ratio (+5 %) where 3 is missed, so that the test
-#: still fails if it grows.  NARROW (F = 10, C = 12, G = 2, orthogonal), angle: bound 0.827
-#: deg (an inner end's error taken as one vector of its 2-norm bound as well, 0.982 before)
-#: against 0.265 deg found with 300 more rounds of the angle alone (FOCUS): 3.12.  Why: the
-#: row outputs next to an end carry that end's error (a column output bounded at 8.4e-3,
-#: 4.3e-3 the largest of 40,000 random triangles) plus their own T_j roundings (2.5e-3,
-#: nearly reached: the worst x code of the column gives 24.8 of the 28 half-ulps the
-#: recurrence can align), and each level takes the worst of the level below for both ends.
-#: Length (2.0), ulp (2.6) and specular (2.4) meet 3 since that change.
-MISSES = {("narrow", "angle_deg"): 3.3}
+#: still fails if it grows: none now.  NARROW (F = 10, C = 12, G = 2, orthogonal) was the
+#: last: angle 0.982 deg against 0.204 found (4.8x); an inner end's error taken as one
+#: vector of its 2-norm bound as well (0.827 deg), the U_j / T_j roundings per input code
+#: (0.707 deg) and 300 more search rounds of the angle alone (FOCUS: 0.265 deg found) make
+#: it 2.7x.
+MISSES: dict = {}
 #: more rounds of the angle alone where the worst angle needs them (a stronger sample)
 FOCUS = {"narrow": 300}
 
@@ -196,3 +193,44 @@ def test_bound_is_sound_and_within_3x_of_the_worst_found(name):
         b, m = r[k]["bound"], r[k]["sample_max"]
         assert m <= b, (k, m, b)                                    # sound
         assert r[k]["ratio"] <= MISSES.get((name, k), 3.0), (name, k, b, m, r[k]["ratio"])
+
+
+@pytest.mark.parametrize("name", ["narrow", "paper", "wide"])
+def test_chain_residues_are_the_recurrences_own_roundings(name):
+    """``U_j`` / ``T_j`` sites take the accumulated rounding of the recurrence per input
+    code (``_chain_residues``): against the closed forms of the exact recurrence from the
+    same code (``T_j = cos(j phi)``, ``U_j = sin((j + 1) phi) / sin(phi)``, ``cos(phi) = c``
+    or ``1 - s``) and the bit-true ``U_j``, ``T_j`` of the integer engine through the
+    public block function; and the sliding maximum against brute force."""
+    from chebyshade.model import blocks
+    from chebyshade.model.fixed import IntBackend
+    cfg = SIX[name]
+    var = "c" if cfg.var == "c" else "s"
+    fmt = cfg.derived.formats[var]
+    top = 1 - math.cos(math.radians(cfg.theta_max_deg) / (cfg.w - 1))
+    if var == "c":
+        lo, hi = int((1 - top) / fmt.ulp), int(1 / fmt.ulp)
+    else:
+        lo, hi = 1, int(top / fmt.ulp) + 1
+    R = tb._chain_residues(cfg, lo, hi)
+    codes = np.arange(lo, hi + 1)
+    c = codes * fmt.ulp if var == "c" else 1 - codes * fmt.ulp
+    phi = np.arccos(c)
+    be = IntBackend(cfg.rounding, cfg.overflow)
+    U, T = blocks.cheb(be, cfg, be.value(codes.astype(np.int64), fmt))
+    assert R and set(R) == {f"U{j}" for j in U if j} | {f"T{j}" for j in T if j}
+    for key, r in R.items():
+        j = int(key[1:])
+        v = U[j] if key[0] == "U" else T[j]
+        hw = be.raw_of(v) * v.fmt.ulp
+        with np.errstate(invalid="ignore", divide="ignore"):    # U_j(1) = j + 1
+            exact = np.where(phi > 1e-7, np.sin((j + 1) * phi) / np.sin(phi), j + 1.0) \
+                if key[0] == "U" else np.cos(j * phi)
+        assert np.allclose(r, hw - exact, rtol=0, atol=1e-9), key
+        assert np.abs(r).max() < j * (j + 2) * v.fmt.ulp      # a few roundings, not a slip
+    rng = np.random.default_rng(3)
+    a = rng.uniform(0, 1, 500)
+    l = rng.integers(0, 500, 200)
+    h = np.minimum(499, l + rng.integers(0, 80, 200))
+    want = np.array([a[i:k + 1].max() for i, k in zip(l, h)])
+    assert np.array_equal(tb._window_max(a, l, h), want)
