@@ -37,8 +37,13 @@ being ``model.reference``'s equal-angle block and exact shading, saturated at th
 code as in ``model.errors.compare`` (the tests check that the two agree).  Lights
 (``Evaluator(mode=...)``): ``worst`` (the default of ``chebyshade scene``) -- per lattice
 point the worst light direction found for the scene's material
-(:func:`model.worst_light.worst_light`), so the target holds for every light position;
-``scene`` -- the scene light and ``probe_lights`` extra seeded lights only.
+(:func:`model.worst_light.worst_light`), so the target holds for every light position --
+searched only where it can matter: points whose proven per-point bound
+(:func:`model.worst_light.point_bounds`) is within the target or below the worst found are
+skipped, and the figure is the larger of the worst found and the bound of the skipped points
+(the pass/fail decision is the full search's; each of the built-in scenes and the shared
+meshes is sized in 8-45 s); ``scene`` -- the scene light and ``probe_lights`` extra seeded
+lights only.
 """
 from __future__ import annotations
 
@@ -771,7 +776,11 @@ class Evaluator:
             return {"mode": "worst", "material": dict(zip(("I_l", "k_a", "k_d", "k_s"),
                                                           self.material)),
                     "what": "the worst light direction found per lattice point for the scene's "
-                            "material (model.worst_light): " + WORST_LIGHT_NOTE}
+                            "material (model.worst_light): " + WORST_LIGHT_NOTE + "; without "
+                            "the shading options, points "
+                            "whose proven bound (model.worst_light.point_bounds) is within the "
+                            "target or the worst found are not searched, the figure is then the "
+                            "larger of the worst found and their bound"}
         return {"mode": "scene", "lights": len(self.lights),
                 "what": "the scene light and the seeded probe lights only"}
 
@@ -785,20 +794,46 @@ class Evaluator:
         return self._exact[key]
 
     def _worst(self, cfg: Config, early_exit: bool) -> dict:
-        from .worst_light import worst_light
+        """The worst-light criterion.  Where :func:`model.worst_light.point_bounds` covers
+        the configuration, one pruned search over every triangle (``worst_light(...,
+        prune=True)``: points in order of their proven per-point bound, so that only those
+        that can hold the maximum are searched; a failing configuration stops at the first
+        batch over the target); else chunk by chunk, the widest triangles first."""
+        from .worst_light import prunable, worst_light
         dmax = smax = 0.0
         done = 0
         worst = {}
         light0 = self.lights[0]
-        for c, (a, b) in enumerate(self._chunks()):
+        chunks = self._chunks()
+        stop = (self.target.diffuse_lsb, self.target.specular_lsb) if early_exit else None
+
+        def raw_of(a, b):
             lt = _take_light(light0, np.arange(a, b), len(self.tris))
-            raw = run_raw(quantise_inputs(self.tris[a:b], cfg, lt), cfg)
-            r = worst_light(cfg, self.tris[a:b], raw_normals=raw.normals,
-                            exact=self.exact(cfg.w, c), material=self.material,
-                            seed=c)
+            return run_raw(quantise_inputs(self.tris[a:b], cfg, lt), cfg).normals
+
+        pruned = prunable(cfg)
+        if pruned:
+            raw = np.concatenate([raw_of(a, b) for a, b in chunks])
+            ex = np.concatenate([self.exact(cfg.w, c) for c in range(len(chunks))])
+            tgt = (self.target.diffuse_lsb, self.target.specular_lsb)
+            runs = [(0, lambda: worst_light(cfg, self.tris, raw_normals=raw, exact=ex,
+                                            material=self.material, seed=0, prune=True,
+                                            stop_above=stop, prune_below=tgt))]
+        else:
+            runs = [(a, lambda a=a, b=b, c=c: worst_light(
+                cfg, self.tris[a:b], raw_normals=raw_of(a, b), exact=self.exact(cfg.w, c),
+                material=self.material, seed=c)) for c, (a, b) in enumerate(chunks)]
+        found = {"diffuse": 0.0, "specular": 0.0}
+        for a, run in runs:
+            r = run()
             best = {"diffuse": dmax, "specular": smax}
             for key in ("diffuse", "specular"):
                 v = r[key]["worst_light_max_lsb"]
+                found[key] = max(found[key], v)
+                if pruned and key in r["points"]:
+                    # the points not searched are bounded (below the target): the figure is
+                    # the larger of the worst found and that bound
+                    v = max(v, r["points"][key]["largest_bound_not_searched"])
                 if key not in worst or v > best[key]:
                     e = {k: r[key][k] for k in ("worst_light_max_lsb", "point", "light")
                          if k in r[key]}
@@ -808,13 +843,19 @@ class Evaluator:
                     worst[key] = e
                     best[key] = max(best[key], v)
             dmax, smax = best["diffuse"], best["specular"]
-            done = b
+            done = a + r["triangles"]
             if self.progress:
                 self.progress(done, len(self.tris))
             if early_exit and not self.target.met({"diffuse_lsb": dmax, "specular_lsb": smax}):
                 break
         m = {"diffuse_lsb": dmax, "specular_lsb": smax, "triangles_checked": int(done),
              "triangles": int(len(self.tris)), "lights": "worst", "worst_light": worst}
+        if pruned:
+            m["points"] = r["points"]
+            m["worst_found_lsb"] = found
+            m["figure"] = ("per term the larger of the worst light found on the points searched "
+                           "and the proven bound (model.worst_light.point_bounds) of the points "
+                           "not searched, whose bound is at most the target")
         return m
 
     def __call__(self, cfg: Config, early_exit: bool = True) -> dict:

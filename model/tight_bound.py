@@ -33,13 +33,23 @@ depends on.
    value with its error may leave its format is refused (``OverflowError`` naming it) with
    ``overflow = wrap``; with ``saturate`` (and the exact value inside) it becomes a fresh
    symbol of the error plus the rounding (clipping never moves a value further away).
+   The Chebyshev coefficients ``U_j``, ``T_j`` (paper and orthogonal forms) are the one
+   exception to "a symbol per rounding": their recurrence's roundings depend on its input
+   code (``s`` or ``c``) alone, so each site carries one symbol of the largest accumulated
+   rounding over the codes the input can take in the sub-interval, enumerated bit-true
+   (:meth:`ErrorBackend._chain_rounding`; NARROW: T_7 reaches 19 of the 26 half-ulps at
+   55-62 deg that independent symbols would align).
 3. **Levels of the S x S block** (DESIGN §3).  Dichotomy from two rounded vertices
    (box inputs) -> the midpoint error; columns from (vertex or midpoint) pairs; rows from
    column outputs.  An inner block's end error enters as a radial part (a scalar symbol
    times the end) plus a tangential *ball* (any vector orthogonal to the end with that
-   norm); the projections of a ball or a box symbol on the ends (through ``x = A.B``) are
-   grouped with its direct term into one operator per symbol whose norm is computed in
-   the block's own frame, so the correlation of a wrong end and a wrong angle is kept.  Each level is
+   norm), and again as one *sphere* (any vector of the end's 2-norm bound, which is below
+   the sum of the radial and tangential bounds); both are sound, each metric takes the
+   smaller per sub-interval (NARROW at 1,024 sub-intervals: angle 0.982 -> 0.827 deg,
+   length 0.0195 -> 0.0124).  The projections of a ball or a box symbol on the ends
+   (through ``x = A.B``) are grouped with its direct term into one operator per symbol
+   whose norm is computed in the block's own frame, so the correlation of a wrong end and
+   a wrong angle is kept.  Each level is
    evaluated over the widest pair it can see, proven by :func:`level_spans` (dichotomy
    ``theta_max``; columns the midsegment bound, 60 deg at 90 deg; rows a branch and bound
    over the triangle's side lengths, 61.1 deg at 90 deg).
@@ -57,7 +67,8 @@ where the errors are small (every configuration a user would build: within 3x of
 worst found for default, paper, wide, w = 5 and lerp) and loose where they are large
 (``paper`` at F = 10: 11 deg against 2.7 deg measured).  Each level takes the worst case
 of the level below for both row ends independently, and sums of many roundings of
-similar size are bounded as if aligned (NARROW, F = 10 C = 12: 4.8x on the angle).
+similar size are bounded as if aligned (NARROW, F = 10 C = 12: 2.7x on the angle, 0.707
+against 0.265 deg found, the largest ratio of the configurations tested).
 
 The lerp baseline (``arch = "lerp"``) is a different datapath: its bound runs the same
 :func:`model.blocks.normalise` on this backend over sub-intervals of ``q = |p|^2`` in
@@ -74,6 +85,7 @@ options (``shade_frac``,
 from __future__ import annotations
 
 import math
+import re
 import time
 from functools import lru_cache
 
@@ -286,6 +298,7 @@ class ErrorBackend(Backend):
         self.balls = dict(balls)
         self.n = n
         self.sites = {}
+        self.exact_chain = cfg.form != "recurrence"     # _chain_rounding (U_j, T_j sites)
         self._k = 0
         self.zero = np.zeros(n)
 
@@ -446,8 +459,43 @@ class ErrorBackend(Backend):
         else:
             a = S(a.val, a.lin, a.rem, fmt) if isinstance(a, S) else \
                 V(a.val, a.slin, a.box, a.ball, a.rem, fmt)
+        if isinstance(a, S) and _CHEB_SITE.match(name) and self.exact_chain:
+            a = self._chain_rounding(a, name)
         self.sites[name] = a
         return a
+
+    def _chain_rounding(self, a: S, name: str) -> S:
+        """``U_j`` / ``T_j`` (:func:`model.blocks.cheb`): their own roundings depend on the
+        chain's input code alone (``s`` or ``c``), so instead of one independent symbol per
+        rounding of the recurrence (which the proof must align), one symbol per site of
+        the largest accumulated rounding ``R_j = hw_j(code) - rec_j(code)`` over the codes
+        the input can take in the sub-interval (its exact value and error): ``hw_j`` the
+        bit-true recurrence (:class:`model.fixed.IntBackend`), ``rec_j`` the same
+        recurrence in exact arithmetic from the same code.  What is left of the error form
+        -- the input's error through the recurrence, the second-order remainders -- is the
+        analysis of ``rec_j`` of the hardware input, so the two add up to a bound of
+        ``hw_j``."""
+        letter, j = name[0], int(name[1:])
+        own = re.compile(rf"^(rho_{letter}|q_{letter}[0-9]+)$")
+        mine = [k for k in a.lin if isinstance(k, tuple) and isinstance(k[0], str)
+                and own.match(k[0])]
+        if not mine:
+            return a
+        var = "c" if self.cfg.var == "c" else "s"
+        src = self.sites[var]
+        fmt = src.fmt
+        m = src.errmag()
+        lo = np.floor((src.val.lo - m) / fmt.ulp).astype(np.int64) - 1
+        hi = np.ceil((src.val.hi + m) / fmt.ulp).astype(np.int64) + 1
+        lo, hi = np.maximum(lo, fmt.min_raw), np.minimum(hi, fmt.max_raw)
+        if int(hi.max()) - int(lo.min()) > CHAIN_CODES:
+            return a                                # too many codes: the symbols as they are
+        R = _chain_residues(self.cfg, int(lo.min()), int(hi.max()))[name]
+        base = int(lo.min())
+        rho = _window_max(np.abs(R), lo - base, hi - base) * (1 + 1e-9) + 1e-13
+        lin = {k: c for k, c in a.lin.items() if k not in mine}
+        lin[self._sym(f"rho_{letter}")] = Af(rho)
+        return S(a.val, lin, a.rem, a.fmt)
 
     def _symbolic_rem(self, a):
         """The remainder as a fresh symbol (scalar) or a fresh unit-ball vector with the
@@ -521,6 +569,64 @@ class ErrorBackend(Backend):
         for r, f in zip(reversed(p.coef_raw), reversed(p.coef_fmt)):
             acc = acc * v + r * f.ulp
         return fval, (acc - fval).mag()
+
+
+_CHEB_SITE = re.compile(r"^[TU][0-9]+$")
+#: the most input codes :meth:`ErrorBackend._chain_rounding` enumerates (NARROW: 2,518 codes of
+#: s, paper: 20,148 of c; WIDE's 10 M keep their independent rounding symbols)
+CHAIN_CODES = 1 << 18
+
+
+@lru_cache(maxsize=64)
+def _chain_residues(cfg: Config, lo: int, hi: int) -> dict:
+    """Per ``U_j`` / ``T_j`` site, ``R_j = hw_j - rec_j`` (float64 arrays) over the raw codes
+    ``lo .. hi`` of the chain's input (``s`` or ``c``): ``hw_j`` by
+    :func:`model.blocks.cheb` on the integer engine, ``rec_j`` the recurrence in exact
+    arithmetic from the same code (float64: its rounding, ~1e-15, is far below the pad of
+    :meth:`ErrorBackend._chain_rounding`)."""
+    from .blocks import cheb
+    from .fixed import IntBackend
+    var = "c" if cfg.var == "c" else "s"
+    fmt = cfg.derived.formats[var]
+    be = IntBackend(cfg.rounding, cfg.overflow)
+    codes = np.arange(lo, hi + 1, dtype=np.int64)
+    U, T = cheb(be, cfg, be.value(codes, fmt))
+    v = codes.astype(np.float64) * fmt.ulp
+    out = {}
+    for letter, vals in (("U", U), ("T", T)):
+        if var == "c":
+            r = {0: np.ones_like(v), 1: 2 * v if letter == "U" else v}
+        else:
+            r = {0: np.ones_like(v), 1: 2 - 2 * v if letter == "U" else 1 - v}
+        for j in sorted(k for k in vals if k):
+            while j not in r:
+                i = max(r)
+                r[i + 1] = (2 * v * r[i] if var == "c" else 2 * r[i] - 2 * v * r[i]) - r[i - 1]
+            hw = be.raw_of(vals[j]).astype(np.float64) * vals[j].fmt.ulp
+            out[f"{letter}{j}"] = hw - r[j]
+    return out
+
+
+def _window_max(a, lo, hi):
+    """``max(a[lo_i : hi_i + 1])`` per window (sparse table; windows clipped to ``a``)."""
+    n = len(a)
+    lo = np.clip(lo, 0, n - 1)
+    hi = np.clip(hi, lo, n - 1)
+    table = [a]
+    k = 1
+    while 2 * k <= n:
+        prev = table[-1]
+        table.append(np.maximum(prev[:-k], prev[k:]))
+        k *= 2
+    ln = hi - lo + 1
+    lev = np.floor(np.log2(ln)).astype(np.int64)
+    out = np.empty(len(lo))
+    for L in np.unique(lev):
+        sel = lev == L
+        t = table[L]
+        w = 1 << L
+        out[sel] = np.maximum(t[lo[sel]], t[hi[sel] - w + 1])
+    return out
 
 
 def _exact_fn(func, cfg, var, param: Af) -> Af:
@@ -622,15 +728,22 @@ def _theta_frame(theta_max_deg, n):
 def _end(be, kind, which, fmt_n, bounds, n):
     """End normal ``which`` (0 = A, 1 = B) of a block with an input error of ``kind``:
     ``box`` (a processor input rounded half-up: half an ulp per component) or ``ball`` (an
-    inner normal's error, ``bounds = (E_rad, E_tan, E_inf)``: a radial part ``e_r X``,
+    inner normal's error, ``bounds = (E_rad, E_tan, E_inf, E2)``: a radial part ``e_r X``,
     ``|e_r| <= E_rad``, a scalar symbol, plus a tangential vector ``eps``, ``eps . X = 0``,
-    ``|eps| <= E_tan``, with ``X`` the exact end)."""
+    ``|eps| <= E_tan``, with ``X`` the exact end) or ``sphere`` (the same error as one
+    vector ``delta``, ``|delta| <= E2``, in any direction: where ``E2 < E_rad + E_tan`` it
+    is the smaller set, but it forgets the split into radial and tangential parts)."""
     val = [Af(1.0), Af(0.0)] if which == 0 else [Af(0.0), Af(1.0)]
     z = np.zeros(n)
     if kind == "box":
         half = fmt_n.ulp / 2
         return V(val, {}, {("in", which): Af(half)}, {}, z, fmt_n)
-    er, et, ei = bounds
+    er, et, ei, e2 = bounds
+    if kind == "sphere":
+        key = ("sph", which)
+        be.balls[key] = (e2, min(e2, ei))
+        return V(val, {}, {}, {key: Af(1.0)}, z, fmt_n)
+    assert kind == "ball", kind
     key = ("eps", which)
     be.balls[key] = (et, min(et, ei + er))
     rad = [Af(er), Af(0.0)] if which == 0 else [Af(0.0), Af(er)]
@@ -856,26 +969,39 @@ def level_spans(theta_max_deg: float, w: int = 9) -> dict:
     return {"dichotomy": theta_max_deg, "columns": max(theta_max_deg / 2, mid), "rows": rows}
 
 
+def _block_bound_min(cfg: Config, ends, bounds, n, span_deg):
+    """:func:`block_bound` of a basic block with every ``ball`` end taken both ways (``ball``
+    and ``sphere``, :func:`_end`): each is a sound model of the same end error, so each
+    metric of each output is bounded by the smaller of the two, per sub-interval."""
+    alts = [ends, tuple("sphere" if e == "ball" else e for e in ends)]
+    best = None
+    for a in alts:
+        r = block_bound(cfg, basic_block, a, bounds, n, span_deg)
+        best = r if best is None else [tuple(np.minimum(p, q) for p, q in zip(x, y))
+                                       for x, y in zip(best, r)]
+    return best
+
+
 def _cheb_levels(cfg: Config, n):
     fn = cfg.derived.formats["normal"]
     u = fn.ulp
     s3 = math.sqrt(3) * u / 2
     vin = (s3, u / 2, s3, s3)                       # (E2, Einf, Erad, Etan) of a rounded input
     mid = _mx(block_bound(cfg, dichotomy, ("box", "box"), n=n)[0])
-    e_mid = (mid[2], mid[3], mid[1])
+    e_mid = (mid[2], mid[3], mid[1], mid[0])
     # columns: (vertex, midpoint), (midpoint, midpoint), (midpoint, vertex)
     cols = None
     spans = level_spans(cfg.theta_max_deg, cfg.w)
     for ends in (("box", "ball"), ("ball", "ball"), ("ball", "box")):
-        r = [_mx(o) for o in block_bound(cfg, basic_block, ends, (e_mid, e_mid), n,
-                                         spans["columns"])]
+        r = [_mx(o) for o in _block_bound_min(cfg, ends, (e_mid, e_mid), n, spans["columns"])]
         cols = r if cols is None else [tuple(max(p, q) for p, q in zip(a, b))
                                        for a, b in zip(cols, r)]
     # row inputs: any column output (its ends are vertices or midpoints)
     allc = cols + [vin, mid]
-    e_col = (max(c[2] for c in allc), max(c[3] for c in allc), max(c[1] for c in allc))
-    rows = [_mx(r) for r in block_bound(cfg, basic_block, ("ball", "ball"), (e_col, e_col), n,
-                                        spans["rows"])]
+    e_col = (max(c[2] for c in allc), max(c[3] for c in allc), max(c[1] for c in allc),
+             max(c[0] for c in allc))
+    rows = [_mx(r) for r in _block_bound_min(cfg, ("ball", "ball"), (e_col, e_col), n,
+                                             spans["rows"])]
     # lattice normals: vertices, midpoints, column outputs, row outputs
     every = [vin, mid] + cols + rows[1:-1]
     return {"inputs": vin, "dichotomy": mid, "columns": cols, "rows": rows}, every
@@ -1009,11 +1135,13 @@ def _in_range(cfg, tris):
 
 
 def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int = 64,
-                   seed: int = 0) -> dict:
+                   seed: int = 0, focus_rounds: int = 0) -> dict:
     """The largest errors found by a seeded, targeted search (model vs exact maths, the
     architecture's own for ``lerp``): random triangles (uniform and wide spreads), rotated
     equilateral and isosceles triangles at ``theta_max``, then ``rounds`` of hill climbing
-    (the ``pop`` worst triangles of each metric, rotated and jittered); then, at the worst
+    (the ``pop`` worst triangles of each metric, rotated and jittered) and ``focus_rounds``
+    more of the angle alone (NARROW: 0.204 deg after 8 rounds, 0.265 with 300 more of the
+    angle, 0.266 with 1,000; 0.267 after 200 rounds of all metrics); then, at the worst
     lattice point of the worst triangles, the lights of :func:`_lit_search`.  Returns each
     metric's maximum and the numbers of triangles run (``triangles``, ``lit_triangles``)."""
     from .triangles import random_triangles, extreme_triangles
@@ -1041,9 +1169,11 @@ def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int 
     best = {}
     worst_tris = {}
 
-    def absorb(t):
+    def absorb(t, keys=None):
         sc, _ = _tri_scores(cfg, t)
         for k, v in sc.items():
+            if keys is not None and k not in keys:
+                continue
             per = v.max(axis=-1)
             order = np.argsort(-per)[:pop]
             cand = np.concatenate([worst_tris.get(k, np.empty((0, 3, 3))), t[order]])
@@ -1069,6 +1199,21 @@ def worst_measured(cfg: Config, n_random: int = 2000, rounds: int = 6, pop: int 
         kids = np.concatenate(kids)
         total += len(kids)
         absorb(kids)
+    # focus: the angle alone (its worst case needs many roundings aligned at once): a hill
+    # climb of the worst angle triangles, every kid jittered at its own log-uniform scale
+    # from a tenth of an ulp of normal to the first round's scale, every third round with its
+    # worst point turned onto a diagonal first
+    un = cfg.derived.formats["normal"].ulp
+    for r in range(focus_rounds):
+        t = np.repeat(worst_tris["angle_deg"], 4, axis=0)
+        if r % 3 == 0:
+            t = _to_diagonal(cfg, t, "angle_deg", rng)
+        jit = np.exp(rng.uniform(math.log(un / 10), math.log(max(scale, un)), (len(t), 1, 1)))
+        t = t + rng.normal(size=t.shape) * jit
+        t /= np.linalg.norm(t, axis=-1, keepdims=True)
+        t = t[_in_range(cfg, t)]
+        total += len(t)
+        absorb(t, ("angle_deg",))
     out = {k: float(best[k + "_all"][0]) for k in ("angle_deg", "normal_ulp")}
     out["length"] = float(max(best["len_pos_all"][0], best["len_neg_all"][0]))
     # shading: at the worst point of the worst triangles, the lights that expose its error
@@ -1140,20 +1285,22 @@ def _lit_search(cfg: Config, worst_tris: dict, rng) -> dict:
     return best
 
 
-def bound_vs_measured(cfg: Config, rounds: int = 8, seed: int = 7, n: int = NSUB) -> dict:
+def bound_vs_measured(cfg: Config, rounds: int = 8, seed: int = 7, n: int = NSUB,
+                      focus_rounds: int = 0) -> dict:
     """The proven bound beside the worst measured error, per metric: ``{metric: {"bound",
     "sample_max", "ratio"}}`` plus ``"bound_method"``, ``"bound_seconds"`` and ``"sample"``
     (how the sample was drawn: :func:`worst_measured`, its triangles and seed), ready for a
     sidecar or ``error --json`` that keeps the two apart."""
     b = tight_bound(cfg, n)
-    m = worst_measured(cfg, rounds=rounds, seed=seed)
+    m = worst_measured(cfg, rounds=rounds, seed=seed, focus_rounds=focus_rounds)
     out = {k: {"bound": b[k], "sample_max": m[k], "ratio": b[k] / m[k] if m[k] > 0 else math.inf}
            for k in ("angle_deg", "length", "normal_ulp", "diffuse_lsb", "specular_lsb")}
     out["bound_method"] = b["method"]
     out["bound_seconds"] = b["seconds"]
     out["sample"] = {"method": "model.tight_bound.worst_measured: seeded targeted search "
                                "(random, equilateral and isosceles triangles at theta_max, "
-                               f"{rounds} rounds of hill climbing, lights along the error)",
+                               f"{rounds} rounds of hill climbing, {focus_rounds} more of "
+                               "the angle alone, lights along the error)",
                      "triangles": m["triangles"], "lit_triangles": m["lit_triangles"],
                      "seed": seed}
     return out
