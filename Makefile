@@ -90,10 +90,10 @@ sweep-synth: $(STAMP)
 # scene-sized processors: built-in examples, then the shared meshes where present (under the
 # scene's own and probe lights: the worst-light default takes hours on the larger meshes)
 scene: $(STAMP)
-	$(PY) -m chebyshade scene builtin -o $(OUT)/scene --lights scene
+	$(PY) -m chebyshade scene builtin -o $(OUT)/scene
 	@for m in teapot spot suzanne; do \
 	  if [ -f $(MESHES)/$$m.obj ]; then \
-	    $(PY) -m chebyshade scene $(MESHES)/$$m.obj -o $(OUT)/scene/$$m --allow-nonmanifold --lights scene || exit $$?; \
+	    $(PY) -m chebyshade scene $(MESHES)/$$m.obj -o $(OUT)/scene/$$m --allow-nonmanifold || exit $$?; \
 	  else echo "scene: $(MESHES)/$$m.obj absent, skipped"; fi; \
 	done
 
