@@ -215,8 +215,8 @@ def main(argv=None):
         f.write(testbench(sc, n))
     files = [os.path.abspath(x) for x in ([a.waivers] if a.waivers else []) + [a.verilog]]
     cmd = [a.verilator, "--binary", "--timing", "-Wall", "--top-module", "tb", "-j", "2",
-           "-Mdir", "obj", "-o", "tb", "-CFLAGS", a.cflags, *make_fixes(a.verilator), *opt_flags(a.opt),
-           *files,
+           "-Mdir", "obj", "-o", "tb", "-CFLAGS", a.cflags, *make_fixes(a.verilator),
+           *opt_flags(a.opt), *files,
            "tb.sv"]
     b = subprocess.run(cmd, cwd=a.work, capture_output=True, text=True)
     if b.returncode != 0:

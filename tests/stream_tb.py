@@ -316,8 +316,8 @@ def main(argv=None):
         files.append(os.path.join(os.path.dirname(os.path.abspath(a.verilog)),
                                   sc["cells"]["sim_model"]))
     cmd = [a.verilator, "--binary", "--timing", "-Wall", "--top-module", "tb", "-j", "2",
-           "-Mdir", "obj", "-o", "tb", "-CFLAGS", a.cflags, *make_fixes(a.verilator), *opt_flags(a.opt),
-           *files,
+           "-Mdir", "obj", "-o", "tb", "-CFLAGS", a.cflags, *make_fixes(a.verilator),
+           *opt_flags(a.opt), *files,
            "tb.sv"]
     # rebuild only when the testbench, the netlist or the command changed
     h = hashlib.sha256(tb.encode() + " ".join(cmd).encode())

@@ -356,7 +356,7 @@ def test_smallest_fifo_loses_nothing_under_backpressure():
         StreamProcessor(cfg=cfg, fifo_depth=cfg.S - 1)
 
 
-@pytest.mark.slow          # ~1 min of the simulator (the credit rule: test_credits_needed_is_exact_at_full_rate)
+@pytest.mark.slow          # ~15 s of the simulator (its positive twin is slow too)
 def test_without_credits_a_full_fifo_loses_beats():
     """The same run with the credit check removed (``credits=False``): the FIFO overflows and
     beats are lost -- the checks above can fail."""
