@@ -539,15 +539,9 @@ def _optimise(nodes, outs):
 TABLE_MAX = 1 << 17
 #: Fewest operations a table replaces (a lookup costs about two elementwise operations).
 TABLE_MIN_OPS = 3
-_TABLE_FNS = None
-
-
-def _table_fns():
-    global _TABLE_FNS
-    if _TABLE_FNS is None:
-        _TABLE_FNS = (np.add, np.subtract, np.multiply, np.left_shift, np.right_shift, _clip,
-                      np.maximum, np.minimum, np.bitwise_and)
-    return _TABLE_FNS
+#: the elementwise operations a table may replace
+_TABLE_FNS = (np.add, np.subtract, np.multiply, np.left_shift, np.right_shift, _clip,
+              np.maximum, np.minimum, np.bitwise_and)
 
 
 def _tables(nodes, outs):
@@ -560,7 +554,7 @@ def _tables(nodes, outs):
     turned into the lookup in place (its consumers and the outputs keep it); the rest of the
     chain becomes dead.  The specular power's repeated squarings (4 x 4 operations per
     lattice point at the default preset) are such a chain."""
-    fns = _table_fns()
+    fns = _TABLE_FNS
     users: dict = {}
     for n in nodes:
         for a in set(a for a in n.args if isinstance(a, _Node)):
@@ -570,7 +564,8 @@ def _tables(nodes, outs):
 
     def step_of(prev, n):
         """``n`` as a unary operation of ``prev`` (every other operand an int), or None."""
-        if n.op != "ufunc" or n.args[0] not in fns or n.shape != prev.shape or n.alias is not None:
+        if n.op != "ufunc" or n.args[0] not in fns or n.kw or n.shape != prev.shape or \
+                n.alias is not None:
             return None
         ops = n.args[1:]
         if any(isinstance(o, _Node) and o is not prev for o in ops) or \
