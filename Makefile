@@ -87,8 +87,8 @@ sweep-synth: $(STAMP)
 	  --set form=paper,orthogonal,recurrence --set var=s --set deg_cos=2,3,4 \
 	  --set deg_recip=2,3,4 --set deg_dich=2,3,4 --set coef_frac=16,18,20 --set guard=1,2,3 --synth
 
-# scene-sized processors: built-in examples, then the shared meshes where present (under the
-# scene's own and probe lights: the worst-light default takes hours on the larger meshes)
+# scene-sized processors: built-in examples, then the shared meshes where present, each sized
+# under the worst light (the default; model.worst_light's pruned search)
 scene: $(STAMP)
 	$(PY) -m chebyshade scene builtin -o $(OUT)/scene
 	@for m in teapot spot suzanne; do \
