@@ -17,7 +17,7 @@ For each mesh it
    for the scene's material ``--I-l``/``--ka``/``--kd``/``--ks`` (``model.worst_light``),
    so the target holds wherever the light is; ``--lights scene``: under the scene light
    and ``--probe-lights`` seeded moving lights only), and shows that the next-cheaper step
-   along every knob fails under the same criterion (``model.scene.search``).  Cost metric:
+   along every knob fails under the same criterion (``model.sizing.search``).  Cost metric:
    multipliers, then total multiplier operand bits (``model.cost.cost_summary``, processor);
 4. compares with the generic configuration (``--preset``/``--config``, default ``default``,
    at the scene's specular exponent and output width): multipliers saved, error of each;
@@ -40,6 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..model.camera import auto_camera, screen_sizes
+from ..model.mesh import BUILTINS, SceneError, load_mesh, prepare
+from ..model.sizing import (Evaluator, Target, choose_theta, choose_w, cost_of, probe_lights,
+                            scene_light, search)
+from ..model.split import split_triangles, spread_deg
 from .args import (add_config_args, check_outputs, config_from_args, nonneg_int, positive_float,
                    positive_int)
 
@@ -117,7 +122,6 @@ def _r(x, n=3):
 
 
 def run(args) -> int:
-    from ..model.scene import BUILTINS
     if args.list:
         for k, (_, doc) in BUILTINS.items():
             print(f"{k:12s} {doc}")
@@ -152,61 +156,60 @@ def _safe(spec: str) -> str:
 
 def scene_one(spec: str, outdir: Path, args, baseline) -> tuple:
     """Size, check, render and report one mesh; returns ``(report dict, exit code)``."""
-    from ..model import scene as sc
     from ..model import render as rd
     outdir.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     _log(f"{spec}: loading")
-    mesh = sc.load_mesh(spec)
-    prep = sc.prepare(mesh, normals=args.normals, allow_nonmanifold=args.allow_nonmanifold)
+    mesh = load_mesh(spec)
+    prep = prepare(mesh, normals=args.normals, allow_nonmanifold=args.allow_nonmanifold)
     for w_ in prep.warnings:
         _log(f"warning: {prep.name}: {w_}")
     W = args.size[0]
     H = args.size[1] if len(args.size) > 1 else args.size[0]
-    cam = sc.auto_camera(prep.vertices, args.view, args.up, args.fov, W, H)
-    spread = sc.spread_deg(prep.tri_nrm)
-    theta = sc.choose_theta(prep.tri_nrm, args.split_budget, forced=args.theta_max)
+    cam = auto_camera(prep.vertices, args.view, args.up, args.fov, W, H)
+    spread = spread_deg(prep.tri_nrm)
+    theta = choose_theta(prep.tri_nrm, args.split_budget, forced=args.theta_max)
     th = theta["chosen"]["theta_max_deg"]
     if theta.get("over_budget"):
         _log(f"warning: {prep.name}: even theta_max = {th} deg splits "
              f"{theta['chosen']['extra']:.1%} more triangles than the budget "
              f"{args.split_budget:.0%}; splitting anyway (theta_max cannot exceed 90 deg)")
-    pos, nrm, parent, depth = sc.split_triangles(prep.tri_pos, prep.tri_nrm, th)
+    pos, nrm, parent, depth = split_triangles(prep.tri_pos, prep.tri_nrm, th)
     n_split = int(np.count_nonzero(spread > th * (1 + 1e-12)))
     _log(f"{prep.name}: {len(prep.faces)} triangles, spread max {spread.max():.2f} deg; "
          f"theta_max {th} deg: split {n_split} -> {len(pos)} triangles")
-    wch = sc.choose_w(cam, pos, args.max_texel, tuple(args.w_choices), forced=args.w)
+    wch = choose_w(cam, pos, args.max_texel, tuple(args.w_choices), forced=args.w)
     if wch["in_view"] == 0:
-        raise sc.SceneError(f"mesh {prep.name!r}: no triangle is in view of the camera "
-                            f"(view {list(args.view)}, fov {args.fov} deg)")
+        raise SceneError(f"mesh {prep.name!r}: no triangle is in view of the camera "
+                         f"(view {list(args.view)}, fov {args.fov} deg)")
     w = wch["chosen"]["w"]
     if wch.get("magnified"):
         _log(f"warning: {prep.name}: even w = {w} spaces the lattice "
              f"{wch['chosen']['texel_px']:.2f} px > {args.max_texel} px on screen (95th "
              f"percentile): the lighting texture is magnified (bilinear)")
-    light = sc.scene_light(cam, pos, args.light, args.I_l, args.ka, args.kd, args.ks)
+    light = scene_light(cam, pos, args.light, args.I_l, args.ka, args.kd, args.ks)
     mode = getattr(args, "lights", "worst")
     probes = args.probe_lights if mode == "scene" else 0
-    lights = [light] + sc.probe_lights(nrm, light, probes)
-    target = sc.Target(args.target_diffuse, args.target_specular)
-    ev = sc.Evaluator(nrm, lights, args.spec_exp, args.out_bits, target, mode=mode,
-                      material=(args.I_l, args.ka, args.kd, args.ks))
+    lights = [light] + probe_lights(nrm, light, probes)
+    target = Target(args.target_diffuse, args.target_specular)
+    ev = Evaluator(nrm, lights, args.spec_exp, args.out_bits, target, mode=mode,
+                   material=(args.I_l, args.ka, args.kd, args.ks))
     _log(f"{prep.name}: searching (w = {w}, theta_max = {th} deg, {len(pos)} triangles x "
          + (f"{len(lights)} lights)" if mode == "scene" else
             "the worst light direction of every lattice point)"))
-    res = sc.search(ev, w, th, args.spec_exp, args.out_bits, log=_log,
-                    name=f"scene_{_safe(prep.name)}")
+    res = search(ev, w, th, args.spec_exp, args.out_bits, log=_log,
+                 name=f"scene_{_safe(prep.name)}")
     cfg = res.cfg
     # scene-level knobs: the next-cheaper theta_max and w and why they are not taken
-    scene_checks = _scene_checks(sc, cfg, theta, wch, res.cost, args)
+    scene_checks = _scene_checks(cfg, theta, wch, res.cost, args)
     # the generic configuration on the same triangles and lights
     base = baseline.replace(spec_exp=args.spec_exp, out_bits=args.out_bits)
-    if np.any(sc.spread_deg(nrm) > base.theta_max_deg * (1 + 1e-12)):
+    if np.any(spread_deg(nrm) > base.theta_max_deg * (1 + 1e-12)):
         base_m = {"error": f"the scene's triangles exceed the baseline's theta_max "
                            f"{base.theta_max_deg} deg"}
     else:
         base_m = ev(base, early_exit=False)
-    base_cost = sc.cost_of(base)
+    base_cost = cost_of(base)
     # render
     _log(f"{prep.name}: rendering {W}x{H}")
     centre = 0.5 * (prep.vertices.min(axis=0) + prep.vertices.max(axis=0))
@@ -230,7 +233,7 @@ def scene_one(spec: str, outdir: Path, args, baseline) -> tuple:
         "spread_deg": {"p50": _r(np.percentile(spread, 50)), "p95": _r(np.percentile(spread, 95)),
                        "max": _r(spread.max())},
         "camera": cam.to_json(),
-        "screen": _screen_stats(sc, cam, prep.tri_pos, pos),
+        "screen": _screen_stats(cam, prep.tri_pos, pos),
         "theta": theta, "split": {"theta_max_deg": th, "split_input_triangles": n_split,
                                   "triangles": int(len(pos)),
                                   "max_depth": int(depth.max()) if len(depth) else 0},
@@ -300,10 +303,10 @@ def _tps(tm: dict) -> dict:
             "end_to_end": _r(n / (tm["model_s"] + raster), 0)}
 
 
-def _screen_stats(sc, cam, tri_in, tri_split) -> dict:
+def _screen_stats(cam, tri_in, tri_split) -> dict:
     out = {}
     for k, t in (("input", tri_in), ("split", tri_split)):
-        s = sc.screen_sizes(cam, t)
+        s = screen_sizes(cam, t)
         e = s["max_edge_px"][s["in_view"]]
         a = s["area_px"][s["in_view"]]
         out[k] = {"in_view": int(s["in_view"].sum()),
@@ -326,7 +329,7 @@ def _savings(c: dict, b: dict) -> dict:
     return out
 
 
-def _scene_checks(sc, cfg, theta, wch, cost, args) -> list:
+def _scene_checks(cfg, theta, wch, cost, args) -> list:
     rows = []
     nxt = theta.get("next")
     if theta.get("forced"):
@@ -337,7 +340,7 @@ def _scene_checks(sc, cfg, theta, wch, cost, args) -> list:
                      "result": "no smaller value on the ladder" if not theta.get("over_budget")
                      else "the widest value already exceeds the split budget"})
     else:
-        c2, err = _try_cost(sc, cfg, theta_max_deg=nxt["theta_max_deg"])
+        c2, err = _try_cost(cfg, theta_max_deg=nxt["theta_max_deg"])
         rows.append({"knob": "theta_max_deg", "value": cfg.theta_max_deg,
                      "step": nxt["theta_max_deg"], "cost": c2, "error": err,
                      "cheaper": (tuple(c2["key"]) < tuple(cost["key"])) if c2 else None,
@@ -355,7 +358,7 @@ def _scene_checks(sc, cfg, theta, wch, cost, args) -> list:
                      "result": f"no smaller w among the choices {sorted(args.w_choices)}"})
     else:
         pv = wch["prev"]
-        c2, err = _try_cost(sc, cfg, w=pv["w"])
+        c2, err = _try_cost(cfg, w=pv["w"])
         rows.append({"knob": "w", "value": cfg.w, "step": pv["w"], "cost": c2, "error": err,
                      "cheaper": (tuple(c2["key"]) < tuple(cost["key"])) if c2 else None,
                      "texel_px": pv["texel_px"], "fails": True,
@@ -364,10 +367,10 @@ def _scene_checks(sc, cfg, theta, wch, cost, args) -> list:
     return rows
 
 
-def _try_cost(sc, cfg, **kw):
+def _try_cost(cfg, **kw):
     from ..model import ConfigError
     try:
-        c = sc.cost_of(cfg.replace(**kw))
+        c = cost_of(cfg.replace(**kw))
         return {"multipliers": c["multipliers"], "operand_bits": c["operand_bits"],
                 "key": c["key"]}, None
     except ConfigError as e:
@@ -424,7 +427,7 @@ def _err(m: dict) -> str:
         return (m or {}).get("error", "-")
     ge = ">= " if m.get("early_exit") else ""
     out = f"diffuse {ge}{m['diffuse_lsb']:.3f}, specular {ge}{m['specular_lsb']:.3f} LSB"
-    wf = m.get("worst_found_lsb")      # the worst-light figure of a pruned search (model.scene)
+    wf = m.get("worst_found_lsb")      # the worst-light figure of a pruned search (model.sizing)
     if wf and not ge and (wf["diffuse"] < m["diffuse_lsb"] or wf["specular"] < m["specular_lsb"]):
         pts = m.get("points", {})
         got = [f"{wf[k]:.3f}" if pts.get(k, {}).get("searched") else "-"

@@ -62,7 +62,7 @@ def _no_compute(monkeypatch):
     monkeypatch.setattr("chebyshade.gen.verilog.emit", boom)
     monkeypatch.setattr("chebyshade.gen.synth.synth_block", boom)
     monkeypatch.setattr("chebyshade.gen.sim.simulate_block", boom)
-    monkeypatch.setattr("chebyshade.model.scene.load_mesh", boom)
+    monkeypatch.setattr("chebyshade.gen.scene.load_mesh", boom)
 
 
 @pytest.fixture

@@ -119,7 +119,7 @@ def test_sweep_selection_needs_measured_and_bounded():
 
 class _AlwaysMeets:
     """An evaluator whose measurements always meet the target (so only the bound decides)."""
-    from chebyshade.model.scene import Target
+    from chebyshade.model.sizing import Target
     target = Target()
     evaluations = 0
     seconds = 0.0
@@ -131,7 +131,7 @@ class _AlwaysMeets:
 
 def test_scene_search_never_accepts_a_vacuous_bound():
     from chebyshade.model.bounds import is_bounded
-    from chebyshade.model.scene import search
+    from chebyshade.model.sizing import search
     start = EDGE.replace(normal_frac=9)
     res = search(_AlwaysMeets(), 9, 90.0, 16, 8, start=start, knobs=("normal_frac",))
     # stepped down while bounded; F = 6 (VACUOUS) is measured "within target" but refused

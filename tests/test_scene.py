@@ -1,6 +1,7 @@
-"""model.scene: mesh loading, validation and repair (a test per bad-mesh case), vertex
-normals, spread, camera and screen size, splitting, the theta/w choices, the evaluator and
-the configuration search."""
+"""Scene sizing, through the names :mod:`model.scene` gathers: mesh loading, validation and
+repair (a test per bad-mesh case) and vertex normals (model.mesh), spread and splitting
+(model.split), camera and screen size (model.camera), the theta/w choices, the evaluator and
+the configuration search (model.sizing)."""
 import logging
 import math
 import os
@@ -8,11 +9,12 @@ import os
 import numpy as np
 import pytest
 
-from chebyshade.model import preset
+from chebyshade.model import Config, InputError, Light, preset
 from chebyshade.model import scene as sc
 from chebyshade.model import reference as ref
 from chebyshade.model.errors import compare
 from chebyshade.model.api import quantise_inputs, run_raw
+from chebyshade.model.sizing import _take_light
 
 #: the shared meshes next to the clone (``CHEBYSHADE_MESHES`` overrides, e.g. for a worktree)
 MESH_DIR = os.environ.get("CHEBYSHADE_MESHES") or os.path.join(
@@ -285,7 +287,7 @@ def test_obj_face_index_out_of_range_names_the_files_numbers(tmp_path):
     bad = _cube_obj(tmp_path / "oob.obj", extra=b"")
     with open(bad, "ab") as f:
         f.write(b"f 1 2 12\n")                  # face 7; the file has 8 vertices
-    with pytest.raises(sc.InputError, match=r"oob.obj': face 7 refers to vertex 12, but the "
+    with pytest.raises(InputError, match=r"oob.obj': face 7 refers to vertex 12, but the "
                                             r"file has 8 vertices"):
         sc.load_mesh(bad)
     neg = tmp_path / "neg.obj"
@@ -380,7 +382,7 @@ def test_mixed_ply_keeps_the_file_order_and_a_bad_index_names_the_face(tmp_path)
     assert m.faces.tolist() == [[0, 3, 2], [0, 2, 1], [4, 5, 6], [4, 6, 7]]
     assert m.face_ids.tolist() == [1, 1, 2, 3]
     bad = _ply(tmp_path / "bad.ply", [[0, 1, 2], [0, 2, 9]])
-    with pytest.raises(sc.InputError, match=r"bad.ply': face 2 refers to vertex 10 \(counting "
+    with pytest.raises(InputError, match=r"bad.ply': face 2 refers to vertex 10 \(counting "
                                             r"from 1\), but the file has 8 vertices"):
         sc.load_mesh(bad)
 
@@ -519,7 +521,7 @@ def test_search_is_locally_minimal():
         if "metrics" in c:           # every in-range next-cheaper step is cheaper and fails
             assert c["cheaper"] and c["fails"] and not c["metrics"]["meets_target"]
         else:
-            assert "outside" in c["result"] and c["step"] < sc.Config.FIELDS[c["knob"]][0]
+            assert "outside" in c["result"] and c["step"] < Config.FIELDS[c["knob"]][0]
     # the chosen one really is within the target on every triangle and light, fresh
     ev2 = sc.Evaluator(p.tri_nrm, lights, 16, 8, sc.Target())
     assert ev2(r.cfg, early_exit=False)["meets_target"]
@@ -538,7 +540,7 @@ def test_search_raises_widths_when_the_start_misses():
 
 def test_search_impossible_target_is_an_error():
     p, cam, lights = small_scene(probes=0)
-    few = sc._take_light(lights[0], np.arange(4), len(p.tri_nrm))
+    few = _take_light(lights[0], np.arange(4), len(p.tri_nrm))
     ev = sc.Evaluator(p.tri_nrm[:4], [few], 16, 8, sc.Target(0.0, 0.0))
     with pytest.raises(sc.SceneError, match="no configuration of the search space meets"):
         sc.search(ev, 5, 40.0, 16, 8, knobs=())
@@ -579,7 +581,7 @@ def test_scene_and_probe_lights():
         assert (np.einsum("nx,nx->n", pl.L, mean) >= math.cos(math.radians(80)) - 1e-12).all()
         assert pl.k_s == 0.5
     assert not np.allclose(probes[0].L, probes[1].L)
-    with pytest.raises(sc.InputError, match="light direction"):
+    with pytest.raises(InputError, match="light direction"):
         sc.scene_light(cam, p.tri_pos, L=(0, 0, 0))
 
 
@@ -601,8 +603,8 @@ def independent_lights(tri_nrm, k, seed):
         L = rotate_towards(mean, random_unit(rng, n), rng.uniform(0, math.radians(85), n))
         V = rotate_towards(mean, random_unit(rng, n), rng.uniform(0, math.radians(85), n))
         H = (L + V) / np.linalg.norm(L + V, axis=1, keepdims=True)
-        out.append(sc.Light(L=L, H=H, I_l=SCENE_MAT[0], k_a=SCENE_MAT[1], k_d=SCENE_MAT[2],
-                            k_s=SCENE_MAT[3]))
+        out.append(Light(L=L, H=H, I_l=SCENE_MAT[0], k_a=SCENE_MAT[1], k_d=SCENE_MAT[2],
+                         k_s=SCENE_MAT[3]))
     return out
 
 
@@ -631,8 +633,8 @@ def test_worst_evaluator_dominates_the_scene_lights_and_describes_itself():
     # the worst light it reports reproduces through the API on that triangle
     e = mw["worst_light"]["specular"]
     t = worst.tris[e["triangle"]["index"]][None]
-    lt = sc.Light(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in e["light"].items()
-                     if k != "V"})
+    lt = Light(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in e["light"].items()
+                  if k != "V"})
     c = compare(cfg, t, lt, run_raw(quantise_inputs(t, cfg, lt), cfg))
     assert c["specular"]["max_lsb"] >= e["worst_light_max_lsb"] - 1e-9
     with pytest.raises(ValueError, match="mode"):
@@ -647,7 +649,7 @@ def test_search_under_the_worst_light_meets_the_target_under_unseen_lights():
     p, cam, lights = small_scene(probes=0)
     idx = np.argsort(-sc.spread_deg(p.tri_nrm), kind="stable")[:24]
     tri = p.tri_nrm[idx]
-    lt = sc._take_light(lights[0], idx, len(p.tri_nrm))
+    lt = _take_light(lights[0], idx, len(p.tri_nrm))
     ev = sc.Evaluator(tri, [lt], 16, 8, sc.Target(), mode="worst", material=SCENE_MAT)
     r = sc.search(ev, 5, 45.0, 16, 8, knobs=("deg_cos", "normal_frac", "coef_frac"))
     assert r.metrics["meets_target"] and r.metrics["lights"] == "worst"
@@ -674,7 +676,6 @@ def test_scene_choice_meets_the_target_under_unseen_lights(name, tmp_path):
     import json
 
     from chebyshade.gen.cli import main
-    from chebyshade.model import Config
     spec = name
     extra = []
     if name in ("teapot", "spot", "suzanne"):
