@@ -467,7 +467,7 @@ def run(args) -> int:
         # is one folder per target and device (the cache key does not name them)
         synth = functools.partial(gsynth.synth_block, target=tgt.name, device=dev)
         run_synth(rows, configs, pick, out / "cache" / f"synth-{tgt.name}-{dev}", synth,
-                  pipeline=args.synth_pipeline,
+                  gsynth.sub_units(), pipeline=args.synth_pipeline,
                   dsp_fit=args.dsp_fit, unit_fmax=args.unit_fmax, build_dir=args.build_dir,
                   timeout=args.synth_timeout, workers=args.workers, scheduler=args.scheduler,
                   source=_netlist_source_hash())

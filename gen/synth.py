@@ -502,6 +502,13 @@ def unit_blocks(cfg) -> tuple:
     return tuple(n for n, c in BLOCKS.items() if c.UNIT and c.applies(cfg))
 
 
+def sub_units() -> dict:
+    """Block name -> the unit blocks that hold its multipliers (each descriptor's
+    ``SUB_UNITS``), for the blocks that declare them: what ``model.sweep.synth_columns``
+    places alone when a row unit does not fit."""
+    return {n: c.SUB_UNITS for n, c in BLOCKS.items() if c.SUB_UNITS}
+
+
 def add_parser(sub) -> None:
     from .args import add_config_args, positive_float, positive_int
     p = sub.add_parser("synth", help="area (LUT4, DSP, FF, EBR) and Fmax of a block on an FPGA target",

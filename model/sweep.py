@@ -36,7 +36,7 @@ from pathlib import Path
 
 from .config import Config, ConfigError
 
-__all__ = ["DEFAULT_GRID", "BASELINE_GRID", "TARGETS", "SUB_UNITS", "SYNTH_SELECT",
+__all__ = ["DEFAULT_GRID", "BASELINE_GRID", "TARGETS", "SYNTH_SELECT",
            "SYNTH_COLUMNS", "DEFAULT_RULE", "expand", "evaluate", "run", "row_unit",
            "choose_default", "scopes", "knob_effects", "synth_columns", "select_for_synth",
            "run_synth", "row_columns", "row_group", "pareto", "cheapest", "SweepError",
@@ -392,9 +392,6 @@ def run(configs, cache_dir, n_triangles: int = 300, seed: int = 1,
 
 #: accuracy targets of the summaries: (max normal angle in degrees, max diffuse LSB)
 TARGETS = ((0.2, 2.0), (0.05, 1.0), (0.01, 1.0))
-#: the blocks whose slowest one bounds a row unit's Fmax when the row unit itself cannot be
-#: placed (more DSPs than the device has): every multiplier of the row unit is in one
-SUB_UNITS = {"basic_block": ("cos_phi", "recip", "cheb", "n2", "nk"), "lerp_row": ("normalise",)}
 SYNTH_SELECT = ("targets", "pareto", "all")
 #: the columns :func:`synth_columns` writes (empty in rows that were not synthesised)
 #: (``synth_lut4``: LUT4 equivalents, a carry cell two; ``synth_dsp``: the target's 18x18
@@ -418,17 +415,19 @@ def row_unit(cfg: Config) -> str:
     return "lerp_row" if cfg.arch == "lerp" else "basic_block"
 
 
-def synth_columns(cfg: Config, synth, pipeline: int = 3, dsp_fit: bool = False,
+def synth_columns(cfg: Config, synth, sub_units: dict, pipeline: int = 3, dsp_fit: bool = False,
                   unit_fmax: bool = True, build_dir="build", timeout: float = 3600) -> dict:
     """Synthesis columns of one sweep row: the row unit of ``cfg`` at ``pipeline`` (which
     changes no arithmetic, only registers), synthesised by ``synth`` (the caller's synthesis
-function with the signature of :func:`chebyshade.gen.synth.synth_block`, its target and
-device already bound, e.g. with :func:`functools.partial`: the model does not import the
-generator).
+    function with the signature of :func:`chebyshade.gen.synth.synth_block`, its target and
+    device already bound, e.g. with :func:`functools.partial`: the model does not import the
+    generator).  ``sub_units``, the caller's too: row unit -> the blocks that hold every
+    multiplier of it (the block descriptors' ``SUB_UNITS``, e.g.
+    :func:`chebyshade.gen.synth.sub_units`).
 
     ``synth_fmax_mhz``: the placed row unit's Fmax (``None`` if it cannot be placed);
     ``synth_fmax_units_mhz`` (when ``unit_fmax`` and the row unit has no Fmax): the lowest Fmax
-    of its sub-units each placed alone (:data:`SUB_UNITS`), an *upper bound* on the row unit's
+    of its sub-units each placed alone (``sub_units``), an *upper bound* on the row unit's
     (at ``pipeline`` >= 3 every multiplier is registered, so every timing path lies within one
     sub-unit, but the sub-unit alone is placed without the whole block's congestion);
     ``synth_normals_per_second``: ``w`` normals per clock at ``synth_fmax_mhz``."""
@@ -447,11 +446,11 @@ generator).
                 "synth_normals_per_second": s["fmax_mhz"] * 1e6 * cfg.w if s.get("fmax_mhz") else None})
     if unit_fmax and "area" in s and not s.get("fmax_mhz"):
         subs = {}
-        for b in SUB_UNITS[unit]:
+        for b in sub_units[unit]:
             r = synth(c, b, build_dir=build_dir, synth_timeout=timeout, pnr_timeout=timeout)
             if r.get("fmax_mhz"):
                 subs[b] = r["fmax_mhz"]
-        if len(subs) == len(SUB_UNITS[unit]):
+        if len(subs) == len(sub_units[unit]):
             slow = min(subs, key=subs.get)
             row.update(synth_fmax_units_mhz=subs[slow], synth_slowest_unit=slow)
     row["synth_seconds"] = round(time.perf_counter() - t0, 1)
@@ -551,19 +550,21 @@ def select_for_synth(rows, mode: str = "targets") -> list:
     return sorted({ids[id(r)] for r in chosen})
 
 
-def run_synth(rows, configs, indices, cache_dir, synth, pipeline: int = 3, dsp_fit: bool = False,
-              unit_fmax: bool = True, build_dir="build", timeout: float = 3600,
+def run_synth(rows, configs, indices, cache_dir, synth, sub_units: dict, pipeline: int = 3,
+              dsp_fit: bool = False, unit_fmax: bool = True, build_dir="build", timeout: float = 3600,
               workers: int | None = None, scheduler: str | None = None, progress=True,
               source: str = "") -> list:
     """Add synthesis columns (:func:`synth_columns`) to ``rows[k]`` for ``k`` in ``indices``
-    (``rows[k]`` measured ``configs[k]``) with the synthesis function ``synth`` (see
-    :func:`synth_columns`; module-level, so that it pickles for worker processes), cached in
+    (``rows[k]`` measured ``configs[k]``) with the synthesis function ``synth`` and the row
+    units' ``sub_units`` (see :func:`synth_columns`; ``synth`` module-level, so that it
+    pickles for worker processes), cached in
     ``cache_dir`` per configuration and synthesis setting; returns ``rows``.  Rows not synthesised get empty synthesis columns.
     ``source``: a hash of the sources the netlist depends on beyond the model (the RTL and
     the generator, e.g. ``gen.verilog.source_hash()``), part of the cache key."""
     cache = Path(cache_dir)
     cache.mkdir(parents=True, exist_ok=True)
-    kw = {"synth": synth, "pipeline": pipeline, "dsp_fit": dsp_fit, "unit_fmax": unit_fmax,
+    kw = {"synth": synth, "sub_units": {u: list(b) for u, b in sorted(sub_units.items())},
+          "pipeline": pipeline, "dsp_fit": dsp_fit, "unit_fmax": unit_fmax,
           "build_dir": str(Path(build_dir).resolve()), "timeout": timeout}
     jobs = [(configs[k].to_dict(), kw) for k in indices]
     key = {k: v for k, v in kw.items() if k not in ("synth", "build_dir", "timeout")}

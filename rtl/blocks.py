@@ -2,7 +2,7 @@
 :mod:`rtl.units` (one item per clock, a function of :mod:`model.blocks` each) and the folded,
 streaming processor of :mod:`rtl.stream`.  It is the only registry: the sidecar, the
 simulators, synthesis and the CLI's block choices read it (and each class's descriptor:
-``ITEM``, ``UNIT``, ``STREAM``, ``default(cfg)`` and its ports).
+``ITEM``, ``UNIT``, ``SUB_UNITS``, ``STREAM``, ``default(cfg)`` and its ports).
 
 Adding a block: its class in :mod:`rtl.units` (ports declared with :func:`rtl.component.P`,
 ``_datapath`` calling its model function) and one entry here.

@@ -110,6 +110,10 @@ class _Block(wiring.Component):
     ITEM = "item"
     #: a unit block synthesised on its own by ``chebyshade synth --block units``
     UNIT = False
+    #: the unit blocks (names in :data:`rtl.blocks.BLOCKS`) that hold every multiplier of
+    #: this block: when the block cannot be placed (more DSPs than the device has), the
+    #: slowest of them placed alone bounds its Fmax (``chebyshade sweep --synth``)
+    SUB_UNITS = ()
     #: valid/ready stream ports (:class:`rtl.stream.StreamProcessor`); these blocks take one
     #: item per clock on ``i_valid``/``o_valid``
     STREAM = False

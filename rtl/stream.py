@@ -226,6 +226,7 @@ class StreamProcessor(wiring.Component):
     ARCHS = ("cheb",)
     ITEM = "triangle"
     UNIT = False
+    SUB_UNITS = ()
     #: valid/ready stream ports (not one item per clock): simulated by :func:`simulate`
     STREAM = True
 

@@ -242,6 +242,7 @@ class BasicBlock(_Block):
 
     ITEM = "row"
     UNIT = True
+    SUB_UNITS = ("cos_phi", "recip", "cheb", "n2", "nk")
 
     def _inputs(self):
         return _row_ends(self.cfg)
@@ -342,6 +343,7 @@ class LerpRow(_Block):
 
     ARCHS = ("lerp",)
     ITEM = "row"
+    SUB_UNITS = ("normalise",)
 
     def _inputs(self):
         return _row_ends(self.cfg)

@@ -93,6 +93,25 @@ def _fake_synth(calls):
     return fake
 
 
+def test_sub_units_come_from_the_block_descriptors():
+    """The row units' sub-units are the registry's (each descriptor's ``SUB_UNITS``): unit
+    blocks of the same architecture; a row unit that does not fit is bounded by the slowest
+    of them (a stand-in synthesis, no error runs)."""
+    from chebyshade.gen.synth import sub_units
+    from chebyshade.model.sweep import row_unit, synth_columns
+    from chebyshade.rtl.blocks import BLOCKS
+    subs = sub_units()
+    cfgs = [preset("default").replace(normal_frac=12), preset("default").replace(arch="lerp")]
+    assert set(subs) == {row_unit(c) for c in cfgs} == {"basic_block", "lerp_row"}
+    for name, units in subs.items():
+        assert units and all(BLOCKS[u].UNIT and BLOCKS[u].ARCHS == BLOCKS[name].ARCHS
+                             for u in units), (name, units)
+    calls = []
+    row = synth_columns(cfgs[0], _fake_synth(calls), subs)
+    assert [c[0] for c in calls] == ["basic_block", "cos_phi", "recip", "cheb", "n2", "nk"]
+    assert (row["synth_slowest_unit"], row["synth_fmax_units_mhz"]) == ("recip", 60.0)
+
+
 @pytest.mark.slow          # a 22-row sweep (its error runs) with a stand-in synthesis: ~40 s
 def test_synth_phase_selects_caches_and_bounds_fmax(tmp_path, monkeypatch, capsys):
     """--synth: only the selected rows are synthesised, at --synth-pipeline; results are
