@@ -687,7 +687,8 @@ def output_norms(be: ErrorBackend, v: V, exact=None):
     E2, Ei, Er, Et = _up(E2 + _S3 * cb), _up(Ei + cb), _up(Er + _S3 * cb), _up(Et + _S3 * cb)
     # a symbol with projections (through x = A.B): one operator M = c I + sum_i w_i b_i^T
     # on its vector: a ball (|eps| <= E2, |eps|_inf <= Einf) or a unit box (|e| <= sqrt 3)
-    for k in (set(v.ball) | set(v.box) | set(groups)):
+    # (in a fixed order: the rounded-up sums then do not depend on the hash seed)
+    for k in dict.fromkeys([*v.ball, *v.box, *groups]):
         if k not in groups and k not in v.ball:
             continue
         if k in v.box or (k not in v.ball and k not in be.balls):

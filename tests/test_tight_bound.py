@@ -234,3 +234,26 @@ def test_chain_residues_are_the_recurrences_own_roundings(name):
     h = np.minimum(499, l + rng.integers(0, 80, 200))
     want = np.array([a[i:k + 1].max() for i, k in zip(l, h)])
     assert np.array_equal(tb._window_max(a, l, h), want)
+
+
+def test_bound_does_not_depend_on_the_hash_seed():
+    """The proven bound is the same float in processes with different ``PYTHONHASHSEED``
+    (its rounded-up sums run in a fixed order; iterating a set of symbol keys once made the
+    last digit vary from run to run, and with it the sidecar)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    code = ("import json; from chebyshade.model import preset; "
+            "from chebyshade.model.tight_bound import tight_bound; "
+            "r = tight_bound(preset('fpga'), 64); "
+            "print(json.dumps({k: r[k] for k in ('angle_deg', 'length', 'diffuse_lsb', "
+            "'specular_lsb')}))")
+    outs = []
+    for seed in ("1", "2", "3"):
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                           text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-2000:]
+        outs.append(json.loads(p.stdout))
+    assert outs[0] == outs[1] == outs[2]
