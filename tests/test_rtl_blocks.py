@@ -52,7 +52,21 @@ IDS = list(TABLE)
 #: 0.2-0.5 min): their processor, matrix and normal blocks run in the slow tier, every w = 5
 #: entry in the default tier (the w = 9 basic blocks and units in both)
 HEAVY = {"paper-p0", "default-p0", "paper-p3", "default-p3"}
-IDS_LIGHT = [pytest.param(n, marks=pytest.mark.slow) if n in HEAVY else n for n in IDS]
+#: of the w = 5 entries, the default tier simulates either the processor (PROCESSOR_FIRST:
+#: between them every form, rounding, the wrap overflow and pipeline 0, 2, 3) or the matrix
+#: and normal blocks (the others: pipeline 1, 2, 3, other degrees, theta_max 45); the rest of
+#: each pair in the slow tier (a w = 5 processor is 12-25 s of the simulator, a matrix block
+#: 10-15 s)
+PROCESSOR_FIRST = {"rec5-wide-floor-p2", "orth5-narrow-floor-wrap-p0", "paper5-narrow-p3"}
+
+
+def _ids(fast):
+    return [n if n not in HEAVY and n in fast else pytest.param(n, marks=pytest.mark.slow)
+            for n in IDS]
+
+
+IDS_PROCESSOR = _ids(PROCESSOR_FIRST)
+IDS_MATRIX = _ids(set(IDS) - PROCESSOR_FIRST)
 
 
 
@@ -145,7 +159,7 @@ def test_basic_block(name):
     assert (tail == fn.max_raw).any() and (tail == fn.min_raw).any()     # saturation reached
 
 
-@pytest.mark.parametrize("name", IDS_LIGHT)
+@pytest.mark.parametrize("name", IDS_MATRIX)
 def test_matrix_block(name):
     cfg = TABLE[name]
     dut = MatrixBlock(cfg=cfg)
@@ -177,7 +191,7 @@ def _processor_inputs(cfg, seed, lights=True):
     return {f"i_{k}": v for k, v in ex.items()}, names
 
 
-@pytest.mark.parametrize("name", IDS_LIGHT)
+@pytest.mark.parametrize("name", IDS_PROCESSOR)
 def test_processor(name):
     cfg = TABLE[name]
     dut = Processor(cfg=cfg)
@@ -228,7 +242,7 @@ def test_units(name):
         _check(dut, ins)
 
 
-@pytest.mark.parametrize("name", IDS_LIGHT)
+@pytest.mark.parametrize("name", IDS_MATRIX)
 def test_normal_block(name):
     cfg = TABLE[name]
     dut = NormalBlock(cfg=cfg)
