@@ -121,30 +121,55 @@ def test_dsp_rule_matches_yosys(tmp_path):
     assert TARGETS["ecp5"].dsp_cost(18, 36) == 2 == TARGETS["nexus"].dsp_cost(18, 36)
 
 
-def _netlist_cells(path: Path, top: str) -> dict:
-    """Cell types of ``top`` in a yosys JSON netlist, counted here."""
+def _netlist_cells(path: Path, top: str) -> tuple:
+    """Cell types of ``top`` in a yosys JSON netlist, counted here: ``({type: n}, the types
+    of constant drivers, cells with no input port)``."""
     cells = json.loads(path.read_text())["modules"][top]["cells"].values()
-    out = {}
+    out, const = {}, set()
     for c in cells:
         out[c["type"]] = out.get(c["type"], 0) + 1
-    return out
+        if "input" not in c.get("port_directions", {}).values():
+            const.add(c["type"])
+    return out, const
+
+
+def _log_fmax(path: Path, clock: str) -> float:
+    """The last "Max frequency for clock" figure of a nextpnr log (the routed one), read
+    here from the text, apart from the report."""
+    hits = re.findall(rf"Max frequency for clock '{re.escape(clock)}': ([0-9.]+) MHz", path.read_text())
+    assert hits, path
+    return float(hits[-1])
 
 
 def _check_placed(r, tgt):
-    """Fmax recomputed from the nextpnr report the result names; the block's counts against
-    the written (flattened) netlist's cells, less the wrapper's registers."""
+    """Fmax recomputed from the nextpnr report the result names and read from the routing
+    log; the block's counts, and its every cell type, against the written (flattened)
+    netlist's cells, less the wrapper's registers."""
     rep = json.loads(Path(r["report"]).read_text())
     (clock, f), = rep["fmax"].items()                     # the one clock of the wrapper
     assert clock == ("gclk" if tgt.clock_buffer else "clk")
     assert r["fmax_mhz"] == round(f["achieved"], 2) > 1
+    assert f["constraint"] == r["freq_target_mhz"]
     assert r["dir"] == str(Path(r["report"]).parent)
-    cells = _netlist_cells(Path(r["dir"]) / "synth.json", synth.WRAPPER)
+    # the routing run's own log says the same (it prints two decimals)
+    assert abs(_log_fmax(Path(r["dir"]) / "nextpnr.log.txt", clock) - r["fmax_mhz"]) <= 0.0051
+    cells, const = _netlist_cells(Path(r["dir"]) / "synth.json", synth.WRAPPER)
     a = r["area"]
     assert a["dsp"] == sum(n * tgt.dsp_cells[c] for c, n in cells.items() if c in tgt.dsp_cells) > 0
     assert a["ff"] + r["wrapper_ff"] == sum(cells.get(c, 0) for c in tgt.ff_cells)
     assert a["carry"] == cells.get(tgt.carry_cell, 0)
     assert a["lut4_equiv"] == sum(n * tgt.lut_cells[c] for c, n in cells.items() if c in tgt.lut_cells) > 0
+    assert a["lut4"] == sum(n for c, n in cells.items() if c in tgt.lut_cells and c != tgt.carry_cell)
+    assert a["ebr"] == sum(cells.get(c, 0) for c in tgt.ebr_cells)
+    # every cell type of the block, counted alone (-noflatten), is the flattened design's
+    # count of it; the wrapper adds only registers, its clock buffer and constant drivers
+    wrapper_types = set(tgt.ff_cells) | const | {"$scopeinfo"} | (
+        {tgt.clock_buffer.split()[0]} if tgt.clock_buffer else set())
+    assert {c: n for c, n in a["cells"].items() if c not in wrapper_types} == \
+        {c: n for c, n in cells.items() if c not in wrapper_types}
+    assert all(cells[c] >= n for c, n in a["cells"].items())
     util = {k: v["used"] for k, v in rep["utilization"].items()}
+    assert util.get(tgt.pnr_ebr_bel, 0) == a["ebr"]
     assert util[tgt.pnr_ff_bel] == a["ff"] + r["wrapper_ff"]
     assert sum(util.get(b, 0) * u for b, u in tgt.pnr_dsp_bels.items()) == a["dsp"]
     fits = tgt.device(r["fits_device"])
