@@ -11,7 +11,9 @@ Method (:func:`synth_block`):
    block (``pipeline = 0``): Fmax is then ``1 / (register -> block -> register)``;
 3. the target's synthesis command with ``-noflatten`` (the block stays one module, so its
    own cells are counted apart from the wrapper's registers), then ``flatten`` for place
-   and route;
+   and route; cell types the target hides from the DSP inference (Nexus: the adders, so
+   that no multiply-add macro forms: :attr:`Target.hidden_from_dsp_inference`) wait under
+   another name through the command's ``coarse`` step (:func:`_synth_steps`);
 4. the target's nextpnr on the chosen device (default the family's largest) without I/O
    buffers (a block's ports are far more than a package's pins; the clock is routed on
    general routing, so Fmax is slightly pessimistic against a global clock), fixed seed,
@@ -121,15 +123,37 @@ def _marker(path: Path, *needed: Path) -> dict:
     return old if isinstance(old, dict) else {}
 
 
+#: the stand-in type of a cell type kept out of the synthesis command's coarse step
+_HIDDEN = "$__chebyshade_hidden_{}"
+
+
+def _synth_steps(tgt, synth: str, hide=(), restore=()) -> list:
+    """The target's synthesis command ``synth`` as yosys commands.  Cell types the target
+    keeps out of the DSP inference (:attr:`Target.hidden_from_dsp_inference`), and any cells
+    ``hide`` renames (commands), wait under a type no pass knows through the command's
+    ``coarse`` step (where the DSP inference runs); after it they get their types back
+    (``restore``, then the target's) and are mapped like any cell of theirs (``alumacc``,
+    ``opt``) before the rest of the command (from ``map_ram``).  With nothing to hide or
+    restore: the command alone."""
+    types = tgt.hidden_from_dsp_inference
+    if not (types or hide or restore):
+        return [synth]
+    return ([f"{synth} -run :coarse"] +
+            [f"chtype -set {_HIDDEN.format(t.lstrip('$'))} t:{t}" for t in types] + list(hide) +
+            [f"{synth} -run coarse:map_ram"] + list(restore) +
+            [f"chtype -set {t} t:{_HIDDEN.format(t.lstrip('$'))}" for t in types] +
+            ["alumacc", "opt", f"{synth} -run map_ram:"])
+
+
 def _yosys(d: Path, vfile: Path, tgt, out_json: str, stat_json: str, timeout):
     """The target's synthesis of the wrapped block; returns ``(error or None, seconds)``.
     A synthesis that finished before in ``d`` (same yosys, same script: :data:`DONE`; the
     directory's name already carries the configuration and source hashes) is reused:
     ``seconds`` is then the original run's."""
-    synth = " ".join((tgt.synth_command, "-noflatten", *tgt.synth_options))
-    script = (f"read_verilog {vfile}; read_verilog wrapper.v; "
-              f"{synth} -top {WRAPPER}; tee -q -o {stat_json} stat -json; "
-              f"flatten; opt_clean; write_json {out_json}")
+    synth = " ".join((tgt.synth_command, "-noflatten", *tgt.synth_options, "-top", WRAPPER))
+    script = "; ".join([f"read_verilog {vfile}", "read_verilog wrapper.v", *_synth_steps(tgt, synth),
+                        f"tee -q -o {stat_json} stat -json", "flatten", "opt_clean",
+                        f"write_json {out_json}"])
     stamp = {"yosys": yosys_version(), "script": script}
     done = d / DONE
     old = _marker(done, d / out_json, d / stat_json)
@@ -243,11 +267,10 @@ def _fit_dsps(d: Path, vfile: Path, tgt, limit, timeout, log) -> dict:
             soft.append(n)
             total -= tgt.dsp_cost(a, b)
             k += 1
-        (d / "soft.ys").write_text(
-            prep.replace("; ", "\n") + "\n" + f"{synth} -run :coarse\n" +
-            "".join(f"chtype -set {_SOFT} {_sel(n)}\n" for n in soft) +
-            f"{synth} -run coarse:map_ram\nchtype -set $mul t:{_SOFT}\nalumacc\nopt\n"
-            f"{synth} -run map_ram:\ntee -q -o stat_fit.json stat -json\nwrite_json synth_fit.json\n")
+        steps = _synth_steps(tgt, synth, hide=[f"chtype -set {_SOFT} {_sel(n)}" for n in soft],
+                             restore=[f"chtype -set $mul t:{_SOFT}"])
+        (d / "soft.ys").write_text("\n".join(prep.split("; ") + steps + [
+            "tee -q -o stat_fit.json stat -json", "write_json synth_fit.json"]) + "\n")
         log(f"  {len(soft)} of {len(muls)} multipliers to LUTs (estimated {total} DSP units)")
         p, _ = _run([yosys_exe(), "-q", "-s", "soft.ys"], d, timeout, "yosys-fit.log")
         if p is None or p.returncode != 0:

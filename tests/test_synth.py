@@ -72,6 +72,23 @@ def test_target_tables():
         TARGETS["ecp5"].dsp_cost(0, 18)
 
 
+def test_synthesis_keeps_the_hidden_types_out_of_the_dsp_inference():
+    """A target with types hidden from the DSP inference (Nexus: the adders) runs its
+    command in steps: the types renamed after ``begin``, back after ``coarse`` and mapped
+    (alumacc, opt) before ``map_ram``; ECP5 runs the command alone."""
+    assert synth._synth_steps(TARGETS["ecp5"], "synth_ecp5 -top t") == ["synth_ecp5 -top t"]
+    nexus = TARGETS["nexus"]
+    assert nexus.hidden_from_dsp_inference == ("$add", "$sub")
+    steps = synth._synth_steps(nexus, "synth_nexus -top t")
+    assert steps == ["synth_nexus -top t -run :coarse",
+                     "chtype -set $__chebyshade_hidden_add t:$add",
+                     "chtype -set $__chebyshade_hidden_sub t:$sub",
+                     "synth_nexus -top t -run coarse:map_ram",
+                     "chtype -set $add t:$__chebyshade_hidden_add",
+                     "chtype -set $sub t:$__chebyshade_hidden_sub",
+                     "alumacc", "opt", "synth_nexus -top t -run map_ram:"]
+
+
 def test_operand_slices_follow_mul2dsp():
     """The operand split of :mod:`chebyshade.model.target` against mul2dsp.v's own formula
     (``n = (W - MAX + MAX_PARTIAL - 1) / MAX_PARTIAL`` full slices, then the rest), for every
@@ -333,6 +350,8 @@ def test_synth_unit_block_on_nexus(tmp_path):
     assert r["device"] == "LIFCL-17" and r["fits_device"] == "LIFCL-17"
     _check_placed(r, TARGETS["nexus"])
     assert r["area"]["ff"] > 0 and r["fmax_variant"].startswith("synth_nexus (DSP mapping")
+    # the adders stay out of the DSP inference: plain multipliers, no multiply-add macro
+    assert not [c for c in r["area"]["cells"] if c.startswith("MULTADDSUB")], r["area"]["cells"]
 
 
 @needs_tools
