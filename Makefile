@@ -37,7 +37,10 @@ synth: $(STAMP)
 synth-basic-block: $(STAMP)
 	$(PY) -m chebyshade synth --preset default --block basic_block --json $(OUT)/synth_basic_block.json
 
-# the default basic block at pipeline 3 on the second FPGA family (Lattice Nexus LIFCL-40)
+# the default basic block at pipeline 3 on the second FPGA family (Lattice Nexus LIFCL-40),
+# nextpnr-nexus's default placer and router (HeAP, router2): 31 min here (synthesis 37 s,
+# placement 278 s, routing 1,552 s), 61.8 MHz; it places since the target keeps the adders
+# out of the DSP inference (model/target.py NEXUS: the multiply-add macros did not fit)
 synth-nexus: $(STAMP)
 	@mkdir -p $(OUT)
 	$(PY) -c "from chebyshade.model import preset; open('$(OUT)/default_p3.json', 'w').write(preset('default').replace(name='default_p3', pipeline=3).to_json())"
