@@ -35,8 +35,8 @@ in which its input is accepted; triangle ``k`` starts at ``k * II``):
   captured in ``shade_start + q + L_s``; texture row ``j`` is formed in clock ``push[j]`` =
   one clock after its last chunk's capture, and every beat carries the whole triangle's flag,
   so ``push[0] >= flag_ready``;
-- the beat is registered and written into the output buffer (a FIFO in block RAM: a
-  registered write, then a registered read), which presents it :data:`OUTPUT_DELAY` = 3
+- the beat goes into the output buffer (a FIFO in block RAM, in lanes: an input register,
+  the block-RAM write, then its registered read), which presents it :data:`OUTPUT_DELAY` = 3
   clocks after ``push[j]``: ``latency = push[0] + OUTPUT_DELAY`` clocks from the input handshake to the first beat's ``valid`` (output never
   stalled).  Nothing in the pipeline ever waits: a triangle is accepted only when the output
   FIFO has room for its ``S`` beats beyond those of every triangle in flight (credits, see
@@ -81,8 +81,8 @@ def flag_stages(n: int) -> int:
     return k
 
 
-#: clocks from a beat's clock ``push[j]`` to its ``valid``: the beat's register, then the output
-#: FIFO's block-RAM write and read (``rtl.stream.BeatFIFO.LATENCY`` = 2)
+#: clocks from a beat's clock ``push[j]`` to its ``valid``: the output FIFO's input register,
+#: block-RAM write and read (``rtl.stream.BeatFIFO.LATENCY`` = 3)
 OUTPUT_DELAY = 3
 
 #: one dichotomy unit: 3 evaluations per triangle always fit in II >= S >= 5 slots

@@ -56,7 +56,7 @@ from ..model.lattice import lattice_map
 from . import dsp as _dsp
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
-__all__ = ["StreamProcessor", "BeatFIFO", "in_layout", "out_layout", "SLICE", "StreamRun",
+__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "in_layout", "out_layout", "SLICE", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
 #: bits per mux slice and per clock-enable group (:func:`StreamProcessor._elaborate_core`): each
@@ -141,31 +141,16 @@ def _mux_tree(values: list, sel):
         return memo[key]
     return build(0, len(values), len(sel) - 1)
 
-class BeatFIFO(wiring.Component):
-    """The output FIFO: ``depth`` entries of ``width`` bits in one memory (block RAM) whose
-    read port is synchronous, enabled and *not* transparent, the memory marked
-    ``no_rw_check`` (no read meets a write of its own entry, below), so synthesis maps it to
-    the RAM's own read enable with no bypass logic.  Amaranth's ``SyncFIFOBuffered`` (and this
-    memory without the mark) get a register and a multiplexer per bit for the read-write
-    collision: 2,469 FF + 1,270 LUT4 beside the 34 DP16KD for the main job's 256 x 1,217
-    bits (yosys 0.23 ``synth_ecp5``), against 26 FF + 18 LUT4 here; the multiplexer's select
-    had 1,215 sinks in the second design's netlist of the main job (README).
+#: bits per lane of the output FIFO (:class:`BeatFIFO`): four 36-bit words of an ECP5 DP16KD
+#: in its 512 x 36 mode, so a lane is four block RAMs with its own registers and pointers
+LANE = 144
 
-    Ports (``SyncFIFO`` names): ``w_en``, ``w_data`` in; ``r_data``, ``r_rdy`` (an entry is
-    presented), ``r_en`` (the consumer takes it when ``r_rdy`` is high) out/in.  An entry
-    written in clock ``t`` (``w_en`` high) is presented from clock ``t + 2`` on
-    (:data:`LATENCY`) when the FIFO was empty; entries leave in write order.  The read data
-    register is the memory's own: it loads entry ``ra`` whenever it is free or being taken
-    (``~r_rdy | r_en``), and only entries written in an earlier clock are read, so a read never
-    meets a write of its own entry.  Holds ``depth`` entries in the memory plus the one
-    presented; writing into a full memory overwrites the oldest entry (the processor's
-    credits never do)."""
 
-    LATENCY = 2
+class _FIFOLane(wiring.Component):
+    """One lane of :class:`BeatFIFO`: ``width`` bits of every entry in a memory of its own,
+    with its own input register, pointers and presented-entry flag (see :class:`BeatFIFO`)."""
 
     def __init__(self, *, width: int, depth: int):
-        if depth < 1:
-            raise ValueError(f"BeatFIFO depth must be >= 1, not {depth}")
         self.width, self.depth = width, depth
         super().__init__({"w_en": In(1), "w_data": In(width), "r_data": Out(width),
                           "r_rdy": Out(1), "r_en": In(1)})
@@ -173,29 +158,94 @@ class BeatFIFO(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         D = self.depth
-        # no_rw_check: a read never meets a write of its own entry (above), so synthesis need
-        # not emulate the collision (yosys would register w_data: 1 FF and a mux per bit)
+        # no_rw_check: a read never meets a write of its own entry (BeatFIFO), so synthesis
+        # need not emulate the collision (yosys would register w_data: 1 FF and a mux per bit)
         mem = Memory(shape=unsigned(self.width), depth=D, init=[], attrs={"no_rw_check": 1})
         m.submodules.mem = mem
         wp = mem.write_port()
         rp = mem.read_port(domain="sync")
+        we = Signal(name="we_q")                        # the input register (cleared by reset)
+        wd = Signal(self.width, name="wd_q", reset_less=True)
         wa = Signal(range(D), name="w_addr")
         ra = Signal(range(D), name="r_addr")
-        avail = Signal(range(D + 1), name="avail")      # written, not yet read into r_data
+        avail = Signal(range(D + 1), name="avail")      # in the memory, not yet read out
+        nonempty = Signal(name="nonempty")              # avail != 0, as a register
         load, fetch = Signal(name="load"), Signal(name="fetch")
 
         def inc(a):
             return Mux(a == D - 1, 0, a + 1) if D & (D - 1) else (a + 1)[:len(a)]
-        m.d.comb += [wp.addr.eq(wa), wp.data.eq(self.w_data), wp.en.eq(self.w_en),
-                     load.eq(~self.r_rdy | self.r_en), fetch.eq(load & (avail != 0)),
+        m.d.sync += [we.eq(self.w_en), wd.eq(self.w_data)]
+        m.d.comb += [wp.addr.eq(wa), wp.data.eq(wd), wp.en.eq(we),
+                     load.eq(~self.r_rdy | self.r_en), fetch.eq(load & nonempty),
                      rp.addr.eq(ra), rp.en.eq(load), self.r_data.eq(rp.data)]
-        m.d.sync += avail.eq(avail + self.w_en - fetch)
-        with m.If(self.w_en):
+        # the four outcomes of (write, fetch) formed from the registers alone; the handshake
+        # only chooses among them (no carry chain after it)
+        m.d.sync += [avail.eq(Mux(fetch, Mux(we, avail, avail - 1), Mux(we, avail + 1, avail))),
+                     nonempty.eq(we | Mux(fetch, avail != 1, nonempty))]
+        with m.If(we):
             m.d.sync += wa.eq(inc(wa))
         with m.If(fetch):
             m.d.sync += ra.eq(inc(ra))
         with m.If(load):
-            m.d.sync += self.r_rdy.eq(avail != 0)
+            m.d.sync += self.r_rdy.eq(nonempty)
+        return m
+
+
+class BeatFIFO(wiring.Component):
+    """The output FIFO: ``depth`` entries of ``width`` bits in block RAM, in lanes of at most
+    ``lane`` bits (:data:`LANE`), each lane a :class:`_FIFOLane`: its own memory, an input
+    register (``w_en``, ``w_data``), write and read pointers, a fill count and the presented
+    entry's flag.  All lanes see the same ``w_en`` / ``r_en`` and so hold the same entries;
+    ``r_rdy`` is lane 0's.  Every lane's memory enables and addresses come from registers of
+    its own, placed beside its four block RAMs: with one set of registers for the main job's
+    34 DP16KD the routed design's critical path was the write-enable register's net to a block
+    RAM across the device (11.9 ns of routing, 136 sinks).  The memory's read port is
+    synchronous, enabled and *not* transparent, marked ``no_rw_check`` (no read meets a write
+    of its own entry, below), so synthesis maps it to the RAM's own read enable with no bypass
+    logic.  Amaranth's ``SyncFIFOBuffered`` (and the memory without the mark) get a register
+    and a multiplexer per bit for the read-write collision: 2,469 FF + 1,270 LUT4 beside the
+    34 DP16KD for the main job's 256 x 1,217 bits (yosys 0.23 ``synth_ecp5``).
+
+    Ports (``SyncFIFO`` names): ``w_en``, ``w_data`` in; ``r_data``, ``r_rdy`` (an entry is
+    presented), ``r_en`` (the consumer takes it when ``r_rdy`` is high) out/in.  An entry
+    written in clock ``t`` (``w_en`` high; registered, then written into the memory in
+    ``t + 1``) is presented from clock ``t + 3`` on (:data:`LATENCY`) when the FIFO was
+    empty; entries leave in write order.  The read data register is the memory's own: it
+    loads entry ``ra`` whenever it is free or being taken (``~r_rdy | r_en``), and only
+    entries written in an earlier clock are read, so a read never meets a write of its own
+    entry.  Holds ``depth`` entries in the memory plus the one presented (and one in the
+    input register); writing into a full memory overwrites the oldest entry (the processor's
+    credits never do).  A reset clears the pointers, the counts and the input register's
+    enable."""
+
+    LATENCY = 3
+
+    def __init__(self, *, width: int, depth: int, lane: int = LANE):
+        if depth < 1:
+            raise ValueError(f"BeatFIFO depth must be >= 1, not {depth}")
+        if lane < 1:
+            raise ValueError(f"BeatFIFO lane must be >= 1 bit, not {lane}")
+        self.width, self.depth, self.lane = width, depth, lane
+        super().__init__({"w_en": In(1), "w_data": In(width), "r_data": Out(width),
+                          "r_rdy": Out(1), "r_en": In(1)})
+
+    @property
+    def lanes(self) -> list:
+        """``[(lo, hi), ...]``: the bits of each lane."""
+        return [(lo, min(self.width, lo + self.lane)) for lo in range(0, self.width, self.lane)]
+
+    def elaborate(self, platform):
+        m = Module()
+        out = []
+        for k, (lo, hi) in enumerate(self.lanes):
+            ln = _FIFOLane(width=hi - lo, depth=self.depth)
+            m.submodules[f"lane{k}"] = ln
+            m.d.comb += [ln.w_en.eq(self.w_en), ln.w_data.eq(self.w_data[lo:hi]),
+                         ln.r_en.eq(self.r_en)]
+            out.append(ln.r_data)
+            if k == 0:
+                m.d.comb += self.r_rdy.eq(ln.r_rdy)
+        m.d.comb += self.r_data.eq(Cat(*out))
         return m
 
 
@@ -862,11 +912,9 @@ class StreamProcessor(wiring.Component):
                              (("s", i), beat.specular[i])):
                 bm.d.comb += Value.cast(tgt).eq(select(tabs[key], f"beat_{key[0]}{i}", bm,
                                                        len(Value.cast(tgt))))
-        # the beat registered on its way into the FIFO (model.schedule.OUTPUT_DELAY = this
-        # register + BeatFIFO.LATENCY)
-        beat_q = Signal(len(beat.as_value()), name="beat_q", reset_less=True)
-        m.d.sync += [beat_q.eq(beat.as_value()), fifo.w_en.eq(push_now)]
-        m.d.comb += [fifo.w_data.eq(beat_q),
+        # the beat into the FIFO, which registers it in each lane (model.schedule.OUTPUT_DELAY =
+        # BeatFIFO.LATENCY)
+        m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(push_now),
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
 

@@ -388,18 +388,21 @@ def test_slot_counters_per_group_and_multipliers_run_free():
                         for i in inst)
 
 
-@pytest.mark.parametrize("depth", [1, 5, 8])
-def test_beat_fifo_against_a_queue(depth):
+@pytest.mark.parametrize("depth,lane", [(1, 144), (5, 5), (8, 4)])
+def test_beat_fifo_against_a_queue(depth, lane):
     """:class:`rtl.stream.BeatFIFO` against a Python queue: random writes (never beyond what
     it holds, ``depth`` + the presented entry, as the credits guarantee) and random reads;
     every entry leaves once, in order; an entry written into the empty FIFO in clock ``t``
-    is presented in ``t + LATENCY`` (= 2) and not before; with reads always enabled and a
-    write every clock, an entry leaves every clock (depth >= 2; 2 in 3 clocks at depth 1);
+    is presented in ``t + LATENCY`` (= 3: input register, write, read) and not before; with
+    reads always enabled and a write every clock, an entry leaves every clock (depth >= 3;
+    2 in 4 clocks at depth 1);
     filled to ``depth + 1`` with reads off,
-    all of them come out."""
+    all of them come out.  In lanes (one memory and set of pointers per ``lane`` bits) every
+    bit of every entry is the one written (the lanes move in step)."""
     from amaranth.sim import Simulator
     from chebyshade.rtl.stream import BeatFIFO
-    dut = BeatFIFO(width=12, depth=depth)
+    dut = BeatFIFO(width=12, depth=depth, lane=lane)
+    assert len(dut.lanes) == -(-12 // lane)       # lanes of 5 and 4 bits: 3 memories each
     rng = np.random.default_rng(depth)
     n = 600
     # phases: 0..199 random; drain; 240..339 full rate; drain; 380.. fill with reads off; drain
@@ -447,12 +450,13 @@ def test_beat_fifo_against_a_queue(depth):
         tw = min(t for t, _ in log["in"] if t >= t0)
         assert min(t for t in log["rdy_at"] if t >= t0) == tw + BeatFIFO.LATENCY
     # full rate: one entry out in every clock of 250..339 (reads on, a write every clock) once
-    # the memory holds the two entries in flight (the one being read, the one being written)
+    # the memory holds the entries in flight (registered, being written, being read)
     out_t = {t for t, _ in log["out"]}
     rate = sum(t in out_t for t in range(250, 340))
-    # (depth 1: each entry is held for the 2 clocks after its write and at most 2 are held,
-    # so at most 2 writes in any 3 clocks)
-    assert rate == (90 if depth >= 2 else 60)
+    # (depth 1: an entry written in clock t is taken in t + 3 at the earliest and the writer
+    # sees its place free in t + 4, so each of the 2 places it may hold serves one entry in 4
+    # clocks: 2 writes in 4 clocks)
+    assert rate == (90 if depth >= 3 else 45)
     # from empty, with reads off, it takes depth + 1 entries (the memory's and the presented)
     assert sum(1 for t, _ in log["in"] if t >= 380) == depth + 1
 

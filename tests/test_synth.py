@@ -441,8 +441,9 @@ def test_slot_counters_synthesise_without_a_reset_net(tmp_path):
 @needs_tools
 def test_beat_fifo_maps_to_block_ram_without_a_bypass(tmp_path):
     """The output FIFO (``rtl.stream.BeatFIFO``, 256 x 72 bits) synthesises (the ECP5
-    target's yosys) to 2 DP16KD and its pointers: no register or multiplexer per data bit
-    for a read-write collision (``SyncFIFOBuffered`` of the same size gets one per bit)."""
+    target's yosys) to 2 DP16KD, its input register and its pointers: no register or
+    multiplexer per data bit for a read-write collision (``SyncFIFOBuffered`` of the same size
+    gets one per bit)."""
     from amaranth.back import verilog
     from amaranth.lib.fifo import SyncFIFOBuffered
     from chebyshade.rtl.stream import BeatFIFO
@@ -459,4 +460,8 @@ def test_beat_fifo_maps_to_block_ram_without_a_bypass(tmp_path):
         assert p.returncode == 0, p.stderr[-2000:]
         cells[name] = json.loads((tmp_path / f"{name}.json").read_text())["modules"]["\\f"]["num_cells_by_type"]
     assert cells["beat"]["DP16KD"] == 2 == cells["amaranth"]["DP16KD"]
-    assert cells["beat"].get("TRELLIS_FF", 0) < 40 < 72 <= cells["amaranth"]["TRELLIS_FF"]
+    # the lane's input register is one flip-flop per bit by design (72); beyond it only the
+    # pointers and counts, and no multiplexer per bit (SyncFIFOBuffered: a register and a
+    # LUT per bit for the collision; here 28 FF + 18 LUT4 against 107 + 126)
+    assert cells["beat"].get("TRELLIS_FF", 0) - 72 < 40 < 72 <= cells["amaranth"]["TRELLIS_FF"] - 72
+    assert cells["beat"].get("LUT4", 0) < 40 < 72 <= cells["amaranth"]["LUT4"]
