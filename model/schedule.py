@@ -31,7 +31,9 @@ in which its input is accepted; triangle ``k`` starts at ``k * II``):
   :attr:`Schedule.flag_ready` = ``flag_time + flag_stages + 1``;
 - shade chunk ``q`` (texture row ``j``, points ``[k P, (k+1) P)``) issues in clock
   ``shade_start + q``, once every row evaluation it reads (and the per-triangle shading
-  inputs, if any) is readable; its results are
+  inputs, if any) is readable, ``lat["nbuf"]`` clocks later where the row results reach the
+  shade bank through normal buffers with a registered write and a synchronous read (2 at
+  the DSP-speed level, :func:`rtl.stream.nbuf_stages`); its results are
   captured in ``shade_start + q + L_s``; texture row ``j`` is formed in clock ``push[j]`` =
   one clock after its last chunk's capture, and every beat carries the whole triangle's flag,
   so ``push[0] >= flag_ready``;
@@ -126,7 +128,10 @@ class Schedule:
 
     ``lat`` = ``{"dich": L_d, "bb": L_b, "shade": L_s}`` (unit latencies in clocks), with
     ``"shade_in": L_i`` when the configuration has a per-triangle shading stage, whose issue
-    clock is then ``shade_in`` (``None`` without the stage)."""
+    clock is then ``shade_in`` (``None`` without the stage), and ``"nbuf": L_n`` when the
+    normal buffers between the row evaluations and the shade chunks take clocks of their own
+    (a chunk reads a row's result no earlier than ``L_n`` clocks after it is readable; absent:
+    0)."""
 
     w: int
     row_units: int                 # R as configured
@@ -253,10 +258,10 @@ def build(w: int, row_units: int, lat: dict) -> Schedule:
     configuration has a per-triangle shading stage, absent otherwise)."""
     if not isinstance(row_units, int) or row_units < 1:
         raise ScheduleError(f"row_units must be a positive integer, not {row_units!r}")
-    unknown = set(lat) - {"dich", "bb", "shade", "shade_in"}
+    unknown = set(lat) - {"dich", "bb", "shade", "shade_in", "nbuf"}
     if unknown:
         raise ScheduleError(f"unknown unit latencies {sorted(unknown)}")
-    for k in ("dich", "bb", "shade") + (("shade_in",) if "shade_in" in lat else ()):
+    for k in ("dich", "bb", "shade") + tuple(k for k in ("shade_in", "nbuf") if k in lat):
         if not isinstance(lat.get(k), int) or lat[k] < 0:
             raise ScheduleError(f"unit latency {k!r} must be a non-negative integer, not "
                                 f"{lat.get(k)!r}")
@@ -316,8 +321,9 @@ def build(w: int, row_units: int, lat: dict) -> Schedule:
     # chunk before its results are
     shade_in = 1 if "shade_in" in lat else None
     start = 0 if shade_in is None else shade_in + lat["shade_in"] + 1
+    nbuf = lat.get("nbuf", 0)
     for q, (j, lo, hi) in enumerate(chunks):
-        need = max(row_ready[pts[j][1][i][0]] for i in range(lo, hi))
+        need = max(row_ready[pts[j][1][i][0]] for i in range(lo, hi)) + nbuf
         start = max(start, need - q)
     # every beat carries the flag: push[0] = start + last[0] + Ls + 1 >= flag_ready
     fs = flag_stages(len(dich) + len(cols) + len(rows))
@@ -434,9 +440,10 @@ def check(s: Schedule) -> None:
                 raise ScheduleError(f"lattice point (i={i}, j={c.j}) shaded twice")
             covered[(c.j, i)] = c
             r = pts[c.j][1][i][0]
-            if c.issue < row_ready[r]:
+            if c.issue < row_ready[r] + s.lat.get("nbuf", 0):
                 raise ScheduleError(f"shade chunk {c} reads row {r} in clock {c.issue}, readable "
-                                    f"from {row_ready[r]}")
+                                    f"from {row_ready[r]}" + (f" + {s.lat['nbuf']} (normal "
+                                    f"buffer)" if s.lat.get("nbuf") else ""))
     for j, (cnt, _) in enumerate(pts):
         for i in range(cnt):
             if (j, i) not in covered:

@@ -56,7 +56,7 @@ from ..model.lattice import lattice_map
 from . import dsp as _dsp
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
-__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "in_layout", "out_layout", "SLICE", "StreamRun",
+__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "nbuf_stages", "in_layout", "out_layout", "SLICE", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
 #: bits per mux slice and per clock-enable group (:func:`StreamProcessor._elaborate_core`): each
@@ -75,6 +75,16 @@ def input_stages(cfg: Config) -> int:
     the schedule's unit latencies): 2 at the DSP-speed level (a registered 8:1 first-stage
     multiplexer, then a registered multiplexer over the groups, :data:`GROUP`), else 0 (the
     multiplexer is combinational)."""
+    return 2 if cfg.pipeline >= 4 else 0
+
+
+def nbuf_stages(cfg: Config) -> int:
+    """Clocks the normal buffers add between a row evaluation's readable result and the shade
+    chunk that reads it (the schedule's ``lat["nbuf"]``, absent when 0): 2 at the DSP-speed
+    level, where each buffer's write (enable, address, data) is registered and both its reads
+    are synchronous (the LUT RAM's output register), so no path runs from a basic block's
+    output through a multiplexer into a LUT RAM, or from a LUT RAM through a multiplexer into
+    a register; else 0 (write and asynchronous reads in the clocks the schedule names)."""
     return 2 if cfg.pipeline >= 4 else 0
 
 
@@ -314,6 +324,8 @@ class StreamProcessor(wiring.Component):
             si = ShadeInputs(cfg=cfg)
             units.append(si)
             self._lat["shade_in"] = si.latency + ins
+        if nbuf_stages(cfg):
+            self._lat["nbuf"] = nbuf_stages(cfg)
         for u in units:
             u._MustUse__silence = True       # built to read latencies; the units come later
         if schedule is None:
@@ -935,8 +947,14 @@ class StreamProcessor(wiring.Component):
         diffuse and specular values).  A value read up to ``K * II`` clocks after its write
         sits in bank ``(slot count - write clock // II) mod K`` of ``K`` (a power of two) banks
         (the slot count advances once per ``II``), the memory equivalent of :func:`store`'s
-        chain of copies.  A buffer of one entry and one bank is a register.  Returns
-        ``normal(chunk, p)``: the two reads of the chunk's point ``lo + p``."""
+        chain of copies.  A buffer of one entry and one bank is a register.  Staged
+        (:func:`nbuf_stages`, the schedule's ``lat["nbuf"]`` = 2): the write's enable, address
+        and data are registered, so the entry lands one clock later (``issue + L_b + 1``), and
+        both reads are synchronous (the address presented one clock before the read's clock,
+        the data from the LUT RAM's output register; a one-entry buffer's register read
+        through a register of its own), so the chunk issues no earlier than 2 clocks after
+        the row is readable.  Returns ``normal(chunk, p)``: the two reads of the chunk's point
+        ``lo + p``."""
         s, cfg = self._sched, self._cfg
         II, Ls = s.II, self._lat["shade"]
         pts = ms.row_points(cfg.w)
@@ -956,7 +974,13 @@ class StreamProcessor(wiring.Component):
                     k += 1
                 es.setdefault((wt, t), []).append(c)
                 home[(c, i - c.lo)] = key
-        K = max(1, max(-(-(c.issue + Ls - wt) // II) for es in ents.values()
+        # staged (nbuf_stages): the write of clock wt lands in wt + 1, and a read of clock x
+        # is a synchronous read sampled in x - 1; an entry must outlive its last read
+        staged = bool(s.lat.get("nbuf", 0))
+        if staged and s.lat["nbuf"] != 2:
+            raise ValueError(f"normal buffers take 2 clocks when staged, not {s.lat['nbuf']}")
+        dw = dr = int(staged)
+        K = max(1, max(-(-((c.issue + Ls - dr) - (wt + dw)) // II) for es in ents.values()
                        for (wt, _), cs in es.items() for c in cs))
         kb = (K - 1).bit_length()
         # the slot count (free-running, like the slot clock) and, for the registered read
@@ -1000,33 +1024,46 @@ class StreamProcessor(wiring.Component):
                     slices[(u, t)] = bunits[u].o_normals[t * VW:(t + 1) * VW]
                 wen[wt % II], wdata[wt % II], waddr[wt % II] = one, slices[(u, t)], addr(e, wt)
                 for c in cs:
-                    # each read address formed the clock before its read, into a register
-                    r1[(c.issue - 1) % II] = addr(e, c.issue, True)
-                    r2[(c.issue + Ls - 1) % II] = addr(e, c.issue + Ls, True)
+                    # each read address formed the clock before it is presented, into a
+                    # register (staged: presented in the clock before the read's, to the
+                    # synchronous port)
+                    r1[(c.issue - 1 - dr) % II] = addr(e, c.issue - dr, True)
+                    r2[(c.issue + Ls - 1 - dr) % II] = addr(e, c.issue + Ls - dr, True)
             for tab in (wdata, waddr, r1, r2):
                 first = next(v for v in tab if v is not None)
                 tab[:] = [first if v is None else v for v in tab]
             self.normal_buffers.append({"shade_unit": p, "row_unit": u, "k": k, "entries": len(es),
                                         "banks": 1 << kb, "depth": 1 << (eb + kb), "width": VW})
+            nm = f"nbuf{p}_{u}_{k}"
+            we, wd = select(wen, f"{nm}_we", core, 1), select(wdata, f"{nm}_wd", core, VW)
+            wa = select(waddr, f"{nm}_wa", core, eb + kb) if eb + kb else None
+            if staged:              # the write registered: it lands one clock later
+                regs = [Signal(len(v), name=f"{nm}_{n}_q", reset_less=True)
+                        for n, v in (("we", we), ("wd", wd)) + ((("wa", wa),) if wa is not None else ())]
+                core.d.sync += [r.eq(v) for r, v in zip(regs, (we, wd, wa))]
+                we, wd = regs[:2]
+                wa = regs[2] if wa is not None else None
             if eb + kb == 0:
-                reg = Signal(VW, name=f"nbuf{p}_{u}_{k}", reset_less=True)
-                nm = f"nbuf{p}_{u}_{k}"
-                with core.If(select(wen, f"{nm}_we", core, 1)):
-                    core.d.sync += reg.eq(select(wdata, f"{nm}_wd", core, VW))
-                reads[(p, u, k)] = (reg, reg)
+                reg = Signal(VW, name=nm, reset_less=True)
+                with core.If(we):
+                    core.d.sync += reg.eq(wd)
+                if staged:          # the synchronous read's register
+                    q = Signal(VW, name=f"{nm}_rd_q", reset_less=True)
+                    core.d.sync += q.eq(reg)
+                    reads[(p, u, k)] = (q, q)
+                else:
+                    reads[(p, u, k)] = (reg, reg)
                 continue
             mem = Memory(shape=unsigned(VW), depth=1 << (eb + kb), init=[])
-            core.submodules[f"nbuf{p}_{u}_{k}"] = mem
+            core.submodules[nm] = mem
             wp = mem.write_port()
-            rp1, rp2 = mem.read_port(domain="comb"), mem.read_port(domain="comb")
-            nm = f"nbuf{p}_{u}_{k}"
+            rd = "sync" if staged else "comb"
+            rp1, rp2 = mem.read_port(domain=rd), mem.read_port(domain=rd)
             ra = Signal(len(rp1.addr), name=f"{nm}_ra_q", reset_less=True)
             rb = Signal(len(rp2.addr), name=f"{nm}_rb_q", reset_less=True)
             core.d.sync += [ra.eq(select(r1, f"{nm}_ra", core, len(ra))),
                             rb.eq(select(r2, f"{nm}_rb", core, len(rb)))]
-            core.d.comb += [wp.en.eq(select(wen, f"{nm}_we", core, 1)),
-                            wp.data.eq(select(wdata, f"{nm}_wd", core, VW)),
-                            wp.addr.eq(select(waddr, f"{nm}_wa", core, len(wp.addr))),
+            core.d.comb += [wp.en.eq(we), wp.data.eq(wd), wp.addr.eq(wa),
                             rp1.addr.eq(ra), rp2.addr.eq(rb)]
             reads[(p, u, k)] = (rp1.data, rp2.data)
         return lambda c, p: reads[home[(c, p)]]

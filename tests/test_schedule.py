@@ -46,6 +46,13 @@ def _replay(s, triangles=6):
         nm = dich_src[o.dest][0] if o.kind == "dich" else f"{o.kind}{o.dest}"
         written[nm] = o.issue + L[o.kind]
         written[f"flag_{o.kind}{o.dest}"] = o.issue + L[o.kind]
+    # the normal buffers (lat["nbuf"]): the shade chunks and the beats read a row's result
+    # through a copy of it that lands nbuf clocks after the row's own register
+    nbuf = s.lat.get("nbuf", 0)
+    row_src_name = (lambda r: f"nrow{r}") if nbuf else (lambda r: f"row{r}")
+    for o in s.rows:
+        if nbuf:
+            written[f"nrow{o.dest}"] = o.issue + L["row"] + nbuf
 
     def read(name, t, want):
         """The register chain of ``name`` keeps its writes; the hardware reads, in clock
@@ -100,6 +107,9 @@ def _replay(s, triangles=6):
                 ev(t, 1, lambda k=k, t=t, c=c: read(f"col{c}", t, (k, "col", c)))
             ev(t, 1, lambda k=k, t=t, o=o: use(("bb", o.unit), t, (k, "row", o.index)))
             ev(t + L["row"], 2, lambda k=k, t=t + L["row"], o=o: write(f"row{o.dest}", (k, "row", o.index), t))
+            if nbuf:
+                tn = t + L["row"] + nbuf
+                ev(tn, 2, lambda k=k, tn=tn, o=o: write(f"nrow{o.dest}", (k, "row", o.index), tn))
         for o in s.ops:
             t = base + o.issue + L[o.kind]
             ev(t, 2, lambda k=k, t=t, o=o: write(f"flag_{o.kind}{o.dest}", (k, o.kind, o.index), t))
@@ -120,7 +130,7 @@ def _replay(s, triangles=6):
                 ev(t, 1, lambda k=k, t=t: read("shade_in", t, k))
             for i in range(c.lo, c.hi):
                 r = pts[c.j][1][i][0]
-                ev(t, 1, lambda k=k, t=t, r=r: read(f"row{r}", t, (k, "row", r)))
+                ev(t, 1, lambda k=k, t=t, r=r: read(row_src_name(r), t, (k, "row", r)))
                 tw = t + s.lat["shade"]
                 ev(tw, 2, lambda k=k, tw=tw, i=i, c=c: write(f"px{i}", (k, c.j), tw))
         for j in range(s.S):
@@ -131,7 +141,7 @@ def _replay(s, triangles=6):
             for i in range(pts[j][0]):
                 r = pts[j][1][i][0]
                 ev(t, 1, lambda k=k, t=t, i=i, j=j: read(f"px{i}", t, (k, j)))
-                ev(t, 1, lambda k=k, t=t, r=r: read(f"row{r}", t, (k, "row", r)))
+                ev(t, 1, lambda k=k, t=t, r=r: read(row_src_name(r), t, (k, "row", r)))
     for t in sorted(events):
         for _, fn in sorted(events[t], key=lambda e: e[0]):
             fn()
@@ -334,6 +344,42 @@ def test_shade_input_stage_corruptions_are_caught(corruption):
     if corruption == "chunk_before_shade_in":
         with pytest.raises(AssertionError):
             _replay(bad, triangles=3)
+
+
+@pytest.mark.parametrize("w", [3, 9])
+@pytest.mark.parametrize("lat", [LATS[2], LATS_SI[1], {"dich": 50, "bb": 113, "shade": 25,
+                                                        "shade_in": 9}],
+                         ids=lambda d: "-".join(map(str, d.values())))
+def test_normal_buffer_stages_delay_the_chunks_only(w, lat):
+    """``lat["nbuf"]`` = 2 (the DSP-speed level's registered normal-buffer write and
+    synchronous reads): every chunk reads its rows no earlier than 2 clocks after they are
+    readable, the replay (rows read through a copy landing 2 clocks after the row register)
+    finds each triangle's own values, and nothing but the chunks, the beats and the latency
+    moves, by at most 2 clocks.  A schedule built without the stages fails the check."""
+    from dataclasses import replace
+    pts = ms.row_points(w)
+    for R in (1, 2, 4, 31):
+        s0, s = ms.build(w, R, lat), ms.build(w, R, {**lat, "nbuf": 2})
+        ms.check(s)
+        _replay(s, triangles=3)
+        ready = {o.index: s.ready(o) for o in s.rows}
+        for c in s.chunks:
+            assert c.issue >= max(ready[pts[c.j][1][i][0]] for i in range(c.lo, c.hi)) + 2
+        assert (s.II, s.units, s.shade_units, s.ops, s.flag_time) == \
+            (s0.II, s0.units, s0.shade_units, s0.ops, s0.flag_time)
+        late = s.latency - s0.latency
+        assert 0 <= late <= 2
+        assert [c.issue - late for c in s.chunks] == [c.issue for c in s0.chunks]
+        assert s.to_json()["unit_latency"]["nbuf"] == 2
+        # the schedule without the stages, read through them: a chunk reads a row too early
+        # (when the rows, not the flag or the shading inputs, decided the chunks' start)
+        if late:
+            with pytest.raises(ms.ScheduleError, match=r"\+ 2 \(normal buffer\)"):
+                ms.check(replace(s0, lat={**lat, "nbuf": 2}))
+            with pytest.raises(AssertionError):
+                _replay(replace(s0, lat={**lat, "nbuf": 2}), triangles=3)
+    with pytest.raises(ms.ScheduleError, match="'nbuf' must be a non-negative integer"):
+        ms.build(w, 1, {**lat, "nbuf": -1})
 
 
 def test_from_config_needs_the_shade_input_stage_exactly_when_configured():
