@@ -56,7 +56,7 @@ from ..model.lattice import lattice_map
 from . import dsp as _dsp
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
-__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "nbuf_stages", "in_layout", "out_layout", "SLICE", "StreamRun",
+__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "nbuf_stages", "output_stages", "in_layout", "out_layout", "SLICE", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
 #: bits per mux slice and per clock-enable group (:func:`StreamProcessor._elaborate_core`): each
@@ -86,6 +86,14 @@ def nbuf_stages(cfg: Config) -> int:
     output through a multiplexer into a LUT RAM, or from a LUT RAM through a multiplexer into
     a register; else 0 (write and asynchronous reads in the clocks the schedule names)."""
     return 2 if cfg.pipeline >= 4 else 0
+
+
+def output_stages(cfg: Config) -> int:
+    """Registers between a shade unit's results and the captures of the texture row's points
+    (counted in the schedule's shade latency, like :func:`input_stages`): 1 at the DSP-speed
+    level (the shade bank's results cross the device to the captures of every point it
+    serves; the register splits that route), else 0."""
+    return 1 if cfg.pipeline >= 4 else 0
 
 
 def _shape(fmt):
@@ -319,7 +327,8 @@ class StreamProcessor(wiring.Component):
         units = [bb, di, sh]
         # the schedule's latencies count each unit's input registers (input_stages)
         ins = input_stages(cfg)
-        self._lat = {"dich": di.latency + ins, "bb": bb.latency + ins, "shade": sh.latency + ins}
+        self._lat = {"dich": di.latency + ins, "bb": bb.latency + ins,
+                     "shade": sh.latency + ins + output_stages(cfg)}
         if ms.has_shade_inputs(cfg):
             si = ShadeInputs(cfg=cfg)
             units.append(si)
@@ -868,6 +877,16 @@ class StreamProcessor(wiring.Component):
                 if cases:
                     mux(getattr(sh, port), cases, f"shade{p}_{port}")
         fo = cfg.derived.formats["out"].width
+        # the shade results as the captures see them: through output_stages(cfg) registers
+        shade_out = []
+        for p, sh in enumerate(shades):
+            pair = (sh.o_diffuse, sh.o_specular)
+            for k in range(output_stages(cfg)):
+                q = (Signal(fo, name=f"shade{p}_d_q{k}", reset_less=True),
+                     Signal(fo, name=f"shade{p}_s_q{k}", reset_less=True))
+                core.d.sync += [q[0].eq(pair[0]), q[1].eq(pair[1])]
+                pair = q
+            shade_out.append(pair)
         dif = [Signal(fo, name=f"dif{i}", reset_less=True) for i in range(S)]
         spc = [Signal(fo, name=f"spc{i}", reset_less=True) for i in range(S)]
         # the beat's normals: read from the normal buffers with the shade results' capture
@@ -885,8 +904,8 @@ class StreamProcessor(wiring.Component):
             with cm.Switch(ph):
                 for res, c in sorted(cases.items()):
                     with cm.Case(res):
-                        cm.d.sync += [dif[i].eq(shades[i - c.lo].o_diffuse),
-                                      spc[i].eq(shades[i - c.lo].o_specular),
+                        cm.d.sync += [dif[i].eq(shade_out[i - c.lo][0]),
+                                      spc[i].eq(shade_out[i - c.lo][1]),
                                       nrm[i].eq(normal(c, i - c.lo)[1])]
 
         # --- beats -----------------------------------------------------------------------------
@@ -957,6 +976,11 @@ class StreamProcessor(wiring.Component):
         ``lo + p``."""
         s, cfg = self._sched, self._cfg
         II, Ls = s.II, self._lat["shade"]
+        # the beat's normal is read for the clock the shade results leave the unit and goes
+        # through the same output_stages registers as they do (the buffer's lifetime, and so
+        # its banks, do not grow with them)
+        outs = output_stages(cfg)
+        Ls -= outs
         pts = ms.row_points(cfg.w)
         VW = 3 * W
         ents = {}                               # (p, u, k) -> {(write clock, t): [chunks]}
@@ -998,6 +1022,13 @@ class StreamProcessor(wiring.Component):
             if (off, nxt) not in banks:
                 banks[(off, nxt)] = ((count_n if nxt else count) - off)[:kb]
             return banks[(off, nxt)]
+
+        def delayed(v, name):
+            for k in range(outs):
+                q = Signal(len(v), name=f"{name}{k}", reset_less=True)
+                core.d.sync += q.eq(v)
+                v = q
+            return v
 
         slices = {}
         one, zero = Const(1, 1), Const(0, 1)
@@ -1050,9 +1081,9 @@ class StreamProcessor(wiring.Component):
                 if staged:          # the synchronous read's register
                     q = Signal(VW, name=f"{nm}_rd_q", reset_less=True)
                     core.d.sync += q.eq(reg)
-                    reads[(p, u, k)] = (q, q)
+                    reads[(p, u, k)] = (q, delayed(q, f"{nm}_rb_d"))
                 else:
-                    reads[(p, u, k)] = (reg, reg)
+                    reads[(p, u, k)] = (reg, delayed(reg, f"{nm}_rb_d"))
                 continue
             mem = Memory(shape=unsigned(VW), depth=1 << (eb + kb), init=[])
             core.submodules[nm] = mem
@@ -1065,7 +1096,7 @@ class StreamProcessor(wiring.Component):
                             rb.eq(select(r2, f"{nm}_rb", core, len(rb)))]
             core.d.comb += [wp.en.eq(we), wp.data.eq(wd), wp.addr.eq(wa),
                             rp1.addr.eq(ra), rp2.addr.eq(rb)]
-            reads[(p, u, k)] = (rp1.data, rp2.data)
+            reads[(p, u, k)] = (rp1.data, delayed(rp2.data, f"{nm}_rb_d"))
         return lambda c, p: reads[home[(c, p)]]
 
 #: the streaming blocks (CLI name -> class); ``gen.verilog`` emits them next to
