@@ -653,6 +653,36 @@ class StreamProcessor(wiring.Component):
             mod.d.sync += st.eq(~ph.any() if k == 0 else ph == k)
             return st
 
+        def capture(target, table, name, mod):
+            """``target`` takes ``table[tau mod II]`` in the clocks whose entry is not ``None``
+            and holds otherwise, in slices of at most :data:`SLICE` bits, each with a
+            :func:`counter` of its own, a registered enable and a registered index among the
+            table's distinct values (both formed the clock before, as in :func:`select`):
+            every path is a register, at most a mux over the distinct values, a register."""
+            target = Value.cast(target)
+            vals = [v for v in table if v is not None]
+            distinct, _ = _distinct(vals)
+            pos = {id(v): k for k, v in enumerate(distinct)}
+            nb = max(1, (len(distinct) - 1).bit_length())
+            nxt = [table[(r + 1) % II] for r in range(II)]
+            for k, lo in enumerate(range(0, len(target), SLICE)):
+                hi = min(len(target), lo + SLICE)
+                ph = counter(mod, f"{name}_{k}")
+                en = Signal(name=f"en_{name}_{k}", init=int(table[0] is not None),
+                            reset_less=True)
+                mod.d.sync += en.eq(phase_mux([Const(int(v is not None), 1) for v in nxt], ph))
+                pieces = [extend(v, len(target))[lo:hi] for v in distinct]
+                if len(distinct) == 1:
+                    data = pieces[0]
+                else:
+                    idx = Signal(nb, name=f"src_{name}_{k}", reset_less=True,
+                                 init=pos[id(table[0])] if table[0] is not None else 0)
+                    mod.d.sync += idx.eq(phase_mux([Const(pos[id(v)] if v is not None else 0, nb)
+                                                    for v in nxt], ph))
+                    data = _mux_tree(pieces + [pieces[-1]] * ((1 << nb) - len(pieces)), idx)
+                with mod.If(en):
+                    mod.d.sync += target[lo:hi].eq(data)
+
         def store(value, written, reads, name, reset_less=True):
             """Capture ``value`` in clock ``written`` (mod II) into a chain of copies; return
             ``{read clock: the copy that holds it then}``.  Each piece of the chain of at
@@ -891,8 +921,8 @@ class StreamProcessor(wiring.Component):
         spc = [Signal(fo, name=f"spc{i}", reset_less=True) for i in range(S)]
         # the beat's normals: read from the normal buffers with the shade results' capture
         nrm = [Signal(VW, name=f"nrm{i}", reset_less=True) for i in range(S)]
-        # each point's capture steered by a slot counter of its own (the enables of its
-        # 2 x out + 3 x normal bits and a P-way data mux instead of one Switch on ``phase``)
+        # each point's capture (its 2 x out + 3 x normal bits) in slices, each with a slot
+        # counter, a registered enable and a registered source index of its own
         by_point = {}
         for c in s.chunks:
             for i in range(c.lo, c.hi):
@@ -900,13 +930,13 @@ class StreamProcessor(wiring.Component):
         for i, cases in sorted(by_point.items()):
             cm = Module()
             core.submodules[f"capture{i}"] = cm
-            ph = counter(cm, f"capture{i}")
-            with cm.Switch(ph):
-                for res, c in sorted(cases.items()):
-                    with cm.Case(res):
-                        cm.d.sync += [dif[i].eq(shade_out[i - c.lo][0]),
-                                      spc[i].eq(shade_out[i - c.lo][1]),
-                                      nrm[i].eq(normal(c, i - c.lo)[1])]
+            table, srcs = [None] * II, {}
+            for res, c in cases.items():
+                p, nr = i - c.lo, normal(c, i - c.lo)[1]
+                if (p, id(nr)) not in srcs:          # one value per distinct source
+                    srcs[(p, id(nr))] = Cat(shade_out[p][0], shade_out[p][1], nr)
+                table[res] = srcs[(p, id(nr))]
+            capture(Cat(dif[i], spc[i], nrm[i]), table, f"capture{i}", cm)
 
         # --- beats -----------------------------------------------------------------------------
         _, _, _, valid = lattice_map(w)
