@@ -56,7 +56,7 @@ from ..model.lattice import lattice_map
 from . import dsp as _dsp
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
-__all__ = ["StreamProcessor", "BeatFIFO", "in_layout", "out_layout", "SLICE", "StreamRun",
+__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "nbuf_stages", "output_stages", "in_layout", "out_layout", "SLICE", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
 #: bits per mux slice and per clock-enable group (:func:`StreamProcessor._elaborate_core`): each
@@ -76,6 +76,24 @@ def input_stages(cfg: Config) -> int:
     multiplexer, then a registered multiplexer over the groups, :data:`GROUP`), else 0 (the
     multiplexer is combinational)."""
     return 2 if cfg.pipeline >= 4 else 0
+
+
+def nbuf_stages(cfg: Config) -> int:
+    """Clocks the normal buffers add between a row evaluation's readable result and the shade
+    chunk that reads it (the schedule's ``lat["nbuf"]``, absent when 0): 2 at the DSP-speed
+    level, where each buffer's write (enable, address, data) is registered and both its reads
+    are synchronous (the LUT RAM's output register), so no path runs from a basic block's
+    output through a multiplexer into a LUT RAM, or from a LUT RAM through a multiplexer into
+    a register; else 0 (write and asynchronous reads in the clocks the schedule names)."""
+    return 2 if cfg.pipeline >= 4 else 0
+
+
+def output_stages(cfg: Config) -> int:
+    """Registers between a shade unit's results and the captures of the texture row's points
+    (counted in the schedule's shade latency, like :func:`input_stages`): 1 at the DSP-speed
+    level (the shade bank's results cross the device to the captures of every point it
+    serves; the register splits that route), else 0."""
+    return 1 if cfg.pipeline >= 4 else 0
 
 
 def _shape(fmt):
@@ -141,31 +159,16 @@ def _mux_tree(values: list, sel):
         return memo[key]
     return build(0, len(values), len(sel) - 1)
 
-class BeatFIFO(wiring.Component):
-    """The output FIFO: ``depth`` entries of ``width`` bits in one memory (block RAM) whose
-    read port is synchronous, enabled and *not* transparent, the memory marked
-    ``no_rw_check`` (no read meets a write of its own entry, below), so synthesis maps it to
-    the RAM's own read enable with no bypass logic.  Amaranth's ``SyncFIFOBuffered`` (and this
-    memory without the mark) get a register and a multiplexer per bit for the read-write
-    collision: 2,469 FF + 1,270 LUT4 beside the 34 DP16KD for the main job's 256 x 1,217
-    bits (yosys 0.23 ``synth_ecp5``), against 26 FF + 18 LUT4 here; the multiplexer's select
-    had 1,215 sinks in the second design's netlist of the main job (README).
+#: bits per lane of the output FIFO (:class:`BeatFIFO`): four 36-bit words of an ECP5 DP16KD
+#: in its 512 x 36 mode, so a lane is four block RAMs with its own registers and pointers
+LANE = 144
 
-    Ports (``SyncFIFO`` names): ``w_en``, ``w_data`` in; ``r_data``, ``r_rdy`` (an entry is
-    presented), ``r_en`` (the consumer takes it when ``r_rdy`` is high) out/in.  An entry
-    written in clock ``t`` (``w_en`` high) is presented from clock ``t + 2`` on
-    (:data:`LATENCY`) when the FIFO was empty; entries leave in write order.  The read data
-    register is the memory's own: it loads entry ``ra`` whenever it is free or being taken
-    (``~r_rdy | r_en``), and only entries written in an earlier clock are read, so a read never
-    meets a write of its own entry.  Holds ``depth`` entries in the memory plus the one
-    presented; writing into a full memory overwrites the oldest entry (the processor's
-    credits never do)."""
 
-    LATENCY = 2
+class _FIFOLane(wiring.Component):
+    """One lane of :class:`BeatFIFO`: ``width`` bits of every entry in a memory of its own,
+    with its own input register, pointers and presented-entry flag (see :class:`BeatFIFO`)."""
 
     def __init__(self, *, width: int, depth: int):
-        if depth < 1:
-            raise ValueError(f"BeatFIFO depth must be >= 1, not {depth}")
         self.width, self.depth = width, depth
         super().__init__({"w_en": In(1), "w_data": In(width), "r_data": Out(width),
                           "r_rdy": Out(1), "r_en": In(1)})
@@ -173,29 +176,94 @@ class BeatFIFO(wiring.Component):
     def elaborate(self, platform):
         m = Module()
         D = self.depth
-        # no_rw_check: a read never meets a write of its own entry (above), so synthesis need
-        # not emulate the collision (yosys would register w_data: 1 FF and a mux per bit)
+        # no_rw_check: a read never meets a write of its own entry (BeatFIFO), so synthesis
+        # need not emulate the collision (yosys would register w_data: 1 FF and a mux per bit)
         mem = Memory(shape=unsigned(self.width), depth=D, init=[], attrs={"no_rw_check": 1})
         m.submodules.mem = mem
         wp = mem.write_port()
         rp = mem.read_port(domain="sync")
+        we = Signal(name="we_q")                        # the input register (cleared by reset)
+        wd = Signal(self.width, name="wd_q", reset_less=True)
         wa = Signal(range(D), name="w_addr")
         ra = Signal(range(D), name="r_addr")
-        avail = Signal(range(D + 1), name="avail")      # written, not yet read into r_data
+        avail = Signal(range(D + 1), name="avail")      # in the memory, not yet read out
+        nonempty = Signal(name="nonempty")              # avail != 0, as a register
         load, fetch = Signal(name="load"), Signal(name="fetch")
 
         def inc(a):
             return Mux(a == D - 1, 0, a + 1) if D & (D - 1) else (a + 1)[:len(a)]
-        m.d.comb += [wp.addr.eq(wa), wp.data.eq(self.w_data), wp.en.eq(self.w_en),
-                     load.eq(~self.r_rdy | self.r_en), fetch.eq(load & (avail != 0)),
+        m.d.sync += [we.eq(self.w_en), wd.eq(self.w_data)]
+        m.d.comb += [wp.addr.eq(wa), wp.data.eq(wd), wp.en.eq(we),
+                     load.eq(~self.r_rdy | self.r_en), fetch.eq(load & nonempty),
                      rp.addr.eq(ra), rp.en.eq(load), self.r_data.eq(rp.data)]
-        m.d.sync += avail.eq(avail + self.w_en - fetch)
-        with m.If(self.w_en):
+        # the four outcomes of (write, fetch) formed from the registers alone; the handshake
+        # only chooses among them (no carry chain after it)
+        m.d.sync += [avail.eq(Mux(fetch, Mux(we, avail, avail - 1), Mux(we, avail + 1, avail))),
+                     nonempty.eq(we | Mux(fetch, avail != 1, nonempty))]
+        with m.If(we):
             m.d.sync += wa.eq(inc(wa))
         with m.If(fetch):
             m.d.sync += ra.eq(inc(ra))
         with m.If(load):
-            m.d.sync += self.r_rdy.eq(avail != 0)
+            m.d.sync += self.r_rdy.eq(nonempty)
+        return m
+
+
+class BeatFIFO(wiring.Component):
+    """The output FIFO: ``depth`` entries of ``width`` bits in block RAM, in lanes of at most
+    ``lane`` bits (:data:`LANE`), each lane a :class:`_FIFOLane`: its own memory, an input
+    register (``w_en``, ``w_data``), write and read pointers, a fill count and the presented
+    entry's flag.  All lanes see the same ``w_en`` / ``r_en`` and so hold the same entries;
+    ``r_rdy`` is lane 0's.  Every lane's memory enables and addresses come from registers of
+    its own, placed beside its four block RAMs: with one set of registers for the main job's
+    34 DP16KD the routed design's critical path was the write-enable register's net to a block
+    RAM across the device (11.9 ns of routing, 136 sinks).  The memory's read port is
+    synchronous, enabled and *not* transparent, marked ``no_rw_check`` (no read meets a write
+    of its own entry, below), so synthesis maps it to the RAM's own read enable with no bypass
+    logic.  Amaranth's ``SyncFIFOBuffered`` (and the memory without the mark) get a register
+    and a multiplexer per bit for the read-write collision: 2,469 FF + 1,270 LUT4 beside the
+    34 DP16KD for the main job's 256 x 1,217 bits (yosys 0.23 ``synth_ecp5``).
+
+    Ports (``SyncFIFO`` names): ``w_en``, ``w_data`` in; ``r_data``, ``r_rdy`` (an entry is
+    presented), ``r_en`` (the consumer takes it when ``r_rdy`` is high) out/in.  An entry
+    written in clock ``t`` (``w_en`` high; registered, then written into the memory in
+    ``t + 1``) is presented from clock ``t + 3`` on (:data:`LATENCY`) when the FIFO was
+    empty; entries leave in write order.  The read data register is the memory's own: it
+    loads entry ``ra`` whenever it is free or being taken (``~r_rdy | r_en``), and only
+    entries written in an earlier clock are read, so a read never meets a write of its own
+    entry.  Holds ``depth`` entries in the memory plus the one presented (and one in the
+    input register); writing into a full memory overwrites the oldest entry (the processor's
+    credits never do).  A reset clears the pointers, the counts and the input register's
+    enable."""
+
+    LATENCY = 3
+
+    def __init__(self, *, width: int, depth: int, lane: int = LANE):
+        if depth < 1:
+            raise ValueError(f"BeatFIFO depth must be >= 1, not {depth}")
+        if lane < 1:
+            raise ValueError(f"BeatFIFO lane must be >= 1 bit, not {lane}")
+        self.width, self.depth, self.lane = width, depth, lane
+        super().__init__({"w_en": In(1), "w_data": In(width), "r_data": Out(width),
+                          "r_rdy": Out(1), "r_en": In(1)})
+
+    @property
+    def lanes(self) -> list:
+        """``[(lo, hi), ...]``: the bits of each lane."""
+        return [(lo, min(self.width, lo + self.lane)) for lo in range(0, self.width, self.lane)]
+
+    def elaborate(self, platform):
+        m = Module()
+        out = []
+        for k, (lo, hi) in enumerate(self.lanes):
+            ln = _FIFOLane(width=hi - lo, depth=self.depth)
+            m.submodules[f"lane{k}"] = ln
+            m.d.comb += [ln.w_en.eq(self.w_en), ln.w_data.eq(self.w_data[lo:hi]),
+                         ln.r_en.eq(self.r_en)]
+            out.append(ln.r_data)
+            if k == 0:
+                m.d.comb += self.r_rdy.eq(ln.r_rdy)
+        m.d.comb += self.r_data.eq(Cat(*out))
         return m
 
 
@@ -260,11 +328,14 @@ class StreamProcessor(wiring.Component):
         units = [bb, di, sh]
         # the schedule's latencies count each unit's input registers (input_stages)
         ins = input_stages(cfg)
-        self._lat = {"dich": di.latency + ins, "bb": bb.latency + ins, "shade": sh.latency + ins}
+        self._lat = {"dich": di.latency + ins, "bb": bb.latency + ins,
+                     "shade": sh.latency + ins + output_stages(cfg)}
         if ms.has_shade_inputs(cfg):
             si = ShadeInputs(cfg=cfg)
             units.append(si)
             self._lat["shade_in"] = si.latency + ins
+        if nbuf_stages(cfg):
+            self._lat["nbuf"] = nbuf_stages(cfg)
         for u in units:
             u._MustUse__silence = True       # built to read latencies; the units come later
         if schedule is None:
@@ -583,6 +654,36 @@ class StreamProcessor(wiring.Component):
             mod.d.sync += st.eq(~ph.any() if k == 0 else ph == k)
             return st
 
+        def capture(target, table, name, mod):
+            """``target`` takes ``table[tau mod II]`` in the clocks whose entry is not ``None``
+            and holds otherwise, in slices of at most :data:`SLICE` bits, each with a
+            :func:`counter` of its own, a registered enable and a registered index among the
+            table's distinct values (both formed the clock before, as in :func:`select`):
+            every path is a register, at most a mux over the distinct values, a register."""
+            target = Value.cast(target)
+            vals = [v for v in table if v is not None]
+            distinct, _ = _distinct(vals)
+            pos = {id(v): k for k, v in enumerate(distinct)}
+            nb = max(1, (len(distinct) - 1).bit_length())
+            nxt = [table[(r + 1) % II] for r in range(II)]
+            for k, lo in enumerate(range(0, len(target), SLICE)):
+                hi = min(len(target), lo + SLICE)
+                ph = counter(mod, f"{name}_{k}")
+                en = Signal(name=f"en_{name}_{k}", init=int(table[0] is not None),
+                            reset_less=True)
+                mod.d.sync += en.eq(phase_mux([Const(int(v is not None), 1) for v in nxt], ph))
+                pieces = [extend(v, len(target))[lo:hi] for v in distinct]
+                if len(distinct) == 1:
+                    data = pieces[0]
+                else:
+                    idx = Signal(nb, name=f"src_{name}_{k}", reset_less=True,
+                                 init=pos[id(table[0])] if table[0] is not None else 0)
+                    mod.d.sync += idx.eq(phase_mux([Const(pos[id(v)] if v is not None else 0, nb)
+                                                    for v in nxt], ph))
+                    data = _mux_tree(pieces + [pieces[-1]] * ((1 << nb) - len(pieces)), idx)
+                with mod.If(en):
+                    mod.d.sync += target[lo:hi].eq(data)
+
         def store(value, written, reads, name, reset_less=True):
             """Capture ``value`` in clock ``written`` (mod II) into a chain of copies; return
             ``{read clock: the copy that holds it then}``.  Each piece of the chain of at
@@ -807,12 +908,22 @@ class StreamProcessor(wiring.Component):
                 if cases:
                     mux(getattr(sh, port), cases, f"shade{p}_{port}")
         fo = cfg.derived.formats["out"].width
+        # the shade results as the captures see them: through output_stages(cfg) registers
+        shade_out = []
+        for p, sh in enumerate(shades):
+            pair = (sh.o_diffuse, sh.o_specular)
+            for k in range(output_stages(cfg)):
+                q = (Signal(fo, name=f"shade{p}_d_q{k}", reset_less=True),
+                     Signal(fo, name=f"shade{p}_s_q{k}", reset_less=True))
+                core.d.sync += [q[0].eq(pair[0]), q[1].eq(pair[1])]
+                pair = q
+            shade_out.append(pair)
         dif = [Signal(fo, name=f"dif{i}", reset_less=True) for i in range(S)]
         spc = [Signal(fo, name=f"spc{i}", reset_less=True) for i in range(S)]
         # the beat's normals: read from the normal buffers with the shade results' capture
         nrm = [Signal(VW, name=f"nrm{i}", reset_less=True) for i in range(S)]
-        # each point's capture steered by a slot counter of its own (the enables of its
-        # 2 x out + 3 x normal bits and a P-way data mux instead of one Switch on ``phase``)
+        # each point's capture (its 2 x out + 3 x normal bits) in slices, each with a slot
+        # counter, a registered enable and a registered source index of its own
         by_point = {}
         for c in s.chunks:
             for i in range(c.lo, c.hi):
@@ -820,13 +931,13 @@ class StreamProcessor(wiring.Component):
         for i, cases in sorted(by_point.items()):
             cm = Module()
             core.submodules[f"capture{i}"] = cm
-            ph = counter(cm, f"capture{i}")
-            with cm.Switch(ph):
-                for res, c in sorted(cases.items()):
-                    with cm.Case(res):
-                        cm.d.sync += [dif[i].eq(shades[i - c.lo].o_diffuse),
-                                      spc[i].eq(shades[i - c.lo].o_specular),
-                                      nrm[i].eq(normal(c, i - c.lo)[1])]
+            table, srcs = [None] * II, {}
+            for res, c in cases.items():
+                p, nr = i - c.lo, normal(c, i - c.lo)[1]
+                if (p, id(nr)) not in srcs:          # one value per distinct source
+                    srcs[(p, id(nr))] = Cat(shade_out[p][0], shade_out[p][1], nr)
+                table[res] = srcs[(p, id(nr))]
+            capture(Cat(dif[i], spc[i], nrm[i]), table, f"capture{i}", cm)
 
         # --- beats -----------------------------------------------------------------------------
         _, _, _, valid = lattice_map(w)
@@ -863,11 +974,9 @@ class StreamProcessor(wiring.Component):
                              (("s", i), beat.specular[i])):
                 bm.d.comb += Value.cast(tgt).eq(select(tabs[key], f"beat_{key[0]}{i}", bm,
                                                        len(Value.cast(tgt))))
-        # the beat registered on its way into the FIFO (model.schedule.OUTPUT_DELAY = this
-        # register + BeatFIFO.LATENCY)
-        beat_q = Signal(len(beat.as_value()), name="beat_q", reset_less=True)
-        m.d.sync += [beat_q.eq(beat.as_value()), fifo.w_en.eq(push_now)]
-        m.d.comb += [fifo.w_data.eq(beat_q),
+        # the beat into the FIFO, which registers it in each lane (model.schedule.OUTPUT_DELAY =
+        # BeatFIFO.LATENCY)
+        m.d.comb += [fifo.w_data.eq(beat.as_value()), fifo.w_en.eq(push_now),
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
 
@@ -888,10 +997,21 @@ class StreamProcessor(wiring.Component):
         diffuse and specular values).  A value read up to ``K * II`` clocks after its write
         sits in bank ``(slot count - write clock // II) mod K`` of ``K`` (a power of two) banks
         (the slot count advances once per ``II``), the memory equivalent of :func:`store`'s
-        chain of copies.  A buffer of one entry and one bank is a register.  Returns
-        ``normal(chunk, p)``: the two reads of the chunk's point ``lo + p``."""
+        chain of copies.  A buffer of one entry and one bank is a register.  Staged
+        (:func:`nbuf_stages`, the schedule's ``lat["nbuf"]`` = 2): the write's enable, address
+        and data are registered, so the entry lands one clock later (``issue + L_b + 1``), and
+        both reads are synchronous (the address presented one clock before the read's clock,
+        the data from the LUT RAM's output register; a one-entry buffer's register read
+        through a register of its own), so the chunk issues no earlier than 2 clocks after
+        the row is readable.  Returns ``normal(chunk, p)``: the two reads of the chunk's point
+        ``lo + p``."""
         s, cfg = self._sched, self._cfg
         II, Ls = s.II, self._lat["shade"]
+        # the beat's normal is read for the clock the shade results leave the unit and goes
+        # through the same output_stages registers as they do (the buffer's lifetime, and so
+        # its banks, do not grow with them)
+        outs = output_stages(cfg)
+        Ls -= outs
         pts = ms.row_points(cfg.w)
         VW = 3 * W
         ents = {}                               # (p, u, k) -> {(write clock, t): [chunks]}
@@ -909,7 +1029,13 @@ class StreamProcessor(wiring.Component):
                     k += 1
                 es.setdefault((wt, t), []).append(c)
                 home[(c, i - c.lo)] = key
-        K = max(1, max(-(-(c.issue + Ls - wt) // II) for es in ents.values()
+        # staged (nbuf_stages): the write of clock wt lands in wt + 1, and a read of clock x
+        # is a synchronous read sampled in x - 1; an entry must outlive its last read
+        staged = bool(s.lat.get("nbuf", 0))
+        if staged and s.lat["nbuf"] != 2:
+            raise ValueError(f"normal buffers take 2 clocks when staged, not {s.lat['nbuf']}")
+        dw = dr = int(staged)
+        K = max(1, max(-(-((c.issue + Ls - dr) - (wt + dw)) // II) for es in ents.values()
                        for (wt, _), cs in es.items() for c in cs))
         kb = (K - 1).bit_length()
         # the slot count (free-running, like the slot clock) and, for the registered read
@@ -927,6 +1053,13 @@ class StreamProcessor(wiring.Component):
             if (off, nxt) not in banks:
                 banks[(off, nxt)] = ((count_n if nxt else count) - off)[:kb]
             return banks[(off, nxt)]
+
+        def delayed(v, name):
+            for k in range(outs):
+                q = Signal(len(v), name=f"{name}{k}", reset_less=True)
+                core.d.sync += q.eq(v)
+                v = q
+            return v
 
         slices = {}
         one, zero = Const(1, 1), Const(0, 1)
@@ -953,35 +1086,48 @@ class StreamProcessor(wiring.Component):
                     slices[(u, t)] = bunits[u].o_normals[t * VW:(t + 1) * VW]
                 wen[wt % II], wdata[wt % II], waddr[wt % II] = one, slices[(u, t)], addr(e, wt)
                 for c in cs:
-                    # each read address formed the clock before its read, into a register
-                    r1[(c.issue - 1) % II] = addr(e, c.issue, True)
-                    r2[(c.issue + Ls - 1) % II] = addr(e, c.issue + Ls, True)
+                    # each read address formed the clock before it is presented, into a
+                    # register (staged: presented in the clock before the read's, to the
+                    # synchronous port)
+                    r1[(c.issue - 1 - dr) % II] = addr(e, c.issue - dr, True)
+                    r2[(c.issue + Ls - 1 - dr) % II] = addr(e, c.issue + Ls - dr, True)
             for tab in (wdata, waddr, r1, r2):
                 first = next(v for v in tab if v is not None)
                 tab[:] = [first if v is None else v for v in tab]
             self.normal_buffers.append({"shade_unit": p, "row_unit": u, "k": k, "entries": len(es),
                                         "banks": 1 << kb, "depth": 1 << (eb + kb), "width": VW})
+            nm = f"nbuf{p}_{u}_{k}"
+            we, wd = select(wen, f"{nm}_we", core, 1), select(wdata, f"{nm}_wd", core, VW)
+            wa = select(waddr, f"{nm}_wa", core, eb + kb) if eb + kb else None
+            if staged:              # the write registered: it lands one clock later
+                regs = [Signal(len(v), name=f"{nm}_{n}_q", reset_less=True)
+                        for n, v in (("we", we), ("wd", wd)) + ((("wa", wa),) if wa is not None else ())]
+                core.d.sync += [r.eq(v) for r, v in zip(regs, (we, wd, wa))]
+                we, wd = regs[:2]
+                wa = regs[2] if wa is not None else None
             if eb + kb == 0:
-                reg = Signal(VW, name=f"nbuf{p}_{u}_{k}", reset_less=True)
-                nm = f"nbuf{p}_{u}_{k}"
-                with core.If(select(wen, f"{nm}_we", core, 1)):
-                    core.d.sync += reg.eq(select(wdata, f"{nm}_wd", core, VW))
-                reads[(p, u, k)] = (reg, reg)
+                reg = Signal(VW, name=nm, reset_less=True)
+                with core.If(we):
+                    core.d.sync += reg.eq(wd)
+                if staged:          # the synchronous read's register
+                    q = Signal(VW, name=f"{nm}_rd_q", reset_less=True)
+                    core.d.sync += q.eq(reg)
+                    reads[(p, u, k)] = (q, delayed(q, f"{nm}_rb_d"))
+                else:
+                    reads[(p, u, k)] = (reg, delayed(reg, f"{nm}_rb_d"))
                 continue
             mem = Memory(shape=unsigned(VW), depth=1 << (eb + kb), init=[])
-            core.submodules[f"nbuf{p}_{u}_{k}"] = mem
+            core.submodules[nm] = mem
             wp = mem.write_port()
-            rp1, rp2 = mem.read_port(domain="comb"), mem.read_port(domain="comb")
-            nm = f"nbuf{p}_{u}_{k}"
+            rd = "sync" if staged else "comb"
+            rp1, rp2 = mem.read_port(domain=rd), mem.read_port(domain=rd)
             ra = Signal(len(rp1.addr), name=f"{nm}_ra_q", reset_less=True)
             rb = Signal(len(rp2.addr), name=f"{nm}_rb_q", reset_less=True)
             core.d.sync += [ra.eq(select(r1, f"{nm}_ra", core, len(ra))),
                             rb.eq(select(r2, f"{nm}_rb", core, len(rb)))]
-            core.d.comb += [wp.en.eq(select(wen, f"{nm}_we", core, 1)),
-                            wp.data.eq(select(wdata, f"{nm}_wd", core, VW)),
-                            wp.addr.eq(select(waddr, f"{nm}_wa", core, len(wp.addr))),
+            core.d.comb += [wp.en.eq(we), wp.data.eq(wd), wp.addr.eq(wa),
                             rp1.addr.eq(ra), rp2.addr.eq(rb)]
-            reads[(p, u, k)] = (rp1.data, rp2.data)
+            reads[(p, u, k)] = (rp1.data, delayed(rp2.data, f"{nm}_rb_d"))
         return lambda c, p: reads[home[(c, p)]]
 
 #: the streaming blocks (CLI name -> class); ``gen.verilog`` emits them next to
