@@ -56,7 +56,8 @@ from ..model.lattice import lattice_map
 from . import dsp as _dsp
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
-__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "nbuf_stages", "output_stages", "in_layout", "out_layout", "SLICE", "StreamRun",
+__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "nbuf_stages", "output_stages", "in_layout",
+           "out_layout", "SLICE", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
 #: bits per mux slice and per clock-enable group (:func:`StreamProcessor._elaborate_core`): each
