@@ -62,7 +62,7 @@ from .lattice import lattice_map
 
 __all__ = ["DICH_UNITS", "DICH_EDGES", "Op", "Chunk", "Schedule", "ScheduleError",
            "evaluations", "bb_evaluations", "row_points", "shade_units", "initiation_interval",
-           "build", "check", "from_config", "has_shade_inputs", "OUTPUT_DELAY", "FLAG_FANIN", "FLAG_LAST", "flag_stages", "credits_needed", "fifo_depth"]
+           "build", "check", "from_config", "has_shade_inputs", "OUTPUT_DELAY", "CREDIT_DELAY", "FLAG_FANIN", "FLAG_LAST", "flag_stages", "credits_needed", "fifo_depth"]
 
 #: inputs per OR of a register level of the triangle's flag tree (one LUT4); the last OR,
 #: captured with the flag, takes up to :data:`FLAG_LAST` (two LUT4 levels); :func:`flag_stages`
@@ -86,6 +86,13 @@ def flag_stages(n: int) -> int:
 #: clocks from a beat's clock ``push[j]`` to its ``valid``: the output FIFO's input register,
 #: block-RAM write and read (``rtl.stream.BeatFIFO.LATENCY`` = 3)
 OUTPUT_DELAY = 3
+
+#: clocks from a beat's output handshake to the clock its credit is back in the count the
+#: input's ``ready`` reads, beyond the count's own register: the handshake (``o_row.valid``
+#: from the FIFO's lanes, ``o_row.ready`` from the port) is registered before it reaches the
+#: credit counter (``rtl.stream``), so no path runs from the output port or the FIFO across
+#: the device into the counter's carry chains
+CREDIT_DELAY = 1
 
 #: one dichotomy unit: 3 evaluations per triangle always fit in II >= S >= 5 slots
 DICH_UNITS = 1
@@ -483,12 +490,13 @@ def check(s: Schedule) -> None:
 def credits_needed(s: Schedule) -> int:
     """Output-FIFO entries that let the processor take a triangle every ``II`` clocks when the
     output is never stalled.  A triangle taken in clock ``a`` reserves ``S`` credits; beat
-    ``j`` returns one when it leaves, in clock ``a + push[j] + OUTPUT_DELAY`` at full rate.  A
-    slot start ``c`` sees the credits of the triangles taken ``m = 1, 2, ...`` slots earlier
-    whose beats have not left before ``c`` (``push[j] + OUTPUT_DELAY >= m II``) and needs room
-    for ``S`` more: ``S + sum over m >= 1 of #{j : push[j] + OUTPUT_DELAY >= m II}``.  Exact:
+    ``j`` leaves in clock ``a + push[j] + OUTPUT_DELAY`` at full rate and its credit is back in
+    the count :data:`CREDIT_DELAY` clocks later.  A slot start ``c`` sees the credits of the
+    triangles taken ``m = 1, 2, ...`` slots earlier whose beats' credits are not back before
+    ``c`` (``push[j] + OUTPUT_DELAY + CREDIT_DELAY >= m II``) and needs room for ``S`` more:
+    ``S + sum over m >= 1 of #{j : push[j] + OUTPUT_DELAY + CREDIT_DELAY >= m II}``.  Exact:
     with one entry fewer some slot at full rate finds no room."""
-    return len(s.push) + sum((p + OUTPUT_DELAY) // s.II for p in s.push)
+    return len(s.push) + sum((p + OUTPUT_DELAY + CREDIT_DELAY) // s.II for p in s.push)
 
 
 def fifo_depth(s: Schedule) -> int:

@@ -731,11 +731,27 @@ class AmaranthBackend(Backend):
         return AVal(_map(fn, a.raw), f, a.lat)
 
     def less(self, a: AVal, raw_threshold: int) -> AVal:
+        """``a < raw_threshold`` per element (a flag).  At the DSP-speed level the compare
+        (a carry chain) is a stage of its own, registered (latency ``a.lat + 1``): a flag is
+        delayed to its block's output latency anyway, so no block gets longer, and no path
+        runs from the compare's carry chain into the flag's delay line."""
         def fn(x):
             if _is_const(x):
                 return _const(int(x.value < raw_threshold), _FLAG)
             return _fit(x < raw_threshold, _FLAG)
-        return AVal(_map(fn, a.raw), _FLAG, a.lat)
+        raw = _map(fn, a.raw)
+        if not self.dsp_level:
+            return AVal(raw, _FLAG, a.lat)
+        out = np.empty(raw.shape, dtype=object)
+        for idx in np.ndindex(raw.shape):
+            e = raw[idx]
+            if _is_const(e):
+                out[idx] = e
+                continue
+            r = Signal(name=self._name("lt", idx), reset_less=True)
+            self.m.d.sync += r.eq(e)
+            out[idx] = r
+        return AVal(out, _FLAG, a.lat + 1)
 
     def any(self, flags: AVal, axis) -> AVal:
         r = np.moveaxis(flags.raw, axis, -1)

@@ -28,7 +28,7 @@ listed, array element ``k`` at ``[k*W, (k+1)*W)``, signed elements two's complem
 Protocol: ``i_tri.ready`` is high for one clock every ``II`` clocks (the start of a triangle
 slot) when the output FIFO has room for the slot's ``S`` beats beyond those of every triangle
 in flight (credits: ``S`` reserved when a triangle is taken, one returned by every output
-handshake; the FIFO, in block RAM, holds :attr:`StreamProcessor.fifo_depth` beats), whatever
+handshake, seen by the input's ``ready`` ``model.schedule.CREDIT_DELAY + 1`` clocks later; the FIFO, in block RAM, holds :attr:`StreamProcessor.fifo_depth` beats), whatever
 ``i_tri.valid``; a triangle is taken when both are high.  A slot whose input is not valid (or
 that has no room) is a bubble: it produces no beats.  **Nothing stalls**: the pipeline, its
 multipliers included, advances in every clock (no clock enable reaches it), and backpressure
@@ -481,7 +481,8 @@ class StreamProcessor(wiring.Component):
                             f"{self._fifo_depth}-entry FIFO and a triangle is taken only when "
                             f"it has room for all the beats of the triangles in flight and its "
                             f"own ({S} credits reserved on the input handshake, one returned "
-                            f"per output handshake): o_row__ready held low delays the input, "
+                            f"{ms.CREDIT_DELAY + 1} clocks after each output handshake, when the "
+                            f"next input handshake sees it): o_row__ready held low delays the input, "
                             f"nothing is lost, duplicated or reordered",
             "packing": "payload fields at [offset, offset + width); array element k "
                        "(row-major over dims) at [offset + k*W, offset + (k+1)*W); signed "
@@ -688,13 +689,13 @@ class StreamProcessor(wiring.Component):
         def store(value, written, reads, name, reset_less=True):
             """Capture ``value`` in clock ``written`` (mod II) into a chain of copies; return
             ``{read clock: the copy that holds it then}``.  Each piece of the chain of at
-            most about :data:`SLICE` x 4 flip-flops has a clock enable (:func:`strobe`) of
+            most about :data:`SLICE` x 2 flip-flops has a clock enable (:func:`strobe`) of
             its own."""
             value = Value.cast(value)
             k = max(max(0, (r - written - 1) // II) for r in reads) + 1 if reads else 1
             regs = [Signal(len(value), name=f"{name}_c{i}", reset_less=reset_less)
                     for i in range(k)]
-            step = max(1, (4 * SLICE) // k)
+            step = max(1, (2 * SLICE) // k)
             for q, lo in enumerate(range(0, len(value), step)):
                 hi = min(len(value), lo + step)
                 with core.If(strobe(written, core, f"{name}_{q}")):
@@ -731,9 +732,13 @@ class StreamProcessor(wiring.Component):
         used = Signal(range(D + 1), name="credits_used")
         room = Signal(init=1, name="room")
         accept = Signal(name="accept")
+        # the output handshake, registered on its way to the counter (its credit is back
+        # model.schedule.CREDIT_DELAY clocks later; the input handshake is not registered: the
+        # next slot start, which may be the next clock, sees its reservation)
         pop = Signal(name="pop")
-        m.d.comb += [accept.eq(self.i_tri.valid & self.i_tri.ready),
-                     pop.eq(self.o_row.valid & self.o_row.ready)]
+        assert ms.CREDIT_DELAY == 1
+        m.d.comb += accept.eq(self.i_tri.valid & self.i_tri.ready)
+        m.d.sync += pop.eq(self.o_row.valid & self.o_row.ready)
 
         def at_most(bound):
             return used <= bound if bound >= 0 else Const(0, 1)
@@ -762,15 +767,23 @@ class StreamProcessor(wiring.Component):
             o = writer[(kind, idx)]
             return o.issue + L[kind]
 
-        in_reads = [o.issue for o in s.dich] + \
-            [o.issue for o in s.cols if set(col_src[o.index]) & {"A", "B", "C"}] + \
+        in_reads = [o.issue for o in s.cols if set(col_src[o.index]) & {"A", "B", "C"}] + \
             [c.issue for c in s.chunks] + ([s.shade_in] if s.shade_in is not None else [])
         tri = store(in_bits, 0, sorted(set(in_reads)), "tri")
         valid_rd = store(in_val, 0, sorted(set(s.push)), "tri_valid", reset_less=False)
+        # the dichotomy unit's vertex normals in a store of their own (the other readers of
+        # the triangle are spread over the device; this copy can sit by the unit)
+        vin = self.i_tri.payload
+        tri_dich = store(Cat(vin.na.as_value(), vin.nb.as_value(), vin.nc.as_value()), 0,
+                         sorted(set(o.issue for o in s.dich)), "tri_dich")
 
         def tri_field(t, name):
             v = data.View(lay, tri[t])[name]
             return v.as_value() if isinstance(v, data.View) else v
+
+        def dich_field(t, name):
+            k = ("na", "nb", "nc").index(name)
+            return tri_dich[t][k * VW:(k + 1) * VW]
 
         # --- flags of every evaluation, formed into the triangle's flag at flag_time ----------
         flag_bits = []
@@ -784,9 +797,9 @@ class StreamProcessor(wiring.Component):
             dunits.append(d)
         for u, d in enumerate(dunits):
             ops = [o for o in s.dich if o.unit == u]
-            mux(d.i_a, [(o.issue, tri_field(o.issue, {"A": "na", "B": "nb", "C": "nc"}[dich_src[o.index][1]]))
+            mux(d.i_a, [(o.issue, dich_field(o.issue, {"A": "na", "B": "nb", "C": "nc"}[dich_src[o.index][1]]))
                         for o in ops], f"dich{u}_a")
-            mux(d.i_b, [(o.issue, tri_field(o.issue, {"A": "na", "B": "nb", "C": "nc"}[dich_src[o.index][2]]))
+            mux(d.i_b, [(o.issue, dich_field(o.issue, {"A": "na", "B": "nb", "C": "nc"}[dich_src[o.index][2]]))
                         for o in ops], f"dich{u}_b")
 
         # readers of each midpoint
