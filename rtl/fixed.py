@@ -837,9 +837,14 @@ class AmaranthBackend(Backend):
         With ``cfg.pipeline >= level`` (default 1) the read port is synchronous: the block RAM's
         own output register, latency ``idx.lat + 1``, which yosys maps to ECP5 EBR (DP16KD); two
         elements share one memory (its two read ports).  Otherwise it is asynchronous (a LUT
-        ROM, no latency).  A constant index reads the constant entry."""
+        ROM, no latency).  At the DSP-speed level the read data pass one more register (a
+        flip-flop beside the block RAM, latency ``idx.lat + 2``): an ECP5 DP16KD without its
+        output register takes 5.6 ns from the clock to its data, which then has to reach the
+        multiplier the value feeds, possibly across the device.  A constant index reads the
+        constant entry."""
         from amaranth.lib.memory import Memory
         sync = self.pipeline >= level
+        out_reg = int(sync and self.dsp_level)
         shape = idx.raw.shape
         flat = idx.raw.reshape(-1)
         out = np.empty(flat.shape, dtype=object)
@@ -859,8 +864,13 @@ class AmaranthBackend(Backend):
                 rp = mem.read_port(domain="sync" if sync else "comb")
                 s = Signal(shape_of(table.fmt), name=self._name(name, np.unravel_index(j, shape)))
                 self.m.d.comb += [rp.addr.eq(flat[j]), s.eq(rp.data)]
+                if out_reg:
+                    q = Signal(shape_of(table.fmt), name=f"{s.name}_q", reset_less=True)
+                    self.m.d.sync += q.eq(s)
+                    s = q
                 out[j] = s
-        return AVal(out.reshape(shape), table.fmt, idx.lat + (1 if (sync and live) else 0))
+        lat = (1 + out_reg) if (sync and live) else 0
+        return AVal(out.reshape(shape), table.fmt, idx.lat + lat)
 
 
 class _Sum:

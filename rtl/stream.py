@@ -689,13 +689,13 @@ class StreamProcessor(wiring.Component):
         def store(value, written, reads, name, reset_less=True):
             """Capture ``value`` in clock ``written`` (mod II) into a chain of copies; return
             ``{read clock: the copy that holds it then}``.  Each piece of the chain of at
-            most about :data:`SLICE` x 2 flip-flops has a clock enable (:func:`strobe`) of
+            most about :data:`SLICE` x 4 flip-flops has a clock enable (:func:`strobe`) of
             its own."""
             value = Value.cast(value)
             k = max(max(0, (r - written - 1) // II) for r in reads) + 1 if reads else 1
             regs = [Signal(len(value), name=f"{name}_c{i}", reset_less=reset_less)
                     for i in range(k)]
-            step = max(1, (2 * SLICE) // k)
+            step = max(1, (4 * SLICE) // k)
             for q, lo in enumerate(range(0, len(value), step)):
                 hi = min(len(value), lo + step)
                 with core.If(strobe(written, core, f"{name}_{q}")):
