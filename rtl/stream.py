@@ -44,7 +44,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from amaranth.hdl import Cat, ClockDomain, Const, Module, Mux, Signal, Value, signed, unsigned
+from amaranth.hdl import (Cat, ClockDomain, Const, Module, Mux, ResetSignal, Signal, Value, signed,
+                          unsigned)
 from amaranth.lib import data, stream, wiring
 from amaranth.lib.memory import Memory
 from amaranth.lib.wiring import In, Out
@@ -183,12 +184,18 @@ class _FIFOLane(wiring.Component):
         m.submodules.mem = mem
         wp = mem.write_port()
         rp = mem.read_port(domain="sync")
-        we = Signal(name="we_q")                        # the input register (cleared by reset)
+        # the lane's own copy of the reset, a clock late: it clears the lane's registers and
+        # masks r_rdy while it is high (the domain's reset net then reaches one flip-flop per
+        # lane, not the ~28 control registers of each of the lanes spread over the EBR rows)
+        rst = Signal(name="rst_q", reset_less=True)
+        m.d.sync += rst.eq(ResetSignal())
+        we = Signal(name="we_q", reset_less=True)       # the input register's enable
         wd = Signal(self.width, name="wd_q", reset_less=True)
-        wa = Signal(range(D), name="w_addr")
-        ra = Signal(range(D), name="r_addr")
-        avail = Signal(range(D + 1), name="avail")      # in the memory, not yet read out
-        nonempty = Signal(name="nonempty")              # avail != 0, as a register
+        wa = Signal(range(D), name="w_addr", reset_less=True)
+        ra = Signal(range(D), name="r_addr", reset_less=True)
+        avail = Signal(range(D + 1), name="avail", reset_less=True)  # in memory, not read out
+        nonempty = Signal(name="nonempty", reset_less=True)          # avail != 0, a register
+        rdy = Signal(name="rdy", reset_less=True)                    # an entry is presented
         load, fetch = Signal(name="load"), Signal(name="fetch")
 
         def inc(a):
@@ -206,7 +213,10 @@ class _FIFOLane(wiring.Component):
         with m.If(fetch):
             m.d.sync += ra.eq(inc(ra))
         with m.If(load):
-            m.d.sync += self.r_rdy.eq(nonempty)
+            m.d.sync += rdy.eq(nonempty)
+        with m.If(rst):                                 # last: it overrides the above
+            m.d.sync += [we.eq(0), wa.eq(0), ra.eq(0), avail.eq(0), nonempty.eq(0), rdy.eq(0)]
+        m.d.comb += self.r_rdy.eq(rdy & ~rst)
         return m
 
 
@@ -235,7 +245,10 @@ class BeatFIFO(wiring.Component):
     entry.  Holds ``depth`` entries in the memory plus the one presented (and one in the
     input register); writing into a full memory overwrites the oldest entry (the processor's
     credits never do).  A reset clears the pointers, the counts and the input register's
-    enable."""
+    enable through each lane's registered copy of it, one clock later: in the clock after a
+    reset clock ``r_rdy`` is low and a write is dropped (the processor writes nothing then:
+    its own registers were cleared in the reset clock), from the clock after that the FIFO
+    is empty."""
 
     LATENCY = 3
 
