@@ -314,7 +314,7 @@ class AmaranthBackend(Backend):
         """``out`` = ``src`` delayed by ``q + 1`` clocks (``1 <= q <= 16``) through a 16-deep
         memory (write port at address ``wa``, asynchronous read at ``ra = wa - q``) and the
         flip-flop ``out``."""
-        mem = Memory(shape=unsigned(len(out)), depth=16, init=[])
+        mem = Memory(shape=unsigned(len(out)), depth=16, init=[], attrs={"ram_style": "distributed"})
         # a submodule of self.m: used exactly when self.m is (whose own use is checked)
         mem._MustUse__silence = True
         n = self._mem_names.get(name, 0)

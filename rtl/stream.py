@@ -1143,7 +1143,10 @@ class StreamProcessor(wiring.Component):
                 else:
                     reads[(p, u, k)] = (reg, delayed(reg, f"{nm}_rb_d"))
                 continue
-            mem = Memory(shape=unsigned(VW), depth=1 << (eb + kb), init=[])
+            # LUT RAM, pinned: a synthesis of the sixth design put the buffers in DP16KD (5.8
+            # ns from the clock to the data, then the bank multiplexer: 9.0 ns)
+            mem = Memory(shape=unsigned(VW), depth=1 << (eb + kb), init=[],
+                         attrs={"ram_style": "distributed"})
             core.submodules[nm] = mem
             wp = mem.write_port()
             rd = "sync" if staged else "comb"
