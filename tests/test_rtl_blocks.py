@@ -67,6 +67,10 @@ def _ids(fast):
 
 IDS_PROCESSOR = _ids(PROCESSOR_FIRST)
 IDS_MATRIX = _ids(set(IDS) - PROCESSOR_FIRST)
+#: the units of every entry in the default tier but default-p0's (slow tier): the w = 9
+#: combinational units stay in it through paper-p0, the default preset's arithmetic through
+#: default-p3 (the same units, registered)
+IDS_UNITS = [n if n != "default-p0" else pytest.param(n, marks=pytest.mark.slow) for n in IDS]
 
 
 
@@ -129,20 +133,28 @@ def rows_with_dot(cfg, x_raw):
     return np.full((1, 3), 1 << shift, dtype=np.int64), np.array([parts], dtype=np.int64)
 
 
-def _rows_inputs(dut, n, seed):
+def _rows_inputs(dut, n, seed, rows=slice(None)):
+    """``n`` seeded rows (10 % raw words), of them ``rows``, then every named extreme."""
     ins = stimulus(dut, n, seed=seed, raw_fraction=0.1)
+    ins = {k: v[rows] for k, v in ins.items()}
     ex = extreme_rows(dut.cfg)
     ins["i_a"] = np.concatenate([ins["i_a"]] + [a for a, _ in ex.values()])
     ins["i_b"] = np.concatenate([ins["i_b"]] + [b for _, b in ex.values()])
     return ins, list(ex)
 
 
-@pytest.mark.parametrize("name", IDS)
-def test_basic_block(name):
+#: the basic block's 2,000 seeded rows (the last 10 % uniformly random raw words) are split
+#: by parity: the even rows in the default tier, the odd ones in the slow tier
+#: (test_basic_block_odd_rows), each half with every named extreme -- the union is the same
+#: 2,000 rows as one run; a w = 9 combinational basic block costs ~10 ms of the simulator a row
+HALVES = {"even": slice(0, None, 2), "odd": slice(1, None, 2)}
+
+
+def _basic_block(name, half):
     cfg = TABLE[name]
     dut = BasicBlock(cfg=cfg)
     assert (dut.latency == 0) == (cfg.pipeline == 0)
-    ins, ex = _rows_inputs(dut, 2000, seed=11)
+    ins, ex = _rows_inputs(dut, 2000, seed=11, rows=HALVES[half])
     # the oracle spelled out: the model function on numpy integers
     be = IntBackend(cfg.rounding, cfg.overflow)
     fn = cfg.derived.formats["normal"]
@@ -157,6 +169,20 @@ def test_basic_block(name):
         assert f["theta_max"] == 0            # exactly on the boundary: in range
     tail = want["o_normals"][-len(ex):]
     assert (tail == fn.max_raw).any() and (tail == fn.min_raw).any()     # saturation reached
+
+
+@pytest.mark.parametrize("name", IDS)
+def test_basic_block(name):
+    """The even half of the 2,000 rows, both kinds (random triangles' rows and raw words),
+    and every named extreme."""
+    _basic_block(name, "even")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", IDS)
+def test_basic_block_odd_rows(name):
+    """The odd half of test_basic_block's 2,000 rows and every named extreme again."""
+    _basic_block(name, "odd")
 
 
 @pytest.mark.parametrize("name", IDS_MATRIX)
@@ -225,7 +251,7 @@ def test_processor(name):
     assert (want["o_diffuse"][:, ~valid] == 0).all() and (want["o_normals"][:, ~valid] == 0).all()
 
 
-@pytest.mark.parametrize("name", IDS)
+@pytest.mark.parametrize("name", IDS_UNITS)
 def test_units(name):
     """cos_phi, recip, cheb, n2, every nk, dichotomy, shade: realistic signals (the model's
     own values for random rows) and 20 % uniformly random raw words."""
@@ -261,6 +287,7 @@ def _latencies(pipeline):
     return {k: _built_only(c(cfg=cfg)).latency for k, c in _LATENCY_CLASSES.items()}
 
 
+@pytest.mark.xdist_group("rtl_blocks_latencies")     # one process: _latencies(3) built once
 @pytest.mark.parametrize("pipeline,lat", [
     (0, dict(BasicBlock=0, Dichotomy=0, Shade=0, MatrixBlock=0, NormalBlock=0, Processor=0)),
     (1, dict(BasicBlock=1, Dichotomy=1, Shade=1, MatrixBlock=2, NormalBlock=3, Processor=4)),
