@@ -195,7 +195,10 @@ def test_bound_is_sound_and_within_3x_of_the_worst_found(name):
         assert r[k]["ratio"] <= MISSES.get((name, k), 3.0), (name, k, b, m, r[k]["ratio"])
 
 
-@pytest.mark.parametrize("name", ["narrow", "paper", "wide"])
+#: wide (the narrow configuration's form, s variable and rounding, 10.3 M input codes: ~25 s)
+#: in the slow tier; narrow (s, half_up: 2,519 codes) and paper (c, floor: 20,150) in the
+#: default tier
+@pytest.mark.parametrize("name", ["narrow", "paper", pytest.param("wide", marks=pytest.mark.slow)])
 def test_chain_residues_are_the_recurrences_own_roundings(name):
     """``U_j`` / ``T_j`` sites take the accumulated rounding of the recurrence per input
     code (``_chain_residues``): against the closed forms of the exact recurrence from the
