@@ -102,7 +102,14 @@ for _k, _kw in SHADING.items():
 FAST["cheap3-R1-p4-ram"] = FAST["cheap3-R1-p4"].replace(delay_ram=3)
 
 
-@pytest.mark.parametrize("name", list(FAST))
+#: the single shading options at the DSP-speed level run in the slow tier (6 s each); the
+#: default tier keeps each at pipeline 1 and their combination (cheap) at both levels, with
+#: and without delay lines in LUT RAM
+FAST_SLOW = {"frac3-R1-p4", "tri3-R1-p4"}
+
+
+@pytest.mark.parametrize("name", [n if n not in FAST_SLOW else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in FAST])
 def test_stream_equals_parallel_model(name):
     assert _check(FAST[name], n_random=2, subset=slice(10, None)) >= 12
 
