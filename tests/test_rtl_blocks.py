@@ -185,11 +185,11 @@ def test_basic_block_odd_rows(name):
     _basic_block(name, "odd")
 
 
-@pytest.mark.parametrize("name", IDS_MATRIX)
-def test_matrix_block(name):
+def _matrix_block(name, half):
     cfg = TABLE[name]
     dut = MatrixBlock(cfg=cfg)
     ins = stimulus(dut, 200, seed=12, raw_fraction=0.05)
+    ins = {k: v[HALVES[half]] for k, v in ins.items()}
     ex = np.concatenate([a for a, _ in extreme_rows(cfg).values()])
     rot = np.roll(ex, 1, axis=0)
     # extremes: all corners equal, and corner sets drawn from the row extremes
@@ -198,6 +198,21 @@ def test_matrix_block(name):
              "i_br": np.concatenate([ex, np.roll(ex, 3, axis=0)])}
     ins = {k: np.concatenate([ins[k], extra[k]]) for k in ins}
     _check(dut, ins)
+
+
+@pytest.mark.parametrize("name", IDS_MATRIX)
+def test_matrix_block(name):
+    """The even half of 200 seeded matrix blocks (the last 5 % raw words) and the extremes;
+    the odd half in the slow tier (test_matrix_block_odd_items)."""
+    _matrix_block(name, "even")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", IDS)
+def test_matrix_block_odd_items(name):
+    """The odd half of test_matrix_block's 200 matrix blocks and the extremes again (every
+    entry: the entries whose test_matrix_block is slow run both halves in the slow tier)."""
+    _matrix_block(name, "odd")
 
 
 def _processor_inputs(cfg, seed, lights=True):
@@ -349,16 +364,30 @@ ROWS9 = {"rec9-wide-floor-p3": _D.replace(name="rec9", form="recurrence", normal
                                   for n in ROWS9])
 def test_w9_rows(name):
     """w = 9 basic and matrix blocks at wide formats (the > 62-bit one in the default tier,
-    the other two in the slow tier)."""
+    the other two in the slow tier), the even half of the seeded items (the odd half:
+    test_w9_rows_odd_items, slow tier)."""
+    _w9_rows(name, "even")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(ROWS9))
+def test_w9_rows_odd_items(name):
+    """The odd half of test_w9_rows' seeded rows, matrix blocks and Nk items (the row
+    extremes in both halves)."""
+    _w9_rows(name, "odd")
+
+
+def _w9_rows(name, half):
     cfg = ROWS9[name]
+    h = HALVES[half]
     dut = BasicBlock(cfg=cfg)
-    ins, _ = _rows_inputs(dut, 2000, seed=19)
+    ins, _ = _rows_inputs(dut, 2000, seed=19, rows=h)
     _check(dut, ins)
     dut = MatrixBlock(cfg=cfg)
-    _check(dut, stimulus(dut, 200, seed=20, raw_fraction=0.05))
+    _check(dut, {k: v[h] for k, v in stimulus(dut, 200, seed=20, raw_fraction=0.05).items()})
     for k in range(3, cfg.w):
         dut = Nk(cfg=cfg, k=k)
-        _check(dut, stimulus(dut, 200, seed=21, raw_fraction=0.2))
+        _check(dut, {k_: v[h] for k_, v in stimulus(dut, 200, seed=21, raw_fraction=0.2).items()})
 
 
 #: the linear-interpolation-and-normalise baseline (``arch = lerp``), same ports
