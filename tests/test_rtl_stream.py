@@ -324,10 +324,12 @@ def _full_rate(cfg, depth, n):
     return dut, run, expected_beats(cfg, q)
 
 
-def test_credits_needed_is_exact_at_full_rate():
+@pytest.mark.parametrize("full", [True, False], ids=["need", "need-1"])
+def test_credits_needed_is_exact_at_full_rate(full):
     """With :func:`credits_needed` entries every slot takes a triangle (gaps of exactly II
     over more triangles than fit in flight); with one entry fewer some slot finds no room
-    (a gap of 2 II) -- and every beat is still right."""
+    (a gap of 2 II) -- and every beat is still right.  (The two depths are two cases, so a
+    parallel run can simulate them at once.)"""
     dut0 = StreamProcessor(cfg=_DEEP)
     dut0._MustUse__silence = True
     need = ms.credits_needed(dut0.schedule)
@@ -336,14 +338,14 @@ def test_credits_needed_is_exact_at_full_rate():
     depth = dut0.fifo_depth                       # a power of two, the first >= need
     assert in_flight >= 3 and depth & (depth - 1) == 0 and need <= depth < 2 * need
     n = 2 * in_flight + 2
-    for depth, full in ((need, True), (need - 1, False)):
-        dut, run, want = _full_rate(_DEEP, depth, n)
-        assert not _mismatches(_DEEP, run, want)
-        gaps = np.diff(run.accepted).tolist()
-        if full:
-            assert gaps == [II] * (n - 1), (depth, gaps)
-        else:
-            assert max(gaps) > II and min(gaps) == II, (depth, gaps)
+    depth = need if full else need - 1
+    dut, run, want = _full_rate(_DEEP, depth, n)
+    assert not _mismatches(_DEEP, run, want)
+    gaps = np.diff(run.accepted).tolist()
+    if full:
+        assert gaps == [II] * (n - 1), (depth, gaps)
+    else:
+        assert max(gaps) > II and min(gaps) == II, (depth, gaps)
 
 
 @pytest.mark.slow          # ~1 min of the simulator (the credit rule: test_credits_needed_is_exact_at_full_rate)
