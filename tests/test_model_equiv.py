@@ -30,12 +30,25 @@ def _same(a, b):
         assert x.shape == y.shape and np.array_equal(x, y), f"{f} differs"
 
 
-@pytest.mark.parametrize("name", ["paper", "default", "narrow", "wide"])
-def test_fast_equals_fxpmath_500_triangles(name):
-    """(The slow tier runs 10,000 triangles of another seed per configuration.)"""
+def _fast_equals_fxpmath_500(name, first):
+    """Of the 500 seeded triangles, the even (``first``) or the odd ones."""
     cfg = CONFIGS[name]
     raw = _batch(cfg, 500, seed=100)
-    _same(run_raw(raw, cfg, "fast"), run_raw(raw, cfg, "fxpmath", chunk=500))
+    raw = {k: v[0 if first else 1::2] for k, v in raw.items()}
+    _same(run_raw(raw, cfg, "fast"), run_raw(raw, cfg, "fxpmath", chunk=250))
+
+
+@pytest.mark.parametrize("name", ["paper", "default", "narrow", "wide"])
+def test_fast_equals_fxpmath_500_triangles(name):
+    """The even 250 of 500 seeded triangles (the odd 250: the _odd twin, slow tier; the slow
+    tier also runs 10,000 triangles of another seed per configuration)."""
+    _fast_equals_fxpmath_500(name, True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper", "default", "narrow", "wide"])
+def test_fast_equals_fxpmath_500_triangles_odd(name):
+    _fast_equals_fxpmath_500(name, False)
 
 
 @pytest.mark.slow
@@ -73,8 +86,12 @@ def test_lerp_baseline_engines_agree(w):
     _same(run_raw(raw, cfg, "fast"), run_raw(raw, cfg, "fxpmath"))
 
 
-@pytest.mark.parametrize("w", [3, 5, 17])
-@pytest.mark.parametrize("form", ["paper", "orthogonal", "recurrence"])
+#: at w = 17 (fxpmath ~3 s a form) the default tier keeps the orthogonal form; paper and
+#: recurrence at w = 17 in the slow tier (every form at w = 3 and 5 in the default tier)
+@pytest.mark.parametrize("w,form", [
+    pytest.param(w, form, id=f"{form}-{w}",
+                 marks=[pytest.mark.slow] if w == 17 and form != "orthogonal" else [])
+    for form in ("paper", "orthogonal", "recurrence") for w in (3, 5, 17)])
 def test_row_lengths_and_forms(w, form):
     cfg = preset("default").replace(w=w, form=form)
     raw = _batch(cfg, 60, seed=w)
