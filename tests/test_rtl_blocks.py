@@ -6,7 +6,9 @@ the two presets because a w = 9 processor costs ~5 s of simulator compilation an
 combinational triangle; the other knobs are covered at w = 5): >= 2,000 random scanlines for the
 basic block, >= 200 matrix blocks, >= 20 triangles for the processor, a few hundred items for
 every unit, each fed back to back (one per clock, ``o_valid`` checked every cycle against
-``latency``), plus the named extremes of DESIGN §7.5 and uniformly random raw words.
+``latency``), plus the named extremes of DESIGN §7.5 and uniformly random raw words.  The
+seeded scanlines and matrix blocks are split by parity (:data:`HALVES`): the even half with
+every extreme in the default tier, the odd half with the extremes again in the slow tier.
 """
 import functools
 import inspect
