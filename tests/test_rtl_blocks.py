@@ -7,8 +7,9 @@ combinational triangle; the other knobs are covered at w = 5): >= 2,000 random s
 basic block, >= 200 matrix blocks, >= 20 triangles for the processor, a few hundred items for
 every unit, each fed back to back (one per clock, ``o_valid`` checked every cycle against
 ``latency``), plus the named extremes of DESIGN §7.5 and uniformly random raw words.  The
-seeded scanlines and matrix blocks are split by parity (:data:`HALVES`): the even half with
-every extreme in the default tier, the odd half with the extremes again in the slow tier.
+basic block's seeded scanlines (and test_w9_rows' items) are split by parity (:data:`HALVES`):
+the even half with every extreme in the default tier, the odd half with the extremes again in
+the slow tier.
 """
 import functools
 import inspect
@@ -187,11 +188,11 @@ def test_basic_block_odd_rows(name):
     _basic_block(name, "odd")
 
 
-def _matrix_block(name, half):
+@pytest.mark.parametrize("name", IDS_MATRIX)
+def test_matrix_block(name):
     cfg = TABLE[name]
     dut = MatrixBlock(cfg=cfg)
     ins = stimulus(dut, 200, seed=12, raw_fraction=0.05)
-    ins = {k: v[HALVES[half]] for k, v in ins.items()}
     ex = np.concatenate([a for a, _ in extreme_rows(cfg).values()])
     rot = np.roll(ex, 1, axis=0)
     # extremes: all corners equal, and corner sets drawn from the row extremes
@@ -200,21 +201,6 @@ def _matrix_block(name, half):
              "i_br": np.concatenate([ex, np.roll(ex, 3, axis=0)])}
     ins = {k: np.concatenate([ins[k], extra[k]]) for k in ins}
     _check(dut, ins)
-
-
-@pytest.mark.parametrize("name", IDS_MATRIX)
-def test_matrix_block(name):
-    """The even half of 200 seeded matrix blocks (the last 5 % raw words) and the extremes;
-    the odd half in the slow tier (test_matrix_block_odd_items)."""
-    _matrix_block(name, "even")
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("name", IDS)
-def test_matrix_block_odd_items(name):
-    """The odd half of test_matrix_block's 200 matrix blocks and the extremes again (every
-    entry: the entries whose test_matrix_block is slow run both halves in the slow tier)."""
-    _matrix_block(name, "odd")
 
 
 def _processor_inputs(cfg, seed, lights=True):
