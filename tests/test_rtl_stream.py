@@ -102,7 +102,14 @@ for _k, _kw in SHADING.items():
 FAST["cheap3-R1-p4-ram"] = FAST["cheap3-R1-p4"].replace(delay_ram=3)
 
 
-@pytest.mark.parametrize("name", list(FAST))
+#: the single shading options at the DSP-speed level run in the slow tier (6 s each); the
+#: default tier keeps each at pipeline 1 and their combination (cheap) at both levels, with
+#: and without delay lines in LUT RAM
+FAST_SLOW = {"frac3-R1-p4", "tri3-R1-p4"}
+
+
+@pytest.mark.parametrize("name", [n if n not in FAST_SLOW else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in FAST])
 def test_stream_equals_parallel_model(name):
     assert _check(FAST[name], n_random=2, subset=slice(10, None)) >= 12
 
@@ -317,10 +324,12 @@ def _full_rate(cfg, depth, n):
     return dut, run, expected_beats(cfg, q)
 
 
-def test_credits_needed_is_exact_at_full_rate():
+@pytest.mark.parametrize("full", [True, False], ids=["need", "need-1"])
+def test_credits_needed_is_exact_at_full_rate(full):
     """With :func:`credits_needed` entries every slot takes a triangle (gaps of exactly II
     over more triangles than fit in flight); with one entry fewer some slot finds no room
-    (a gap of 2 II) -- and every beat is still right."""
+    (a gap of 2 II) -- and every beat is still right.  (The two depths are two cases, so a
+    parallel run can simulate them at once.)"""
     dut0 = StreamProcessor(cfg=_DEEP)
     dut0._MustUse__silence = True
     need = ms.credits_needed(dut0.schedule)
@@ -329,14 +338,14 @@ def test_credits_needed_is_exact_at_full_rate():
     depth = dut0.fifo_depth                       # a power of two, the first >= need
     assert in_flight >= 3 and depth & (depth - 1) == 0 and need <= depth < 2 * need
     n = 2 * in_flight + 2
-    for depth, full in ((need, True), (need - 1, False)):
-        dut, run, want = _full_rate(_DEEP, depth, n)
-        assert not _mismatches(_DEEP, run, want)
-        gaps = np.diff(run.accepted).tolist()
-        if full:
-            assert gaps == [II] * (n - 1), (depth, gaps)
-        else:
-            assert max(gaps) > II and min(gaps) == II, (depth, gaps)
+    depth = need if full else need - 1
+    dut, run, want = _full_rate(_DEEP, depth, n)
+    assert not _mismatches(_DEEP, run, want)
+    gaps = np.diff(run.accepted).tolist()
+    if full:
+        assert gaps == [II] * (n - 1), (depth, gaps)
+    else:
+        assert max(gaps) > II and min(gaps) == II, (depth, gaps)
 
 
 @pytest.mark.slow          # ~1 min of the simulator (the credit rule: test_credits_needed_is_exact_at_full_rate)
