@@ -28,7 +28,8 @@ listed, array element ``k`` at ``[k*W, (k+1)*W)``, signed elements two's complem
 Protocol: ``i_tri.ready`` is high for one clock every ``II`` clocks (the start of a triangle
 slot) when the output FIFO has room for the slot's ``S`` beats beyond those of every triangle
 in flight (credits: ``S`` reserved when a triangle is taken, one returned by every output
-handshake, seen by the input's ``ready`` ``model.schedule.CREDIT_DELAY + 1`` clocks later; the FIFO, in block RAM, holds :attr:`StreamProcessor.fifo_depth` beats), whatever
+handshake, seen by the input's ``ready`` ``model.schedule.CREDIT_DELAY + 1`` clocks later;
+the FIFO, in block RAM, holds :attr:`StreamProcessor.fifo_depth` beats), whatever
 ``i_tri.valid``; a triangle is taken when both are high.  A slot whose input is not valid (or
 that has no room) is a bubble: it produces no beats.  **Nothing stalls**: the pipeline, its
 multipliers included, advances in every clock (no clock enable reaches it), and backpressure
@@ -494,8 +495,8 @@ class StreamProcessor(wiring.Component):
                             f"{self._fifo_depth}-entry FIFO and a triangle is taken only when "
                             f"it has room for all the beats of the triangles in flight and its "
                             f"own ({S} credits reserved on the input handshake, one returned "
-                            f"{ms.CREDIT_DELAY + 1} clocks after each output handshake, when the "
-                            f"next input handshake sees it): o_row__ready held low delays the input, "
+                            f"to the count the input's ready reads {ms.CREDIT_DELAY + 1} clocks "
+                            f"after each output handshake): o_row__ready held low delays the input, "
                             f"nothing is lost, duplicated or reordered",
             "packing": "payload fields at [offset, offset + width); array element k "
                        "(row-major over dims) at [offset + k*W, offset + (k+1)*W); signed "
