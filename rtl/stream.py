@@ -99,6 +99,17 @@ def output_stages(cfg: Config) -> int:
     return 1 if cfg.pipeline >= 4 else 0
 
 
+def _register_chain(sync, v, n: int, name: str):
+    """``v`` through ``n`` reset-less registers ``<name>0`` .. ``<name>{n-1}`` added to the
+    domain ``sync`` (e.g. ``module.d.sync``); the last register, or ``v`` itself for ``n = 0``."""
+    v = Value.cast(v)
+    for k in range(n):
+        q = Signal(len(v), name=f"{name}{k}", reset_less=True)
+        sync += q.eq(v)
+        v = q
+    return v
+
+
 def _shape(fmt):
     return signed(fmt.width) if fmt.signed else unsigned(fmt.width)
 
@@ -750,7 +761,7 @@ class StreamProcessor(wiring.Component):
         # model.schedule.CREDIT_DELAY clocks later; the input handshake is not registered: the
         # next slot start, which may be the next clock, sees its reservation)
         pop = Signal(name="pop")
-        assert ms.CREDIT_DELAY == 1
+        assert ms.CREDIT_DELAY == 1 and BeatFIFO.LATENCY == ms.OUTPUT_DELAY
         m.d.comb += accept.eq(self.i_tri.valid & self.i_tri.ready)
         m.d.sync += pop.eq(self.o_row.valid & self.o_row.ready)
 
@@ -937,15 +948,9 @@ class StreamProcessor(wiring.Component):
                     mux(getattr(sh, port), cases, f"shade{p}_{port}")
         fo = cfg.derived.formats["out"].width
         # the shade results as the captures see them: through output_stages(cfg) registers
-        shade_out = []
-        for p, sh in enumerate(shades):
-            pair = (sh.o_diffuse, sh.o_specular)
-            for k in range(output_stages(cfg)):
-                q = (Signal(fo, name=f"shade{p}_d_q{k}", reset_less=True),
-                     Signal(fo, name=f"shade{p}_s_q{k}", reset_less=True))
-                core.d.sync += [q[0].eq(pair[0]), q[1].eq(pair[1])]
-                pair = q
-            shade_out.append(pair)
+        shade_out = [(_register_chain(core.d.sync, sh.o_diffuse, output_stages(cfg), f"shade{p}_d_q"),
+                      _register_chain(core.d.sync, sh.o_specular, output_stages(cfg), f"shade{p}_s_q"))
+                     for p, sh in enumerate(shades)]
         dif = [Signal(fo, name=f"dif{i}", reset_less=True) for i in range(S)]
         spc = [Signal(fo, name=f"spc{i}", reset_less=True) for i in range(S)]
         # the beat's normals: read from the normal buffers with the shade results' capture
@@ -1059,10 +1064,11 @@ class StreamProcessor(wiring.Component):
                 home[(c, i - c.lo)] = key
         # staged (nbuf_stages): the write of clock wt lands in wt + 1, and a read of clock x
         # is a synchronous read sampled in x - 1; an entry must outlive its last read
-        staged = bool(s.lat.get("nbuf", 0))
-        if staged and s.lat["nbuf"] != 2:
-            raise ValueError(f"normal buffers take 2 clocks when staged, not {s.lat['nbuf']}")
+        # (the schedule's lat["nbuf"] is nbuf_stages(cfg): the constructor checks a given
+        # schedule's latencies against the configuration's)
+        staged = bool(nbuf_stages(cfg))
         dw = dr = int(staged)
+        assert dw + dr == nbuf_stages(cfg) == s.lat.get("nbuf", 0)
         K = max(1, max(-(-((c.issue + Ls - dr) - (wt + dw)) // II) for es in ents.values()
                        for (wt, _), cs in es.items() for c in cs))
         kb = (K - 1).bit_length()
@@ -1083,11 +1089,7 @@ class StreamProcessor(wiring.Component):
             return banks[(off, nxt)]
 
         def delayed(v, name):
-            for k in range(outs):
-                q = Signal(len(v), name=f"{name}{k}", reset_less=True)
-                core.d.sync += q.eq(v)
-                v = q
-            return v
+            return _register_chain(core.d.sync, v, outs, name)
 
         slices = {}
         one, zero = Const(1, 1), Const(0, 1)
