@@ -251,8 +251,8 @@ NEXUS = Target(
     # half-block holds nothing else), a MULTADDSUB36X36 two half-blocks, two MULT18X18 share
     # one: 14 + 8 + 9 = 31 > 28.  HeAP stops "Unable to find legal placement" (157 s), SA's
     # initial placement had not finished after 10 min.  Hidden: 36 MULT18X18 (the count of
-    # dsp_rules and model/cost.py), LUT4-eq 6,693 -> 7,179; HeAP placed it in 66 s, router2
-    # routed it in 596 s (5.22 MHz, combinational)
+    # dsp_rules and model/cost.py), LUT4-eq 6,693 -> 7,179; HeAP placed it in 63 s, router2
+    # routed it in 659 s (5.22 MHz, combinational; the README's run)
     hidden_from_dsp_inference=("$add", "$sub"),
     clock_buffer='DCC #(.DCCEN("0")) clock_buffer (.CLKI({i}), .CE(1\'b1), .CLKO({o}));',
     # nextpnr-nexus 0.11 times few paths into or out of DSP-internal registers (a recip at
