@@ -16,7 +16,8 @@ Method (:func:`synth_block`):
    another name through the command's ``coarse`` step (:func:`_synth_steps`);
 4. the target's nextpnr on the chosen device (default the family's largest) without I/O
    buffers (a block's ports are far more than a package's pins; the clock is routed on
-   general routing, so Fmax is slightly pessimistic against a global clock), fixed seed,
+   general routing, so Fmax is slightly pessimistic against a global clock), seed
+   ``--seed`` (default 1; another seed places and routes in ``seed<N>/`` of the build),
    target ``--freq`` MHz with ``--timing-allow-fail``; Fmax is the achieved frequency of
    ``clk``;
 5. a block whose DSP mapping needs more DSPs than the device has cannot be placed: its area
@@ -458,7 +459,6 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
             "--seed", str(seed), "--threads", str(threads), "-q", *pnr_args]
     if pnr_args:
         res["pnr_args"] = list(pnr_args)
-    (d / "report.json").unlink(missing_ok=True)
     doc = json.loads((d / netlist).read_text())
     res["high_fanout"] = high_fanout(doc)
     res["high_fanout_doc"] = ("the nets of the placed netlist with the most sinks (cell input "
@@ -469,7 +469,16 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     if freed:
         res["pnr_note"] = (f"{freed} {tgt.const_carry_in} inputs tied to a constant cell were "
                            f"disconnected for place and route (timing and area, not a bitstream)")
-    p, times = _place_and_route(d, pnr_exe(tgt), args, netlist, pnr_timeout, log)
+    pd = d
+    if seed != 1:
+        # another seed places and routes in a directory of its own, beside seed 1's results
+        pd = d / f"seed{seed}"
+        pd.mkdir(exist_ok=True)
+        (pd / netlist).unlink(missing_ok=True)
+        os.link(d / netlist, pd / netlist)
+    res["seed"] = seed
+    (pd / "report.json").unlink(missing_ok=True)
+    p, times = _place_and_route(pd, pnr_exe(tgt), args, netlist, pnr_timeout, log)
     res.update(times)
     res["pnr_flow"] = ("placement written to placed.json (--no-route --write), then routed "
                        "from it (--no-place); a placement of the same netlist and options "
@@ -477,15 +486,15 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     if p is None:
         res["error"] = f"place and route did not finish within {pnr_timeout:.0f} s (each step)"
         return res
-    if p.returncode != 0 or not (d / "report.json").exists():
+    if p.returncode != 0 or not (pd / "report.json").exists():
         errs = [ln for ln in (p.stdout + p.stderr).splitlines() if "ERROR" in ln]
         res["error"] = "nextpnr failed: " + (" | ".join(errs) or (p.stdout + p.stderr)[-800:])
         return res
-    rep = json.loads((d / "report.json").read_text())
+    rep = json.loads((pd / "report.json").read_text())
     res["fmax_mhz"] = fmax_of_report(rep, "gclk" if tgt.clock_buffer else "clk")
     res["freq_target_mhz"] = freq_mhz
-    res["report"] = str(d / "report.json")
-    res["netlist"] = str(d / netlist)
+    res["report"] = str(pd / "report.json")
+    res["netlist"] = str(pd / netlist)
     res["utilisation"] = {k: v["used"] for k, v in rep.get("utilization", {}).items() if v["used"]}
     res["utilisation_doc"] = "nextpnr, whole wrapped design (block + I/O registers)"
     res["used"] = tgt.used(res["utilisation"])
@@ -533,7 +542,7 @@ def sub_units() -> dict:
 
 
 def add_parser(sub) -> None:
-    from .args import add_config_args, positive_float, positive_int
+    from .args import add_config_args, nonneg_int, positive_float, positive_int
     p = sub.add_parser("synth", help="area (LUT4, DSP, FF, EBR) and Fmax of a block on an FPGA target",
                        description=__doc__.split("\n\n")[0])
     add_config_args(p)
@@ -552,6 +561,9 @@ def add_parser(sub) -> None:
     p.add_argument("--freq", type=positive_float, default=250.0, metavar="MHZ",
                    help="nextpnr target frequency (default 250; Fmax is what it achieves)")
     p.add_argument("--threads", type=positive_int, default=1)
+    p.add_argument("--seed", type=nonneg_int, default=1,
+                   help="nextpnr's placement seed (default 1); Fmax moves with it, so a "
+                        "claim about one design is best made over several seeds")
     p.add_argument("--pnr-args", default="", metavar="ARGS",
                    help="extra place-and-route options, one shell-quoted string appended to "
                         "the nextpnr command (e.g. '--router router2' for large designs)")
@@ -609,9 +621,15 @@ def _run_cli(args) -> int:
         print(f"chebyshade synth: --device: {e}", file=sys.stderr)
         return 2
     log = lambda s: print(f"chebyshade synth: {s}", file=sys.stderr, flush=True)  # noqa: E731
+    pnr_args = tuple(shlex.split(args.pnr_args))
+    for opt in ("--seed", "--threads", "--freq"):
+        if any(a == opt or a.startswith(opt + "=") for a in pnr_args):
+            print(f"chebyshade synth: --pnr-args: {opt} is set by chebyshade synth's own "
+                  f"{opt} option (nextpnr refuses it twice); pass it that way", file=sys.stderr)
+            return 2
     kw = dict(build_dir=args.build_dir, target=args.target, device=args.device, freq_mhz=args.freq,
-              threads=args.threads, synth_timeout=args.timeout, pnr_timeout=args.timeout,
-              dsp_fit=args.dsp_fit, pnr_args=tuple(shlex.split(args.pnr_args)), log=log)
+              threads=args.threads, seed=args.seed, synth_timeout=args.timeout, pnr_timeout=args.timeout,
+              dsp_fit=args.dsp_fit, pnr_args=pnr_args, log=log)
     out = {"config": cfg.to_dict(), "target": args.target, "device": tgt.device(args.device).name,
            "results": []}
     if args.block == "processor" and args.sum_blocks:

@@ -340,6 +340,40 @@ def test_finished_placement_is_reused(tmp_path, monkeypatch):
     assert not (tmp_path / synth.PLACED).exists() and not (tmp_path / "placed.json").exists()
 
 
+@needs_tools
+def test_another_seed_places_beside_seed_one(monkeypatch, capsys):
+    """``--seed N`` reaches nextpnr once, and a seed other than 1 places and routes in
+    ``seed<N>/`` of the block's build directory (the netlist linked there, seed 1's report
+    kept); ``--seed`` (or ``--threads``, ``--freq``) inside ``--pnr-args`` is a usage error
+    naming the option, before any tool runs.  (Place and route is replaced by a recorder
+    that writes a report with a known Fmax.)"""
+    runs = []
+
+    def fake_pnr(d, exe, args, netlist, timeout, log):
+        runs.append((Path(d), list(args)))
+        assert (Path(d) / netlist).is_file()
+        (Path(d) / "report.json").write_text(json.dumps(
+            {"fmax": {"clk": {"achieved": 100.0 + len(runs)}}, "utilization": {}}))
+        return subprocess.CompletedProcess([exe], 0, "", ""), {"pnr_seconds": 1.0}
+
+    monkeypatch.setattr(synth, "_place_and_route", fake_pnr)
+    cfg = model.preset("default")
+    r1 = synth.synth_block(cfg, "recip", BUILD)
+    r3 = synth.synth_block(cfg, "recip", BUILD, seed=3)
+    (d1, a1), (d3, a3) = runs
+    assert d1 == Path(r1["dir"]) and d3 == d1 / "seed3"
+    assert a1[a1.index("--seed") + 1] == "1" and a3[a3.index("--seed") + 1] == "3"
+    assert a1.count("--seed") == a3.count("--seed") == 1
+    assert (r1["seed"], r1["fmax_mhz"], r3["seed"], r3["fmax_mhz"]) == (1, 101.0, 3, 102.0)
+    assert r3["report"] == str(d3 / "report.json") and (d1 / "report.json").exists()
+    for extra, name in (("--seed 2", "--seed"), ("--threads=2", "--threads"),
+                        ("--router router2 --freq 100", "--freq")):
+        assert main(["synth", "--preset", "default", "--block", "recip",
+                     f"--pnr-args={extra}", "--build-dir", str(BUILD)]) == 2
+        assert f"--pnr-args: {name} is set by" in capsys.readouterr().err
+    assert len(runs) == 2
+
+
 @needs_nexus
 @pytest.mark.slow
 def test_synth_unit_block_on_nexus(tmp_path):
