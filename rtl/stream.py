@@ -58,7 +58,7 @@ from ..model.lattice import lattice_map
 from . import dsp as _dsp
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
-__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "nbuf_stages", "output_stages", "in_layout",
+__all__ = ["StreamProcessor", "BeatFIFO", "LANE", "LUTRAM_DEPTH", "nbuf_stages", "output_stages", "in_layout",
            "out_layout", "SLICE", "StreamRun",
            "simulate", "pack_inputs", "unpack_beat", "expected_beats"]
 
@@ -83,12 +83,15 @@ def input_stages(cfg: Config) -> int:
 
 def nbuf_stages(cfg: Config) -> int:
     """Clocks the normal buffers add between a row evaluation's readable result and the shade
-    chunk that reads it (the schedule's ``lat["nbuf"]``, absent when 0): 2 at the DSP-speed
-    level, where each buffer's write (enable, address, data) is registered and both its reads
-    are synchronous (the LUT RAM's output register), so no path runs from a basic block's
-    output through a multiplexer into a LUT RAM, or from a LUT RAM through a multiplexer into
-    a register; else 0 (write and asynchronous reads in the clocks the schedule names)."""
-    return 2 if cfg.pipeline >= 4 else 0
+    chunk that reads it (the schedule's ``lat["nbuf"]``, absent when 0): 3 at the DSP-speed
+    level, where each buffer's write (enable, address, data) is registered (1) and each read
+    takes 2 from its registered address: the LUT RAM's output register, then the multiplexer
+    over the buffer's memories of :data:`LUTRAM_DEPTH` entries into a second register; so no
+    path runs from a basic block's output through a multiplexer into a LUT RAM, from an
+    address register through a decoder into a LUT RAM's write enable, or from a LUT RAM
+    through a multiplexer into a register; else 0 (write and asynchronous reads in the
+    clocks the schedule names)."""
+    return 3 if cfg.pipeline >= 4 else 0
 
 
 def output_stages(cfg: Config) -> int:
@@ -176,6 +179,10 @@ def _mux_tree(values: list, sel):
 #: bits per lane of the output FIFO (:class:`BeatFIFO`): four 36-bit words of an ECP5 DP16KD
 #: in its 512 x 36 mode, so a lane is four block RAMs with its own registers and pointers
 LANE = 144
+
+#: entries of one ECP5 LUT RAM (DPR16X4): the normal buffers' memories at the DSP-speed level
+#: are built from memories this deep (:meth:`StreamProcessor._normal_buffers`)
+LUTRAM_DEPTH = 16
 
 
 class _FIFOLane(wiring.Component):
@@ -1031,12 +1038,13 @@ class StreamProcessor(wiring.Component):
         sits in bank ``(slot count - write clock // II) mod K`` of ``K`` (a power of two) banks
         (the slot count advances once per ``II``), the memory equivalent of :func:`store`'s
         chain of copies.  A buffer of one entry and one bank is a register.  Staged
-        (:func:`nbuf_stages`, the schedule's ``lat["nbuf"]`` = 2): the write's enable, address
+        (:func:`nbuf_stages`, the schedule's ``lat["nbuf"]`` = 3): the write's enable, address
         and data are registered, so the entry lands one clock later (``issue + L_b + 1``), and
-        both reads are synchronous (the address presented one clock before the read's clock,
-        the data from the LUT RAM's output register; a one-entry buffer's register read
-        through a register of its own), so the chunk issues no earlier than 2 clocks after
-        the row is readable.  Returns ``normal(chunk, p)``: the two reads of the chunk's point
+        both reads are synchronous and registered again (the address presented two clocks
+        before the read's clock; the data from the LUT RAM's output register, then the
+        multiplexer over the buffer's memories of :data:`LUTRAM_DEPTH` entries into a second
+        register; a one-entry buffer's register read through two registers of its own), so
+        the chunk issues no earlier than 3 clocks after the row is readable.  Returns ``normal(chunk, p)``: the two reads of the chunk's point
         ``lo + p``."""
         s, cfg = self._sched, self._cfg
         II, Ls = s.II, self._lat["shade"]
@@ -1063,11 +1071,11 @@ class StreamProcessor(wiring.Component):
                 es.setdefault((wt, t), []).append(c)
                 home[(c, i - c.lo)] = key
         # staged (nbuf_stages): the write of clock wt lands in wt + 1, and a read of clock x
-        # is a synchronous read sampled in x - 1; an entry must outlive its last read
+        # is a synchronous read sampled in x - 2; an entry must outlive its last read
         # (the schedule's lat["nbuf"] is nbuf_stages(cfg): the constructor checks a given
         # schedule's latencies against the configuration's)
         staged = bool(nbuf_stages(cfg))
-        dw = dr = int(staged)
+        dw, dr = (1, 2) if staged else (0, 0)
         assert dw + dr == nbuf_stages(cfg) == s.lat.get("nbuf", 0)
         K = max(1, max(-(-((c.issue + Ls - dr) - (wt + dw)) // II) for es in ents.values()
                        for (wt, _), cs in es.items() for c in cs))
@@ -1095,7 +1103,8 @@ class StreamProcessor(wiring.Component):
         one, zero = Const(1, 1), Const(0, 1)
         reads = {}
         #: after elaboration: one dict per buffer (shade unit, row unit, k, entries, banks,
-        #: depth, width) — what the netlist holds, for tests and reports
+        #: depth, width, memories: how many it is built of, 0 for a register) — what the
+        #: netlist holds, for tests and reports
         self.normal_buffers = []
         for (p, u, k), es in ents.items():
             eb = (len(es) - 1).bit_length()
@@ -1117,50 +1126,99 @@ class StreamProcessor(wiring.Component):
                 wen[wt % II], wdata[wt % II], waddr[wt % II] = one, slices[(u, t)], addr(e, wt)
                 for c in cs:
                     # each read address formed the clock before it is presented, into a
-                    # register (staged: presented in the clock before the read's, to the
-                    # synchronous port)
+                    # register (staged: presented dr = 2 clocks before the read's, to the
+                    # synchronous port and its second register)
                     r1[(c.issue - 1 - dr) % II] = addr(e, c.issue - dr, True)
                     r2[(c.issue + Ls - 1 - dr) % II] = addr(e, c.issue + Ls - dr, True)
             for tab in (wdata, waddr, r1, r2):
                 first = next(v for v in tab if v is not None)
                 tab[:] = [first if v is None else v for v in tab]
+            ab = eb + kb                        # address bits
+            # staged: memories of at most LUTRAM_DEPTH entries, 2 ** lb each (below)
+            lb = min(ab, (LUTRAM_DEPTH - 1).bit_length()) if staged else ab
             self.normal_buffers.append({"shade_unit": p, "row_unit": u, "k": k, "entries": len(es),
-                                        "banks": 1 << kb, "depth": 1 << (eb + kb), "width": VW})
+                                        "banks": 1 << kb, "depth": 1 << ab, "width": VW,
+                                        "memories": 1 << (ab - lb) if ab else 0})
             nm = f"nbuf{p}_{u}_{k}"
             we, wd = select(wen, f"{nm}_we", core, 1), select(wdata, f"{nm}_wd", core, VW)
-            wa = select(waddr, f"{nm}_wa", core, eb + kb) if eb + kb else None
-            if staged:              # the write registered: it lands one clock later
-                regs = [Signal(len(v), name=f"{nm}_{n}_q", reset_less=True)
-                        for n, v in (("we", we), ("wd", wd)) + ((("wa", wa),) if wa is not None else ())]
-                core.d.sync += [r.eq(v) for r, v in zip(regs, (we, wd, wa))]
-                we, wd = regs[:2]
-                wa = regs[2] if wa is not None else None
-            if eb + kb == 0:
-                reg = Signal(VW, name=nm, reset_less=True)
-                with core.If(we):
-                    core.d.sync += reg.eq(wd)
-                if staged:          # the synchronous read's register
-                    q = Signal(VW, name=f"{nm}_rd_q", reset_less=True)
-                    core.d.sync += q.eq(reg)
-                    reads[(p, u, k)] = (q, delayed(q, f"{nm}_rb_d"))
-                else:
+            wa = select(waddr, f"{nm}_wa", core, ab) if ab else None
+            if not staged:
+                if ab == 0:
+                    reg = Signal(VW, name=nm, reset_less=True)
+                    with core.If(we):
+                        core.d.sync += reg.eq(wd)
                     reads[(p, u, k)] = (reg, delayed(reg, f"{nm}_rb_d"))
+                    continue
+                mem = Memory(shape=unsigned(VW), depth=1 << ab, init=[],
+                             attrs={"ram_style": "distributed"})
+                core.submodules[nm] = mem
+                wp = mem.write_port()
+                rp1, rp2 = mem.read_port(domain="comb"), mem.read_port(domain="comb")
+                ra = Signal(ab, name=f"{nm}_ra_q", reset_less=True)
+                rb = Signal(ab, name=f"{nm}_rb_q", reset_less=True)
+                core.d.sync += [ra.eq(select(r1, f"{nm}_ra", core, ab)),
+                                rb.eq(select(r2, f"{nm}_rb", core, ab))]
+                core.d.comb += [wp.en.eq(we), wp.data.eq(wd), wp.addr.eq(wa),
+                                rp1.addr.eq(ra), rp2.addr.eq(rb)]
+                reads[(p, u, k)] = (rp1.data, delayed(rp2.data, f"{nm}_rb_d"))
                 continue
-            # LUT RAM, pinned: a synthesis of the sixth design put the buffers in DP16KD (5.8
-            # ns from the clock to the data, then the bank multiplexer: 9.0 ns)
-            mem = Memory(shape=unsigned(VW), depth=1 << (eb + kb), init=[],
-                         attrs={"ram_style": "distributed"})
-            core.submodules[nm] = mem
-            wp = mem.write_port()
-            rd = "sync" if staged else "comb"
-            rp1, rp2 = mem.read_port(domain=rd), mem.read_port(domain=rd)
-            ra = Signal(len(rp1.addr), name=f"{nm}_ra_q", reset_less=True)
-            rb = Signal(len(rp2.addr), name=f"{nm}_rb_q", reset_less=True)
-            core.d.sync += [ra.eq(select(r1, f"{nm}_ra", core, len(ra))),
-                            rb.eq(select(r2, f"{nm}_rb", core, len(rb)))]
-            core.d.comb += [wp.en.eq(we), wp.data.eq(wd), wp.addr.eq(wa),
-                            rp1.addr.eq(ra), rp2.addr.eq(rb)]
-            reads[(p, u, k)] = (rp1.data, delayed(rp2.data, f"{nm}_rb_d"))
+            # staged: the write registered (it lands one clock later); the reads synchronous,
+            # then a register (dr = 2 clocks from the registered read address to the data)
+            wd_q = Signal(VW, name=f"{nm}_wd_q", reset_less=True)
+            core.d.sync += wd_q.eq(wd)
+            if ab == 0:
+                we_q = Signal(name=f"{nm}_we_q", reset_less=True)
+                reg = Signal(VW, name=nm, reset_less=True)
+                core.d.sync += we_q.eq(we)
+                with core.If(we_q):
+                    core.d.sync += reg.eq(wd_q)
+                q = _register_chain(core.d.sync, reg, dr, f"{nm}_rd_q")
+                reads[(p, u, k)] = (q, delayed(q, f"{nm}_rb_d"))
+                continue
+            # LUT RAM (pinned: a synthesis of the sixth design put the buffers in DP16KD, 5.8
+            # ns from the clock to the data, then the bank multiplexer: 9.0 ns), built by hand
+            # from memories of at most LUTRAM_DEPTH entries (one ECP5 DPR16X4 deep): each has
+            # its write enable decoded before the write register and copies of its own of the
+            # write and read addresses, and its read data registered beside it (the LUT RAM's
+            # output register); the multiplexer over them comes after that register, into the
+            # read's second register.  (yosys's own split of a 64-deep memory put the address
+            # decode between the write-address register and the RAMs' write enables, 10.35 ns,
+            # and the read multiplexer between the RAMs and the read register, 9.8-10.0 ns.)
+            nsub = 1 << (ab - lb)
+            ra_n, rb_n = select(r1, f"{nm}_ra", core, ab), select(r2, f"{nm}_rb", core, ab)
+            subs1, subs2 = [], []
+            for j in range(nsub):
+                sn = f"{nm}_s{j}" if nsub > 1 else nm
+                we_j = Signal(name=f"{sn}_we_q", reset_less=True)
+                wa_j = Signal(lb, name=f"{sn}_wa_q", reset_less=True)
+                ra_j = Signal(lb, name=f"{sn}_ra_q", reset_less=True)
+                rb_j = Signal(lb, name=f"{sn}_rb_q", reset_less=True)
+                # (== 0 as a reduction: Amaranth writes it as a logical not of the slice,
+                # which Verilator's lint calls a width truncation)
+                hit = (we & (wa[lb:] == j if j else ~wa[lb:].any())) if nsub > 1 else we
+                core.d.sync += [we_j.eq(hit), wa_j.eq(wa[:lb]), ra_j.eq(ra_n[:lb]),
+                                rb_j.eq(rb_n[:lb])]
+                mem = Memory(shape=unsigned(VW), depth=1 << lb, init=[],
+                             attrs={"ram_style": "distributed"})
+                core.submodules[sn] = mem
+                wp = mem.write_port()
+                rp1, rp2 = mem.read_port(domain="sync"), mem.read_port(domain="sync")
+                core.d.comb += [wp.en.eq(we_j), wp.data.eq(wd_q), wp.addr.eq(wa_j),
+                                rp1.addr.eq(ra_j), rp2.addr.eq(rb_j)]
+                subs1.append(rp1.data)
+                subs2.append(rp2.data)
+            outs2 = []
+            for nmr, sel_n, subs in (("ra", ra_n, subs1), ("rb", rb_n, subs2)):
+                if nsub > 1:
+                    # the sub-memory index, two clocks (address register, read register)
+                    hi = _register_chain(core.d.sync, sel_n[lb:], 2, f"{nm}_{nmr}_hi")
+                    v = _mux_tree(subs, hi)
+                else:
+                    v = subs[0]
+                q = Signal(VW, name=f"{nm}_{nmr}_rd_q", reset_less=True)
+                core.d.sync += q.eq(v)
+                outs2.append(q)
+            reads[(p, u, k)] = (outs2[0], delayed(outs2[1], f"{nm}_rb_d"))
         return lambda c, p: reads[home[(c, p)]]
 
 #: the streaming blocks (CLI name -> class); ``gen.verilog`` emits them next to

@@ -304,8 +304,40 @@ def test_normal_buffers_hold_every_lattice_point_once():
     bufs = dut.normal_buffers
     assert sum(b["entries"] for b in bufs) == int(lattice_map(cfg.w)[3].sum()) == 225
     assert sorted(b["shade_unit"] for b in bufs) == list(range(9))
-    assert {(b["row_unit"], b["k"], b["banks"], b["depth"]) for b in bufs} == {(0, 0, 1, 32)}
+    assert {(b["row_unit"], b["k"], b["banks"], b["depth"], b["memories"])
+            for b in bufs} == {(0, 0, 1, 32, 1)}
     assert all(b["width"] == 3 * cfg.derived.formats["normal"].width for b in bufs)
+
+
+def test_dsp_speed_normal_buffers_are_lut_ram_deep_memories():
+    """At the DSP-speed level (the ``fpga`` preset: 64-entry buffers, 2 banks) each buffer is
+    built of 64 / LUTRAM_DEPTH memories of LUTRAM_DEPTH entries, LUT RAM, one write port
+    each, and the netlist holds exactly those memories (the bits through them are
+    the slow tier's ``test_target_processor_w9``)."""
+    from amaranth.hdl import Fragment
+    from amaranth.hdl._mem import MemoryInstance
+    from chebyshade.rtl.stream import LUTRAM_DEPTH
+    cfg = TARGET
+    dut = StreamProcessor(cfg=cfg)
+    frag = Fragment.get(dut, None)
+    bufs = dut.normal_buffers
+    assert {(b["depth"], b["banks"]) for b in bufs} == {(64, 2)}
+    assert all(b["memories"] == 64 // LUTRAM_DEPTH for b in bufs)
+    mems = {}
+
+    def walk(f, path):
+        for sub, name, _ in f.subfragments:
+            nm = name if isinstance(name, str) else ".".join(name) if name else "?"
+            if isinstance(sub, MemoryInstance):
+                mems[path + nm] = sub
+            else:
+                walk(sub, path + nm + ".")
+    walk(frag, "")
+    nb = {k: v for k, v in mems.items() if ".nbuf" in "." + k}
+    assert len(nb) == sum(b["memories"] for b in bufs)
+    assert {v._data.depth for v in nb.values()} == {LUTRAM_DEPTH}
+    assert {len(v._write_ports) for v in nb.values()} == {1}
+    assert {v._attrs.get("ram_style") for v in nb.values()} == {"distributed"}
 
 
 # --- no stall: credits against the output FIFO ---------------------------------------------
