@@ -11,10 +11,12 @@ FuseSoC core.
   packed data, element format, count, dims and packing order) and the valid lattice points;
 - ``DIR/<top>.vlt``: the Verilator waivers of the generated netlist (see :data:`WAIVERS`);
 - ``DIR/<top>.core``: a FuseSoC CAPI2 core (``gen.fusesoc``);
-- ``DIR/<top>_cells.v`` (only with ``dsp = ecp5``): a simulation model of the vendor cell the
-  netlist instantiates (Lattice MULT18X18D, :func:`rtl.dsp.ecp5_sim_model`), for Verilator
-  and other simulators; synthesis uses the vendor's own cell and must not read it.  The
-  sidecar's ``cells`` entry names the cells, their count and this file.
+- ``DIR/<top>_cells.v`` (only with ``dsp = ecp5``): a simulation model of the vendor cells the
+  netlist instantiates (Lattice MULT18X18D, :func:`rtl.dsp.ecp5_sim_model`; in a streaming
+  processor also the output FIFO's DP16KD, :func:`rtl.ebr.ecp5_sim_model`), for Verilator
+  and other simulators; synthesis uses the vendor's own cells and must not read it.  The
+  sidecar's ``cells`` entry names the DSP cell and its count, every cell in ``instances``,
+  and this file.
 
 Packing rule (every packed port): the port is a flat vector of ``count`` elements of
 ``element.width`` bits; element ``k`` (row-major over ``dims``, i.e. the packing order
@@ -143,17 +145,35 @@ def cells_file(top: str) -> str:
     return f"{top}_cells.v"
 
 
+#: further vendor cells a netlist of that ``cfg.dsp`` may instantiate, with their docs
+_MORE_CELLS = {
+    "ecp5": {"DP16KD": "the output FIFO's block RAMs (512 x 36 pseudo-dual-port, REGMODE_A = "
+                       "REGMODE_B = OUTREG, OCEA = OCEB, GSR disabled; rtl/ebr.py), "
+                       "streaming processors only"},
+}
+
+
+def _count_cells(text: str, cell: str) -> int:
+    return len(re.findall(rf"^\s*{cell}\s", text, re.M))
+
+
 def cell_entry(cfg, top: str, text: str):
     """The sidecar's ``cells`` entry (or None for a netlist of generic cells only): family,
-    cell, its instance count in ``text``, the simulation model's file name."""
+    cell (the DSP) and its instance count in ``text``, ``instances`` (every vendor cell of the
+    netlist with its count, e.g. the streaming processor's DP16KD too, and what it is), the
+    simulation model's file name (one file modelling all of them)."""
     info = _CELL_INFO.get(cfg.dsp)
     if info is None:
         return None
-    count = len(re.findall(rf"^\s*{info['cell']}\s", text, re.M))
+    count = _count_cells(text, info["cell"])
     from ..model.target import target
     tgt = target(cfg.dsp)
     fit = next((d.name for d in tgt.devices if d.dsp >= count), None)
-    return {**info, "count": count, "sim_model": cells_file(top),
+    inst = {info["cell"]: {"count": count, "doc": "every multiplier"}}
+    for cell, doc in _MORE_CELLS.get(cfg.dsp, {}).items():
+        if _count_cells(text, cell):
+            inst[cell] = {"count": _count_cells(text, cell), "doc": doc}
+    return {**info, "count": count, "instances": inst, "sim_model": cells_file(top),
             "smallest_device_by_dsp": fit,
             "smallest_device_doc": f"the smallest {tgt.family} device with at least {count} "
                                    f"{info['cell']} (DSP count only; `chebyshade synth` places "
@@ -423,13 +443,15 @@ def emit(cfg, block: str, outdir, error_triangles: int = 2000, log=None) -> dict
              "waivers": out / f"{top}.vlt", "core": out / f"{top}.core"}
     files = {}
     if cells is not None:
-        from ..rtl.dsp import ecp5_sim_model
+        from ..rtl import dsp, ebr
         sc["cells"] = cells
         paths["cells"] = out / cells["sim_model"]
         # the model's own lint properties (one module named after the cell, not the file;
         # registers with a power-on value and a reset) are waived inside it
+        models = {"MULT18X18D": dsp.ecp5_sim_model, "DP16KD": ebr.ecp5_sim_model}
         files[paths["cells"]] = ("/* verilator lint_off DECLFILENAME */\n"
-                                 "/* verilator lint_off PROCASSINIT */\n" + ecp5_sim_model())
+                                 "/* verilator lint_off PROCASSINIT */\n" +
+                                 "".join(models[c]() for c in cells["instances"]))
     else:
         (out / cells_file(top)).unlink(missing_ok=True)     # a stale model of an earlier run
     # all files under temporary names first, then renamed: a failure leaves the old set
@@ -548,8 +570,10 @@ def _summary(sc: dict) -> list:
     ]
     if sc.get("cells"):
         c = sc["cells"]
-        lines.append(f"  cells: {c['count']} x {c['cell']} ({c['family']}, instantiated with "
-                     f"its registers; by DSP count the smallest device is "
+        more = "".join(f", {v['count']} x {k}" for k, v in c.get("instances", {}).items()
+                       if k != c["cell"])
+        lines.append(f"  cells: {c['count']} x {c['cell']}{more} ({c['family']}, instantiated "
+                     f"with their registers; by DSP count the smallest device is "
                      f"{c['smallest_device_by_dsp'] or 'none of the family'}); simulation model "
                      f"{c['sim_model']}")
     if "protocol" in sc:

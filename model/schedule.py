@@ -38,7 +38,8 @@ in which its input is accepted; triangle ``k`` starts at ``k * II``):
   one clock after its last chunk's capture, and every beat carries the whole triangle's flag,
   so ``push[0] >= flag_ready``;
 - the beat goes into the output buffer (a FIFO in block RAM, in lanes: an input register,
-  the block-RAM write, then its registered read), which presents it :data:`OUTPUT_DELAY` = 3
+  the block-RAM write, then its read in two registered stages), which presents it
+  :data:`OUTPUT_DELAY` = 4
   clocks after ``push[j]``: ``latency = push[0] + OUTPUT_DELAY`` clocks from the input handshake to the first beat's ``valid`` (output never
   stalled).  Nothing in the pipeline ever waits: a triangle is accepted only when the output
   FIFO has room for its ``S`` beats beyond those of every triangle in flight (credits, see
@@ -84,8 +85,9 @@ def flag_stages(n: int) -> int:
 
 
 #: clocks from a beat's clock ``push[j]`` to its ``valid``: the output FIFO's input register,
-#: block-RAM write and read (``rtl.stream.BeatFIFO.LATENCY`` = 3)
-OUTPUT_DELAY = 3
+#: block-RAM write, read into the RAM's latch and its output register
+#: (``rtl.stream.BeatFIFO.LATENCY`` = 4)
+OUTPUT_DELAY = 4
 
 #: clocks from a beat's output handshake to the clock its credit is back in the count the
 #: input's ``ready`` reads, beyond the count's own register: the handshake (``o_row.valid``

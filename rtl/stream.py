@@ -56,6 +56,7 @@ from ..model.config import Config
 from ..model.lattice import lattice_map
 
 from . import dsp as _dsp
+from .ebr import fifo_ram
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
 __all__ = ["StreamProcessor", "BeatFIFO", "LANE", "LUTRAM_DEPTH", "nbuf_stages", "output_stages", "in_layout",
@@ -186,23 +187,18 @@ LUTRAM_DEPTH = 16
 
 
 class _FIFOLane(wiring.Component):
-    """One lane of :class:`BeatFIFO`: ``width`` bits of every entry in a memory of its own,
-    with its own input register, pointers and presented-entry flag (see :class:`BeatFIFO`)."""
+    """One lane of :class:`BeatFIFO`: ``width`` bits of every entry in a memory of its own
+    (:func:`rtl.ebr.fifo_ram`), with its own input register, pointers and the flags of its
+    two read stages (see :class:`BeatFIFO`)."""
 
-    def __init__(self, *, width: int, depth: int):
-        self.width, self.depth = width, depth
+    def __init__(self, *, width: int, depth: int, style: str = "behavioural"):
+        self.width, self.depth, self.style = width, depth, style
         super().__init__({"w_en": In(1), "w_data": In(width), "r_data": Out(width),
                           "r_rdy": Out(1), "r_en": In(1)})
 
     def elaborate(self, platform):
         m = Module()
         D = self.depth
-        # no_rw_check: a read never meets a write of its own entry (BeatFIFO), so synthesis
-        # need not emulate the collision (yosys would register w_data: 1 FF and a mux per bit)
-        mem = Memory(shape=unsigned(self.width), depth=D, init=[], attrs={"no_rw_check": 1})
-        m.submodules.mem = mem
-        wp = mem.write_port()
-        rp = mem.read_port(domain="sync")
         # the lane's own copy of the reset, a clock late: it clears the lane's registers and
         # masks r_rdy while it is high (the domain's reset net then reaches one flip-flop per
         # lane, not the ~28 control registers of each of the lanes spread over the EBR rows)
@@ -214,15 +210,21 @@ class _FIFOLane(wiring.Component):
         ra = Signal(range(D), name="r_addr", reset_less=True)
         avail = Signal(range(D + 1), name="avail", reset_less=True)  # in memory, not read out
         nonempty = Signal(name="nonempty", reset_less=True)          # avail != 0, a register
+        pre = Signal(name="pre", reset_less=True)                    # the read latch holds one
         rdy = Signal(name="rdy", reset_less=True)                    # an entry is presented
-        load, fetch = Signal(name="load"), Signal(name="fetch")
+        load, take, fetch = Signal(name="load"), Signal(name="take"), Signal(name="fetch")
 
         def inc(a):
             return Mux(a == D - 1, 0, a + 1) if D & (D - 1) else (a + 1)[:len(a)]
         m.d.sync += [we.eq(self.w_en), wd.eq(self.w_data)]
-        m.d.comb += [wp.addr.eq(wa), wp.data.eq(wd), wp.en.eq(we),
-                     load.eq(~self.r_rdy | self.r_en), fetch.eq(load & nonempty),
-                     rp.addr.eq(ra), rp.en.eq(load), self.r_data.eq(rp.data)]
+        # take: the output register is free or being taken (it loads the latch's entry);
+        # load: the latch is free or its entry moves on (it loads entry ra); fetch: and the
+        # memory has one
+        m.d.comb += [take.eq(~self.r_rdy | self.r_en), load.eq(~pre | take),
+                     fetch.eq(load & nonempty)]
+        m.d.comb += self.r_data.eq(fifo_ram(m, width=self.width, depth=D, w_en=we, w_addr=wa,
+                                            w_data=wd, r_en1=load, r_addr=ra, r_en2=take,
+                                            style=self.style, name="mem"))
         # the four outcomes of (write, fetch) formed from the registers alone; the handshake
         # only chooses among them (no carry chain after it)
         m.d.sync += [avail.eq(Mux(fetch, Mux(we, avail, avail - 1), Mux(we, avail + 1, avail))),
@@ -232,9 +234,12 @@ class _FIFOLane(wiring.Component):
         with m.If(fetch):
             m.d.sync += ra.eq(inc(ra))
         with m.If(load):
-            m.d.sync += rdy.eq(nonempty)
+            m.d.sync += pre.eq(nonempty)
+        with m.If(take):
+            m.d.sync += rdy.eq(pre)
         with m.If(rst):                                 # last: it overrides the above
-            m.d.sync += [we.eq(0), wa.eq(0), ra.eq(0), avail.eq(0), nonempty.eq(0), rdy.eq(0)]
+            m.d.sync += [we.eq(0), wa.eq(0), ra.eq(0), avail.eq(0), nonempty.eq(0), pre.eq(0),
+                         rdy.eq(0)]
         m.d.comb += self.r_rdy.eq(rdy & ~rst)
         return m
 
@@ -247,36 +252,44 @@ class BeatFIFO(wiring.Component):
     ``r_rdy`` is lane 0's.  Every lane's memory enables and addresses come from registers of
     its own, placed beside its four block RAMs: with one set of registers for the main job's
     34 DP16KD the routed design's critical path was the write-enable register's net to a block
-    RAM across the device (11.9 ns of routing, 136 sinks).  The memory's read port is
-    synchronous, enabled and *not* transparent, marked ``no_rw_check`` (no read meets a write
-    of its own entry, below), so synthesis maps it to the RAM's own read enable with no bypass
-    logic.  Amaranth's ``SyncFIFOBuffered`` (and the memory without the mark) get a register
-    and a multiplexer per bit for the read-write collision: 2,469 FF + 1,270 LUT4 beside the
-    34 DP16KD for the main job's 256 x 1,217 bits (yosys 0.23 ``synth_ecp5``).
+    RAM across the device (11.9 ns of routing, 136 sinks).  Each lane's memory
+    (:func:`rtl.ebr.fifo_ram`) is read in two stages, the RAM's read latch and its output
+    register (``style`` ``ecp5``: instantiated DP16KD with ``REGMODE = OUTREG``; else a
+    synchronous read port and a register), each enabled on its own: the block RAM's
+    clock-to-data (5.6 ns) no longer ends at the consumer's register (the seventh design's 688
+    endpoints at 9.1 ns).  The read is *not* transparent and needs no collision bypass (no
+    read meets a write of its own entry, below), so synthesis maps the behavioural form to
+    the RAM's own read enable.  Amaranth's ``SyncFIFOBuffered`` (and a memory without
+    ``no_rw_check``) get a register and a multiplexer per bit for the read-write collision:
+    2,469 FF + 1,270 LUT4 beside the 34 DP16KD for the main job's 256 x 1,217 bits (yosys 0.23
+    ``synth_ecp5``).
 
     Ports (``SyncFIFO`` names): ``w_en``, ``w_data`` in; ``r_data``, ``r_rdy`` (an entry is
     presented), ``r_en`` (the consumer takes it when ``r_rdy`` is high) out/in.  An entry
     written in clock ``t`` (``w_en`` high; registered, then written into the memory in
-    ``t + 1``) is presented from clock ``t + 3`` on (:data:`LATENCY`) when the FIFO was
-    empty; entries leave in write order.  The read data register is the memory's own: it
-    loads entry ``ra`` whenever it is free or being taken (``~r_rdy | r_en``), and only
-    entries written in an earlier clock are read, so a read never meets a write of its own
-    entry.  Holds ``depth`` entries in the memory plus the one presented (and one in the
-    input register); writing into a full memory overwrites the oldest entry (the processor's
-    credits never do).  A reset clears the pointers, the counts and the input register's
-    enable through each lane's registered copy of it, one clock later: in the clock after a
-    reset clock ``r_rdy`` is low and a write is dropped (the processor writes nothing then:
-    its own registers were cleared in the reset clock), from the clock after that the FIFO
-    is empty."""
+    ``t + 1``) is presented from clock ``t + 4`` on (:data:`LATENCY`: read into the latch in
+    ``t + 2``, moved to the output register in ``t + 3``) when the FIFO was empty; entries
+    leave in write order.  The output register (``r_data``) loads the latch's entry whenever
+    it is free or being taken (``~r_rdy | r_en``); the latch loads entry ``ra`` whenever it is
+    free or its entry moves on, so at full rate an entry leaves every clock.  Only entries
+    written in an earlier clock are read, so a read never meets a write of its own entry.
+    Holds ``depth`` entries in the memory plus one in the latch and the one presented (and
+    one in the input register); writing into a full memory overwrites the oldest entry (the
+    processor's credits never do).  A reset clears the pointers, the counts, the stage flags
+    and the input register's enable through each lane's registered copy of it, one clock
+    later: in the clock after a reset clock ``r_rdy`` is low and a write is dropped (the
+    processor writes nothing then: its own registers were cleared in the reset clock), from
+    the clock after that the FIFO is empty."""
 
-    LATENCY = 3
+    LATENCY = 4
 
-    def __init__(self, *, width: int, depth: int, lane: int = LANE):
+    def __init__(self, *, width: int, depth: int, lane: int = LANE, style: str = "behavioural"):
         if depth < 1:
             raise ValueError(f"BeatFIFO depth must be >= 1, not {depth}")
         if lane < 1:
             raise ValueError(f"BeatFIFO lane must be >= 1 bit, not {lane}")
         self.width, self.depth, self.lane = width, depth, lane
+        self.style = _dsp.check_style(style)
         super().__init__({"w_en": In(1), "w_data": In(width), "r_data": Out(width),
                           "r_rdy": Out(1), "r_en": In(1)})
 
@@ -289,7 +302,7 @@ class BeatFIFO(wiring.Component):
         m = Module()
         out = []
         for k, (lo, hi) in enumerate(self.lanes):
-            ln = _FIFOLane(width=hi - lo, depth=self.depth)
+            ln = _FIFOLane(width=hi - lo, depth=self.depth, style=self.style)
             m.submodules[f"lane{k}"] = ln
             m.d.comb += [ln.w_en.eq(self.w_en), ln.w_data.eq(self.w_data[lo:hi]),
                          ln.r_en.eq(self.r_en)]
@@ -531,7 +544,7 @@ class StreamProcessor(wiring.Component):
         m = Module()
         core = Module()
         m.submodules.core = core
-        fifo = BeatFIFO(width=out_layout(self._cfg).size, depth=self._fifo_depth)
+        fifo = BeatFIFO(width=out_layout(self._cfg).size, depth=self._fifo_depth, style=self._dsp)
         m.submodules.fifo = fifo
         # the units are built here, in the processor's multiplier style; nothing stalls, so
         # every instantiated multiplier's clock enable is tied high
@@ -1210,9 +1223,16 @@ class StreamProcessor(wiring.Component):
             outs2 = []
             for nmr, sel_n, subs in (("ra", ra_n, subs1), ("rb", rb_n, subs2)):
                 if nsub > 1:
-                    # the sub-memory index, two clocks (address register, read register)
-                    hi = _register_chain(core.d.sync, sel_n[lb:], 2, f"{nm}_{nmr}_hi")
-                    v = _mux_tree(subs, hi)
+                    # the sub-memory index, two clocks (address register, read register),
+                    # a copy of its own per SLICE bits of the multiplexer (one copy steered
+                    # all 54 bits' muxes: 539 sinks)
+                    hi0 = _register_chain(core.d.sync, sel_n[lb:], 1, f"{nm}_{nmr}_hi")
+                    parts = []
+                    for j, lo in enumerate(range(0, VW, SLICE)):
+                        hi = Signal(ab - lb, name=f"{nm}_{nmr}_hi_s{j}", reset_less=True)
+                        core.d.sync += hi.eq(hi0)
+                        parts.append(_mux_tree([v[lo:lo + SLICE] for v in subs], hi))
+                    v = Cat(*parts)
                 else:
                     v = subs[0]
                 q = Signal(VW, name=f"{nm}_{nmr}_rd_q", reset_less=True)

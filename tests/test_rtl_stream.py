@@ -434,9 +434,9 @@ def test_beat_fifo_against_a_queue(depth, lane):
     """:class:`rtl.stream.BeatFIFO` against a Python queue: random writes (never beyond what
     it holds, ``depth`` + the presented entry, as the credits guarantee) and random reads;
     every entry leaves once, in order; an entry written into the empty FIFO in clock ``t``
-    is presented in ``t + LATENCY`` (= 3: input register, write, read) and not before; with
-    reads always enabled and a write every clock, an entry leaves every clock (depth >= 3;
-    2 in 4 clocks at depth 1);
+    is presented in ``t + LATENCY`` (= 4: input register, write, read latch, output register)
+    and not before; with reads always enabled and a write every clock, an entry leaves every
+    clock (depth >= 3; 2 in 5 clocks at depth 1);
     filled to ``depth + 1`` with reads off,
     all of them come out.  In lanes (one memory and set of pointers per ``lane`` bits) every
     bit of every entry is the one written (the lanes move in step)."""
@@ -494,10 +494,11 @@ def test_beat_fifo_against_a_queue(depth, lane):
     # the memory holds the entries in flight (registered, being written, being read)
     out_t = {t for t, _ in log["out"]}
     rate = sum(t in out_t for t in range(250, 340))
-    # (depth 1: an entry written in clock t is taken in t + 3 at the earliest and the writer
-    # sees its place free in t + 4, so each of the 2 places it may hold serves one entry in 4
-    # clocks: 2 writes in 4 clocks)
-    assert rate == (90 if depth >= 3 else 45)
+    # (depth 1: an entry written in clock t is taken in t + LATENCY = t + 4 at the earliest
+    # and the writer sees its place free in t + 5, so each of the 2 places it may hold serves
+    # one entry in 5 clocks: 2 writes in 5 clocks)
+    assert BeatFIFO.LATENCY == 4
+    assert rate == (90 if depth >= 3 else 90 * 2 // 5)
     # from empty, with reads off, it takes depth + 1 entries (the memory's and the presented)
     assert sum(1 for t, _ in log["in"] if t >= 380) == depth + 1
 

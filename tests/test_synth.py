@@ -521,15 +521,19 @@ def test_beat_fifo_maps_to_block_ram_without_a_bypass(tmp_path):
     """The output FIFO (``rtl.stream.BeatFIFO``, 256 x 72 bits) synthesises (the ECP5
     target's yosys) to 2 DP16KD, its input register and its pointers: no register or
     multiplexer per data bit for a read-write collision (``SyncFIFOBuffered`` of the same size
-    gets one per bit)."""
+    gets one per bit).  In the ecp5 style its DP16KD are instantiated with their output
+    registers on; the behavioural form (which yosys maps without them) adds one flip-flop per
+    bit for the output register."""
     from amaranth.back import verilog
     from amaranth.lib.fifo import SyncFIFOBuffered
     from chebyshade.rtl.stream import BeatFIFO
     t = TARGETS["ecp5"]
     cells = {}
-    for name, f in (("beat", BeatFIFO(width=72, depth=256)),
+    for name, f in (("beat", BeatFIFO(width=72, depth=256, style="ecp5")),
+                    ("beat_beh", BeatFIFO(width=72, depth=256)),
                     ("amaranth", SyncFIFOBuffered(width=72, depth=256))):
-        ports = None if name == "beat" else [f.w_data, f.w_en, f.w_rdy, f.r_data, f.r_en, f.r_rdy]
+        ports = None if name.startswith("beat") else [f.w_data, f.w_en, f.w_rdy, f.r_data,
+                                                      f.r_en, f.r_rdy]
         (tmp_path / f"{name}.v").write_text(verilog.convert(f, name="f", ports=ports))
         script = (f"read_verilog {name}.v; {t.synth_command} {' '.join(t.synth_options)} -top f; "
                   f"tee -q -o {name}.json stat -json")
@@ -537,7 +541,9 @@ def test_beat_fifo_maps_to_block_ram_without_a_bypass(tmp_path):
                            capture_output=True, text=True, timeout=900)
         assert p.returncode == 0, p.stderr[-2000:]
         cells[name] = json.loads((tmp_path / f"{name}.json").read_text())["modules"]["\\f"]["num_cells_by_type"]
-    assert cells["beat"]["DP16KD"] == 2 == cells["amaranth"]["DP16KD"]
+    assert cells["beat"]["DP16KD"] == cells["beat_beh"]["DP16KD"] == 2 == cells["amaranth"]["DP16KD"]
+    assert cells["beat_beh"].get("TRELLIS_FF", 0) - 72 - 72 < 40        # + the output register
+    assert (tmp_path / "beat.v").read_text().count('.REGMODE_B("OUTREG")') == 2
     # the lane's input register is one flip-flop per bit by design (72); beyond it only the
     # pointers and counts, and no multiplexer per bit (SyncFIFOBuffered: a register and a
     # LUT per bit for the collision; here 28 FF + 18 LUT4 against 107 + 126)

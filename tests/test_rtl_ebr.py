@@ -1,0 +1,139 @@
+"""The output FIFO's block-RAM primitive (rtl/ebr.py): the instantiated ECP5 DP16KD with its
+output register, simulated by Verilator with the model of rtl.ebr.ecp5_sim_model, against the
+behavioural form in Amaranth's simulator, cycle for cycle; the stimulus is a legal FIFO run
+(never more entries than it holds, as the processor's credits guarantee) recorded from the
+behavioural FIFO itself, and its values are checked against a Python queue."""
+import subprocess
+
+import numpy as np
+import pytest
+from amaranth.back import verilog
+from amaranth.hdl import Cat, ClockDomain, Elaboratable, Module, Signal
+from amaranth.sim import Simulator
+
+from chebyshade.rtl import ebr
+from chebyshade.rtl.stream import BeatFIFO
+from test_rtl_dsp import O0, _TB, _have_verilator
+
+WIDTH, LANE, DEPTH = 80, 40, 16          # two lanes of two DP16KD each (36 + 4 bits)
+
+
+class Probe(Elaboratable):
+    """A BeatFIFO with its ports packed: ``i = {r_en, w_en, w_data}``, ``o = {r_rdy, r_data}``."""
+
+    def __init__(self, style):
+        self.fifo = BeatFIFO(width=WIDTH, depth=DEPTH, lane=LANE, style=style)
+        self.i = Signal(WIDTH + 2)
+        self.o = Signal(WIDTH + 1)
+
+    def elaborate(self, platform):
+        m = Module()
+        m.submodules.fifo = f = self.fifo
+        m.d.comb += [f.w_data.eq(self.i[:WIDTH]), f.w_en.eq(self.i[WIDTH]),
+                     f.r_en.eq(self.i[WIDTH + 1]), self.o.eq(Cat(f.r_data, f.r_rdy))]
+        return m
+
+
+def _verilog(probe) -> str:
+    return verilog.convert(probe, name="probe", ports=[probe.i, probe.o], emit_src=False)
+
+
+def _legal_run(n: int, seed: int):
+    """A random run of the behavioural FIFO (writes only while it holds fewer than DEPTH + 1
+    entries, random reads, a full-rate stretch, 40 clocks of reads only): the input words per clock and the
+    outputs read after each clock edge."""
+    rng = np.random.default_rng(seed)
+    probe = Probe("behavioural")
+    top = Module()
+    top.domains.sync = ClockDomain("sync")
+    top.submodules.dut = probe
+    words, got = [], []
+
+    async def tb(ctx):
+        held = 0
+        for c in range(n):
+            full = 150 <= c < 250
+            w = (full or (c < n - 40 and rng.random() < 0.55)) and held < DEPTH + 1
+            r = full or c >= n - 40 or rng.random() < 0.45
+            word = (int(rng.integers(0, 1 << 40)) << 40 | int(rng.integers(0, 1 << 40)) if w else 0) | (int(w) << WIDTH) | \
+                (int(r) << (WIDTH + 1))
+            ctx.set(probe.i, word)
+            rdy = ctx.get(probe.fifo.r_rdy)
+            held += int(w) - int(bool(rdy and r))
+            words.append(word)
+            await ctx.tick()
+            got.append(ctx.get(probe.o))
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    sim.run()
+    return words, got
+
+
+def test_instances_and_fallback():
+    """One DP16KD per 36 bits of a lane in the ecp5 style up to 512 entries; a deeper memory,
+    or another style, is the behavioural form (no instance)."""
+    assert ebr.instances(144, 512, "ecp5") == 4 and ebr.instances(40, 16, "ecp5") == 2
+    assert ebr.instances(144, 1024, "ecp5") == 0 and ebr.instances(144, 256, "behavioural") == 0
+    text = _verilog(Probe("ecp5"))
+    assert len([ln for ln in text.splitlines() if ln.strip().startswith("DP16KD ")]) == 4
+    assert text.count('.REGMODE_B("OUTREG")') == text.count('.REGMODE_A("OUTREG")') == 4
+    assert "DP16KD" not in _verilog(Probe("behavioural"))
+
+
+def test_behavioural_run_is_a_queue():
+    """The recorded run itself: what leaves is what was written, in order, each once."""
+    words, got = _legal_run(400, seed=3)
+    ins = [w & ((1 << WIDTH) - 1) for w in words if w >> WIDTH & 1]
+    outs = []
+    for c in range(1, len(words)):
+        # an entry presented after clock c - 1 and taken with r_en of clock c
+        if got[c - 1] >> WIDTH & 1 and words[c] >> (WIDTH + 1) & 1:
+            outs.append(got[c - 1] & ((1 << WIDTH) - 1))
+    assert len(outs) > 150 and outs == ins[:len(outs)]
+    assert len(outs) == len(ins)                      # the drain (reads on) empties it
+
+
+@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
+def test_dp16kd_fifo_in_verilator_equals_behavioural(tmp_path):
+    """The ecp5-style FIFO (4 DP16KD, output registers on) in Verilator with the DP16KD model
+    gives the behavioural FIFO's r_rdy and r_data in every clock of a legal random run."""
+    from chebyshade.gen.tools import make_fixes, run_tool
+    n = 400
+    words, want = _legal_run(n, seed=3)
+    text = _verilog(Probe("ecp5"))
+    (tmp_path / "probe.v").write_text(text)
+    (tmp_path / "dp16kd.v").write_text(ebr.ecp5_sim_model())
+    (tmp_path / "stim.hex").write_text("".join(f"{w:x}\n" for w in words))
+    (tmp_path / "tb.v").write_text(_TB.format(iw=WIDTH + 1, ow=WIDTH, n=n - 1, count=n, total=n))
+    p = run_tool(["--binary", "-CFLAGS", "-std=c++20", "-Wno-fatal", "-Wno-lint", "-Wno-style",
+                  "--top-module", "tb", "-o", "tb", *make_fixes(), *O0, "tb.v", "probe.v",
+                  "dp16kd.v"], cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if ln and all(ch in "0123456789abcdefx" for ch in ln)]
+    assert [int(ln, 16) for ln in lines] == want
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
+def test_dp16kd_model_refuses_other_configurations(tmp_path):
+    """The model stops a simulation of a configuration it does not model (here 18-bit
+    ports) instead of giving wrong data."""
+    from chebyshade.gen.tools import make_fixes, run_tool
+    tb = ("module tb; reg clk = 0; wire [17:0] a, b;\n"
+          "DP16KD #(.DATA_WIDTH_A(18), .DATA_WIDTH_B(18)) ram (.CLKA(clk), .CLKB(clk),\n"
+          "  .CEA(1'b1), .CEB(1'b1), .OCEA(1'b1), .OCEB(1'b1), .WEA(1'b0), .WEB(1'b0),\n"
+          "  .RSTA(1'b0), .RSTB(1'b0), .DOA0(a[0]), .DOB0(b[0]));\n"
+          "initial begin #1 clk = 1; #1 $display(\"ran\"); $finish; end\nendmodule\n")
+    (tmp_path / "tb.v").write_text(tb)
+    (tmp_path / "dp16kd.v").write_text(ebr.ecp5_sim_model())
+    p = run_tool(["--binary", "-CFLAGS", "-std=c++20", "-Wno-fatal", "-Wno-lint", "-Wno-style", "-Wno-PINMISSING",
+                  "--top-module", "tb", "-o", "tb", *make_fixes(), *O0, "tb.v", "dp16kd.v"],
+                 cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)
+    assert "DP16KD model: unsupported configuration" in r.stdout and "ran" not in r.stdout
