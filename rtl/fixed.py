@@ -265,10 +265,11 @@ class AmaranthBackend(Backend):
     def finish(self):
         """Build every delay line (call once, after the block function and the output
         delays).  Each line runs from its origin through its taps; a stretch of ``L`` clocks
-        between two taps is ``L`` flip-flops, or, with ``cfg.delay_ram = k`` and ``L >= k``,
-        ``ceil(L / 17)`` LUT-RAM stages of 2..17 clocks each: a 16-deep memory written every
-        clock at a free-running address and read asynchronously ``q`` = 1..16 clocks later
-        (a second free-running address, ``q`` behind), then a flip-flop.  Both address
+        between two taps is ``L`` flip-flops, or, with ``cfg.delay_ram = k`` and ``L - 1 >= k``,
+        ``ceil((L - 1) / 17)`` LUT-RAM stages of 2..17 clocks each (a 16-deep memory written
+        every clock at a free-running address and read asynchronously ``q`` = 1..16 clocks
+        later, a second free-running address ``q`` behind, then a flip-flop) and the tap's own
+        flip-flop; the line goes on from the register before the tap's.  Both address
         counters are reset-less like the flip-flop lines, so the taps hold exactly what the
         flip-flop line's would in every clock, from configuration on and across resets (the
         memory starts as zeros, as the flip-flops do)."""
@@ -288,19 +289,28 @@ class AmaranthBackend(Backend):
                     self.m.d.sync += first.eq(prev)
                     st["ff_bits"] += len(first)
                     prev, at, L = first, 1, L - 1
-                if k and L >= k:
+                if k and L - 1 >= k:
+                    # LUT-RAM stages to d - 1, then the tap's own flip-flop: the line goes on
+                    # from the register beside the RAM (d - 1), so the tap drives its
+                    # consumers only and the placer can put it beside them (a tap driving
+                    # both its consumer and the next RAM stage was the basic block's critical
+                    # path: 2.04 ns of routing from a RAM stage's register to an adder)
+                    L -= 1
                     n = -(-L // 17)
                     lens = [L // n + (1 if i < L % n else 0) for i in range(n)]
                     pos = at
                     for i, ln in enumerate(lens):
                         pos += ln
-                        out = taps[d] if i == n - 1 else \
-                            Signal(e.shape(), name=f"{base}_d{pos}", reset_less=True)
+                        out = Signal(e.shape(), name=f"{base}_d{pos}", reset_less=True)
                         self._ram_stage(prev, out, ln - 1, f"{base}_r{pos}")
                         st["ram_stages"] += 1
                         st["ram_bits"] += len(out) * (ln - 1)
                         st["ff_bits"] += len(out)
                         prev = out
+                    self.m.d.sync += taps[d].eq(prev)
+                    st["ff_bits"] += len(taps[d])
+                    at = d - 1
+                    continue
                 else:
                     for step in range(at + 1, d + 1):
                         nxt = taps[d] if step == d else \
@@ -731,10 +741,10 @@ class AmaranthBackend(Backend):
         return AVal(_map(fn, a.raw), f, a.lat)
 
     def less(self, a: AVal, raw_threshold: int) -> AVal:
-        """``a < raw_threshold`` per element (a flag).  At the DSP-speed level the compare
-        (a carry chain) is a stage of its own, registered (latency ``a.lat + 1``): a flag is
-        delayed to its block's output latency anyway, so no block gets longer, and no path
-        runs from the compare's carry chain into the flag's delay line."""
+        """``a < raw_threshold`` per element (a flag).  At the DSP-speed level the compare is
+        two registered stages of its own (:meth:`_less_staged`, latency ``a.lat + 2``): a flag
+        is delayed to its block's output latency anyway, so no block gets longer, and no
+        path runs from the compare into the flag's delay line."""
         def fn(x):
             if _is_const(x):
                 return _const(int(x.value < raw_threshold), _FLAG)
@@ -744,14 +754,40 @@ class AmaranthBackend(Backend):
             return AVal(raw, _FLAG, a.lat)
         out = np.empty(raw.shape, dtype=object)
         for idx in np.ndindex(raw.shape):
-            e = raw[idx]
+            e, x = raw[idx], a.raw[idx]
             if _is_const(e):
                 out[idx] = e
                 continue
-            r = Signal(name=self._name("lt", idx), reset_less=True)
-            self.m.d.sync += r.eq(e)
-            out[idx] = r
-        return AVal(out, _FLAG, a.lat + 1)
+            out[idx] = self._less_staged(Value.cast(x), raw_threshold, self._name("lt", idx))
+        return AVal(out, _FLAG, a.lat + 2)
+
+    def _less_staged(self, x: Value, t: int, name: str) -> Value:
+        """``x < t`` two clocks later, in two registered stages: the halves of ``x`` compared
+        with the threshold's (the high half signed when ``x`` is: ``hi < t_hi``, ``hi ==
+        t_hi``; the low half unsigned: ``lo < t_lo``), then ``hi_lt | hi_eq & lo_lt``.  A
+        compare of all of an 18-bit value against a constant was 3 LUT levels and the
+        routing around them (8.8 ns in the seventh stream design)."""
+        n = len(x)
+        lo_n = n // 2
+        lo_max = 1 << lo_n
+        # the threshold clamped into x's range (outside it the answer is constant, but x
+        # is not a constant here, so clamp: t <= min -> never less; t > max -> always)
+        sh = x.shape()
+        lo_lim, hi_lim = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if sh.signed else (0, (1 << n) - 1)
+        r = Signal(name=name, reset_less=True)
+        if t <= lo_lim or t > hi_lim or lo_n == 0:
+            s1 = Signal(name=f"{name}_s1", reset_less=True)
+            self.m.d.sync += [s1.eq(x < t), r.eq(s1)]
+            return r
+        t_hi, t_lo = t >> lo_n, t & (lo_max - 1)       # floor division: t = t_hi * 2^lo_n + t_lo
+        hi = x[lo_n:].as_signed() if sh.signed else x[lo_n:]
+        lo = x[:lo_n]
+        hl = Signal(name=f"{name}_hl", reset_less=True)
+        he = Signal(name=f"{name}_he", reset_less=True)
+        ll = Signal(name=f"{name}_ll", reset_less=True)
+        self.m.d.sync += [hl.eq(hi < t_hi), he.eq(hi == t_hi), ll.eq(lo < t_lo),
+                          r.eq(hl | (he & ll))]
+        return r
 
     def any(self, flags: AVal, axis) -> AVal:
         r = np.moveaxis(flags.raw, axis, -1)

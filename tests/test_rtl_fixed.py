@@ -96,6 +96,23 @@ def test_exact_ops_exhaustive(fa, fb, pipeline):
     _check(dut, {"i_a": a, "i_b": b})
 
 
+@pytest.mark.parametrize("f", [Fmt(True, 2, 3), Fmt(False, 2, 3), Fmt(True, 1, 0), Fmt(True, 1, 1)],
+                         ids=str)
+def test_less_every_threshold_exhaustive(f):
+    """``less`` at the DSP-speed level (two registered stages: halves compared, then joined)
+    against every raw value for every threshold from below the format's range to above it
+    (the halves' carry between them, the sign of the high half, the clamped cases)."""
+    cfg = preset("paper").replace(pipeline=4)
+    ts = range(f.min_raw - 2, f.max_raw + 3)
+
+    def fn(be, i_a):
+        return {f"o_lt{k}": be.less(i_a, t) for k, t in enumerate(ts)}
+    dut = Op(cfg=cfg, ins=[("i_a", f, ())], fn=fn)
+    assert dut.latency == 2
+    (a,) = _all_raw(f)
+    _check(dut, {"i_a": a})
+
+
 @pytest.mark.parametrize("pipeline", [3, 4])
 def test_dot_scale_any_where_stack(pipeline):
     """Vector operations on random vectors (dot, scale, stack, take, where, any, max0)."""
@@ -181,8 +198,8 @@ def test_delay_lines_in_lut_ram_are_the_flip_flop_lines(k, gated):
     (the memories start as zeros, like the flip-flops), the input ``d`` (enabled) clocks
     earlier -- checked against the input sequence itself; under an ``EnableInserter`` with
     a random enable too (memory writes and address counters hold with the flip-flops).
-    Stretches of at least ``k`` clocks are RAM stages of at most 17 clocks each (the first
-    stretch after one flip-flop from the origin)."""
+    Stretches of at least ``k + 1`` clocks are RAM stages of at most 17 clocks each and the
+    tap's own flip-flop (the first stretch after one flip-flop from the origin)."""
     from amaranth.hdl import EnableInserter, Fragment
     from amaranth.sim import Simulator
     cfg = preset("default").replace(pipeline=3, delay_ram=k)
@@ -193,9 +210,13 @@ def test_delay_lines_in_lut_ram_are_the_flip_flop_lines(k, gated):
     v = be.input(x, f, ())
     taps = {d: be.delay(v, d).raw[()] for d in _TAPS}
     be.finish()
-    # counted by hand: the stretches 1, 2, 3, 16, 17, 18, 40 that reach k, in stages of at
-    # most 17 clocks (18 -> 2, 40 -> 3), each holding its length - 1 clocks in RAM; 9 bits
-    stages, ram_clocks = {0: (0, 0), 2: (9, 87), 3: (8, 86), 17: (6, 69), 18: (5, 53)}[k]
+    # counted by hand: a stretch of L clocks from the line's last position (the tap before,
+    # or the register before that tap's where that tap ended RAM stages) with L - 1 >= k is
+    # RAM stages over L - 1 clocks, in stages of at most 17 (18 -> 2, 40 -> 3), each holding
+    # its length - 1 clocks in RAM, then the tap's flip-flop, and the line goes on from one
+    # clock before the tap; 9 bits.  k = 2: stretches 1, 2 (flip-flops), 3, 17, 18, 19, 41
+    # -> RAM over 2, 16, 17, 18 (9 + 9), 40 (14 + 13 + 13): 8 stages, 85 clocks in RAM
+    stages, ram_clocks = {0: (0, 0), 2: (8, 85), 3: (7, 83), 17: (4, 53), 18: (3, 36)}[k]
     assert be.delay_stats["ram_stages"] == stages
     assert be.delay_stats["ram_bits"] == f.width * ram_clocks
     en = Signal(init=1, name="en")
