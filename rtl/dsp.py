@@ -50,7 +50,7 @@ import contextvars
 from amaranth.hdl import Cat, ClockSignal, Const, Instance, Module, Signal, Value, signed, unsigned
 
 __all__ = ["LATENCY", "STYLES", "dsp_style", "current_style", "dsp_enable", "current_enable", "extend",
-           "fits", "product_shape", "dsp_mul", "ecp5_sim_model"]
+           "fits", "product_shape", "dsp_mul", "ecp5_sim_model", "model_header"]
 
 #: cycles from the operands to the product (input, pipeline and output register in the DSP,
 #: one fabric register after it)
@@ -207,6 +207,21 @@ def _fabric_reg(m: Module, v: Value, shape, name: str) -> Value:
 _REGS = ("INPUTA", "INPUTB", "PIPELINE", "OUTPUT")
 
 
+def model_header(cell: str, comment: tuple, ports: list, params: list, checks: str) -> str:
+    """The start of a vendor cell's Verilog simulation model: a comment (``comment`` lines
+    after "<cell>: simulation model of the configuration chebyshade instantiates"), the lint
+    waivers of an unused port or parameter, the module with ``ports`` and ``params``, and an
+    ``initial`` that stops the simulation when the ``checks`` expression holds (an
+    unsupported configuration)."""
+    return ("// " + cell + ": simulation model of the configuration chebyshade instantiates\n" +
+            "".join(f"// {ln}\n" for ln in comment) +
+            "/* verilator lint_off UNUSEDSIGNAL */\n/* verilator lint_off UNUSEDPARAM */\n"
+            f"module {cell}(\n  " + ",\n  ".join(ports) + ");\n  " +
+            ";\n  ".join(params) + ";\n"
+            "  initial if (" + checks + ") begin\n"
+            f'    $display("{cell} model: unsupported configuration"); $finish;\n  end\n')
+
+
 def ecp5_sim_model() -> str:
     """Verilog simulation model of ``MULT18X18D`` for the configuration :func:`dsp_mul`
     instantiates (and the unregistered one: each of the four register stages on ``CLK0``
@@ -241,14 +256,10 @@ def ecp5_sim_model() -> str:
             f"  wire [{width - 1}:0] {out} = (REG_{g}_CLK == \"CLK0\") ? {out}_r : {prev[g]};")
     cat = lambda g, n: "{" + names(g, n) + "}"  # noqa: E731
     return (
-        "// MULT18X18D: simulation model of the configuration chebyshade instantiates\n"
-        "// (rtl/dsp.py): P = A x B, 19-bit two's-complement operands formed by SIGNEDA/B,\n"
-        "// input/pipeline/output registers on CLK0 (CE0, synchronous RST0) or bypassed.\n"
-        "/* verilator lint_off UNUSEDSIGNAL */\n/* verilator lint_off UNUSEDPARAM */\n"
-        "module MULT18X18D(\n  " + ",\n  ".join(ins + outs) + ");\n  " +
-        ";\n  ".join(params) + ";\n"
-        "  initial if (" + checks + ") begin\n"
-        '    $display("MULT18X18D model: unsupported configuration"); $finish;\n  end\n'
+        model_header("MULT18X18D", (
+            "(rtl/dsp.py): P = A x B, 19-bit two's-complement operands formed by SIGNEDA/B,",
+            "input/pipeline/output registers on CLK0 (CE0, synchronous RST0) or bypassed."),
+            ins + outs, params, checks) +
         "  always @(*) if (SOURCEA || SOURCEB) begin\n"
         '    $display("MULT18X18D model: SOURCEA/SOURCEB shift inputs are not modelled"); $finish;\n  end\n'
         f"  wire [17:0] a18 = {cat('A', 18)};\n  wire [17:0] b18 = {cat('B', 18)};\n"

@@ -40,6 +40,8 @@ from __future__ import annotations
 from amaranth.hdl import Cat, ClockSignal, Const, Instance, Module, Signal, Value, unsigned
 from amaranth.lib.memory import Memory
 
+from .dsp import model_header
+
 __all__ = ["WORD", "MAX_DEPTH", "instances", "fifo_ram", "ecp5_sim_model"]
 
 #: data bits of one DP16KD in its 512 x 36 form
@@ -133,15 +135,10 @@ def ecp5_sim_model() -> str:
         '(REGMODE_A != "NOREG" && REGMODE_A != "OUTREG")',
         'CSDECODE_A != "0b000"', 'CSDECODE_B != "0b000"'])
     return (
-        "// DP16KD: simulation model of the configuration chebyshade instantiates\n"
-        "// (rtl/ebr.py): 512 x 36 pseudo-dual-port, write on port A (byte enables ADA0-3),\n"
-        "// read on port B into the read latch (CEB), then the output register (OCEA = OCEB)\n"
-        "// when REGMODE is OUTREG.\n"
-        "/* verilator lint_off UNUSEDSIGNAL */\n/* verilator lint_off UNUSEDPARAM */\n"
-        "module DP16KD(\n  " + ",\n  ".join(ins + outs) + ");\n  " +
-        ";\n  ".join(params) + ";\n"
-        "  initial if (" + checks + ") begin\n"
-        '    $display("DP16KD model: unsupported configuration"); $finish;\n  end\n'
+        model_header("DP16KD", (
+            "(rtl/ebr.py): 512 x 36 pseudo-dual-port, write on port A (byte enables ADA0-3),",
+            "read on port B into the read latch (CEB), then the output register (OCEA = OCEB)",
+            "when REGMODE is OUTREG."), ins + outs, params, checks) +
         "  always @(posedge CLKA) if (RSTA || RSTB || CSA0 || CSA1 || CSA2 || CSB0 || CSB1 || CSB2\n"
         "                             || (CEB && WEB) || OCEA != OCEB) begin\n"
         '    $display("DP16KD model: reset, chip select, port-B write or differing output '

@@ -55,8 +55,8 @@ def _legal_run(n: int, seed: int):
             full = 150 <= c < 250
             w = (full or (c < n - 40 and rng.random() < 0.55)) and held < DEPTH + 1
             r = full or c >= n - 40 or rng.random() < 0.45
-            word = (int(rng.integers(0, 1 << 40)) << 40 | int(rng.integers(0, 1 << 40)) if w else 0) | (int(w) << WIDTH) | \
-                (int(r) << (WIDTH + 1))
+            data = int(rng.integers(0, 1 << 40)) << 40 | int(rng.integers(0, 1 << 40))
+            word = (data if w else 0) | (int(w) << WIDTH) | (int(r) << (WIDTH + 1))
             ctx.set(probe.i, word)
             rdy = ctx.get(probe.fifo.r_rdy)
             held += int(w) - int(bool(rdy and r))
