@@ -147,9 +147,10 @@ def cells_file(top: str) -> str:
 
 #: further vendor cells a netlist of that ``cfg.dsp`` may instantiate, with their docs
 _MORE_CELLS = {
-    "ecp5": {"DP16KD": "the output FIFO's block RAMs (512 x 36 pseudo-dual-port, REGMODE_A = "
-                       "REGMODE_B = OUTREG, OCEA = OCEB, GSR disabled; rtl/ebr.py), "
-                       "streaming processors only"},
+    "ecp5": {"DP16KD": "block RAMs with their output registers (REGMODE_A = REGMODE_B = "
+                       "OUTREG, GSR disabled; rtl/ebr.py): a streaming processor's output FIFO "
+                       "(512 x 36 pseudo-dual-port, OCEA = OCEB) and the specular tables at the "
+                       "DSP-speed level (two-port ROMs, INITVAL_00-3F)"},
 }
 
 

@@ -42,7 +42,8 @@ from amaranth.lib.memory import Memory
 
 from .dsp import model_header
 
-__all__ = ["WORD", "MAX_DEPTH", "instances", "fifo_ram", "ecp5_sim_model"]
+__all__ = ["WORD", "MAX_DEPTH", "ROM_MODES", "instances", "fifo_ram", "rom_mode", "initvals",
+           "rom", "ecp5_sim_model"]
 
 #: data bits of one DP16KD in its 512 x 36 form
 WORD = 36
@@ -111,12 +112,123 @@ def fifo_ram(m: Module, *, width: int, depth: int, w_en, w_addr, w_data, r_en1, 
     return Cat(*outs)[:width]
 
 
+#: a DP16KD's true-dual-port read modes: data width -> entries (18 kbit with the parity bits
+#: for 9 and 18, 16 kbit without them for 1, 2 and 4)
+ROM_MODES = {1: 16384, 2: 8192, 4: 4096, 9: 2048, 18: 1024}
+
+
+def rom_mode(depth: int):
+    """The DP16KD data width :func:`rom` uses for a ``depth``-entry table: the widest mode
+    that holds ``depth`` entries (fewest instances), or None when none does."""
+    fits = [n for n, d in ROM_MODES.items() if d >= depth]
+    return max(fits) if fits else None
+
+
+def _word_positions(n: int) -> list:
+    """Within an 18-bit word of a DP16KD's initial contents, the bit positions of its
+    entries in the ``n``-bit mode, entry by entry: the 16 data bits (0-7, 9-16; the parity
+    bits 8 and 17 are data only in the 9- and 18-bit modes) in order.  Checked against
+    yosys's own mapping of inferred ROMs in every mode (tests/test_rtl_ebr.py)."""
+    if n in (9, 18):
+        return [list(range(k, k + n)) for k in range(0, 18, n)]
+    data = [b for b in range(18) if b not in (8, 17)]
+    return [data[k:k + n] for k in range(0, 16, n)]
+
+
+def initvals(values, n: int) -> dict:
+    """``{"INITVAL_00": int, ..., "INITVAL_3F": int}`` (320 bits each) of a DP16KD in the
+    ``n``-bit mode holding ``values`` (raw unsigned ``n``-bit integers, entry by entry, at most
+    ``ROM_MODES[n]``): word ``i`` (18 bits) at bits ``20 (i mod 16)`` of ``INITVAL_{i // 16}``,
+    its entries at :func:`_word_positions`."""
+    pos = _word_positions(n)
+    per = len(pos)
+    if len(values) > ROM_MODES[n]:
+        raise ValueError(f"{len(values)} entries exceed the {n}-bit mode's {ROM_MODES[n]}")
+    iv = [0] * 64
+    for e, v in enumerate(values):
+        if not 0 <= v < (1 << n):
+            raise ValueError(f"entry {e} = {v} does not fit {n} unsigned bits")
+        i, j = divmod(e, per)
+        word = 0
+        for b, at in enumerate(pos[j]):
+            word |= (v >> b & 1) << at
+        iv[i // 16] |= word << (20 * (i % 16))
+    return {f"INITVAL_{k:02X}": iv[k] for k in range(64)}
+
+
+def rom(m: Module, values, width: int, addrs, *, style: str = "behavioural", enable=None,
+        name: str = "rom") -> list:
+    """A table of ``values`` (raw unsigned ``width``-bit integers, ``len(values)`` entries)
+    read at one or two addresses ``addrs``; returns the read data per address, valid two
+    clocks after the address (the RAM's read latch, then its output register).  ``style``
+    ``ecp5``: ``ceil(width / n)`` DP16KD in the ``n``-bit mode of :func:`rom_mode`, each port
+    a read port (``WEA``/``WEB`` low) with ``REGMODE = OUTREG``, ``CE`` = ``OCE`` = ``enable``
+    (None: high), initial contents :func:`initvals`; else (or a table no mode holds) a
+    ``Memory`` with synchronous read ports and a fabric register after each (an enclosing
+    ``EnableInserter`` gates both)."""
+    depth = len(values)
+    n = rom_mode(depth)
+    addrs = [Value.cast(a) for a in addrs]
+    if not 1 <= len(addrs) <= 2:
+        raise ValueError(f"{name}: a DP16KD has two read ports, not {len(addrs)}")
+    if style != "ecp5" or n is None:
+        mem = Memory(shape=unsigned(width), depth=depth, init=list(values))
+        mem._MustUse__silence = True
+        m.submodules[name] = mem
+        outs = []
+        for k, a in enumerate(addrs):
+            rp = mem.read_port(domain="sync")
+            q = Signal(width, name=f"{name}_q{k}", reset_less=True)
+            m.d.comb += rp.addr.eq(a)
+            m.d.sync += q.eq(rp.data)
+            outs.append(q)
+        return outs
+    ce = Const(1, 1) if enable is None else Value.cast(enable)
+    ab = ROM_MODES[n].bit_length() - 1              # address bits of the mode
+    lo = 14 - ab                                    # the address's lowest pin
+    zero = Const(0, 1)
+    outs = [[] for _ in addrs]
+    for sl, b0 in enumerate(range(0, width, n)):
+        bits = min(n, width - b0)
+        vals = [(v >> b0) & ((1 << bits) - 1) for v in values]
+        params = {"p_DATA_WIDTH_A": n, "p_DATA_WIDTH_B": n, "p_REGMODE_A": "OUTREG",
+                  "p_REGMODE_B": "OUTREG", "p_RESETMODE": "SYNC",
+                  "p_ASYNC_RESET_RELEASE": "SYNC", "p_CSDECODE_A": "0b000",
+                  "p_CSDECODE_B": "0b000", "p_WRITEMODE_A": "NORMAL", "p_WRITEMODE_B": "NORMAL",
+                  "p_GSR": "DISABLED"}
+        params.update({f"p_{k}": Const(v, 320) for k, v in initvals(vals, n).items()})
+        ports = {"i_CLKA": ClockSignal("sync"), "i_CLKB": ClockSignal("sync")}
+        for port_i, pn in enumerate("AB"):
+            used = port_i < len(addrs)            # an unused port B: address 0, disabled
+            a = addrs[port_i] if used else Const(0, ab)
+            a = Cat(a.as_unsigned(), Const(0, max(0, ab - len(a))))[:ab]
+            en = ce if used else zero
+            ports.update({f"i_CE{pn}": en, f"i_OCE{pn}": en, f"i_WE{pn}": zero,
+                          f"i_RST{pn}": zero})
+            for c in range(3):
+                ports[f"i_CS{pn}{c}"] = zero
+            for b in range(14):
+                ports[f"i_AD{pn}{b}"] = a[b - lo] if b >= lo else zero
+            for b in range(18):
+                ports[f"i_DI{pn}{b}"] = zero
+            if port_i < len(addrs):
+                do = Signal(n, name=f"{name}{sl}_do{pn.lower()}")
+                for b in range(n):
+                    ports[f"o_DO{pn}{b}"] = do[b]
+                outs[port_i].append(do[:bits])
+        m.submodules[f"{name}{sl}"] = Instance("DP16KD", **params, **ports)
+    return [Cat(*o) for o in outs]
+
+
 def ecp5_sim_model() -> str:
-    """Verilog simulation model of ``DP16KD`` in the configuration :func:`fifo_ram`
-    instantiates (512 x 36 pseudo-dual-port: write on port A with byte enables ``ADA0``-
-    ``ADA3``, read on port B; ``REGMODE_A = REGMODE_B``, ``NOREG`` or ``OUTREG``, with the same
-    output enable on both ports), for Verilator; any other configuration, a chip select or a
-    reset, a write on port B or differing output enables stops the simulation with a message."""
+    """Verilog simulation model of ``DP16KD`` in the configurations this module instantiates,
+    for Verilator: :func:`fifo_ram`'s (512 x 36 pseudo-dual-port: write on port A with byte
+    enables ``ADA0``-``ADA3``, read on port B, the same output enable on both ports) and
+    :func:`rom`'s (``DATA_WIDTH_A = DATA_WIDTH_B`` in 1, 2, 4, 9, 18: two read ports on the
+    initial contents ``INITVAL_00``-``INITVAL_3F``, laid out as :func:`initvals` writes them,
+    no writes); ``REGMODE_A = REGMODE_B``, ``NOREG`` or ``OUTREG``.  Any other configuration,
+    a chip select or a reset, a write the configuration does not have, or (36-bit) differing
+    output enables stops the simulation with a message."""
     rng = lambda g, n: ", ".join(f"{g}{k}" for k in reversed(range(n)))  # noqa: E731
     cat = lambda g, n: "{" + rng(g, n) + "}"  # noqa: E731
     ins = [f"input {rng(g, 18)}" for g in ("DIA", "DIB")]
@@ -130,31 +242,65 @@ def ecp5_sim_model() -> str:
               'parameter CSDECODE_A = "0b000"', 'parameter CSDECODE_B = "0b000"',
               'parameter WRITEMODE_A = "NORMAL"', 'parameter WRITEMODE_B = "NORMAL"',
               'parameter GSR = "ENABLED"']
+    params += [f"parameter INITVAL_{k:02X} = 320'h0" for k in range(64)]
+    params += ['parameter INIT_DATA = "STATIC"']
     checks = " ||\n        ".join([
-        "DATA_WIDTH_A != 36", "DATA_WIDTH_B != 36", "REGMODE_A != REGMODE_B",
+        "DATA_WIDTH_A != DATA_WIDTH_B", "REGMODE_A != REGMODE_B",
+        "(DATA_WIDTH_A != 1 && DATA_WIDTH_A != 2 && DATA_WIDTH_A != 4 && DATA_WIDTH_A != 9 && "
+        "DATA_WIDTH_A != 18 && DATA_WIDTH_A != 36)",
         '(REGMODE_A != "NOREG" && REGMODE_A != "OUTREG")',
         'CSDECODE_A != "0b000"', 'CSDECODE_B != "0b000"'])
+    init = "{" + ", ".join(f"INITVAL_{k:02X}" for k in reversed(range(64))) + "}"
     return (
         model_header("DP16KD", (
             "(rtl/ebr.py): 512 x 36 pseudo-dual-port, write on port A (byte enables ADA0-3),",
             "read on port B into the read latch (CEB), then the output register (OCEA = OCEB)",
-            "when REGMODE is OUTREG."), ins + outs, params, checks) +
+            "when REGMODE is OUTREG; or, DATA_WIDTH 1/2/4/9/18, a two-port ROM of INITVAL."),
+            ins + outs, params, checks) +
         "  always @(posedge CLKA) if (RSTA || RSTB || CSA0 || CSA1 || CSA2 || CSB0 || CSB1 || CSB2\n"
-        "                             || (CEB && WEB) || OCEA != OCEB) begin\n"
-        '    $display("DP16KD model: reset, chip select, port-B write or differing output '
-        'enables are not modelled"); $finish;\n  end\n'
-        "  reg [35:0] mem [0:511];\n"
-        f"  wire [35:0] di = {{{rng('DIB', 18)}, {rng('DIA', 18)}}};\n"
-        f"  wire [8:0] wa = {{{rng('ADA', 14).rsplit(', ADA4', 1)[0]}}};\n"
-        f"  wire [8:0] ra = {{{rng('ADB', 14).rsplit(', ADB4', 1)[0]}}};\n"
-        "  wire [3:0] be = {ADA3, ADA2, ADA1, ADA0};\n"
-        "  integer i;\n"
-        "  always @(posedge CLKA) if (CEA && WEA)\n"
-        "    for (i = 0; i < 4; i = i + 1) if (be[i]) mem[wa][9 * i +: 9] <= di[9 * i +: 9];\n"
+        "      || (CEB && WEB) || (DATA_WIDTH_A == 36 && OCEA != OCEB)\n"
+        "      || (DATA_WIDTH_A != 36 && CEA && WEA)) begin\n"
+        '    $display("DP16KD model: reset, chip select, a write the configuration does not '
+        'have or differing output enables are not modelled"); $finish;\n  end\n'
         "  reg [35:0] latch = 0, oreg = 0;\n"
-        "  always @(posedge CLKB) if (CEB) latch <= mem[ra];\n"
-        "  always @(posedge CLKB) if (OCEB) oreg <= latch;\n"
         '  wire [35:0] q = (REGMODE_B == "OUTREG") ? oreg : latch;\n'
-        f"  assign {cat('DOB', 18)} = q[35:18];\n"
-        f"  assign {cat('DOA', 18)} = q[17:0];\n"
+        "  generate if (DATA_WIDTH_A == 36) begin : pdp\n"
+        "    reg [35:0] mem [0:511];\n"
+        f"    wire [35:0] di = {{{rng('DIB', 18)}, {rng('DIA', 18)}}};\n"
+        f"    wire [8:0] wa = {{{rng('ADA', 14).rsplit(', ADA4', 1)[0]}}};\n"
+        f"    wire [8:0] ra = {{{rng('ADB', 14).rsplit(', ADB4', 1)[0]}}};\n"
+        "    wire [3:0] be = {ADA3, ADA2, ADA1, ADA0};\n"
+        "    integer i;\n"
+        "    always @(posedge CLKA) if (CEA && WEA)\n"
+        "      for (i = 0; i < 4; i = i + 1) if (be[i]) mem[wa][9 * i +: 9] <= di[9 * i +: 9];\n"
+        "    always @(posedge CLKB) if (CEB) latch <= mem[ra];\n"
+        "    always @(posedge CLKB) if (OCEB) oreg <= latch;\n"
+        f"    assign {cat('DOB', 18)} = q[35:18];\n"
+        f"    assign {cat('DOA', 18)} = q[17:0];\n"
+        "  end else begin : rom\n"
+        f"    localparam [20479:0] INIT = {init};\n"
+        "    localparam integer N = DATA_WIDTH_A;\n"
+        "    localparam integer PER = (N == 18) ? 1 : (N == 9) ? 2 : 16 / N;\n"
+        "    localparam integer LO = (N == 1) ? 0 : (N == 2) ? 1 : (N == 4) ? 2 : (N == 9) ? 3 : 4;\n"
+        "    // entry e: 18-bit word e / PER at 20 (word mod 16) of INITVAL_{word / 16}; its bits\n"
+        "    // at the data positions (0-7, 9-16 below 9 bits wide; all 18 from 9 on)\n"
+        "    function [17:0] rd(input [13:0] e);\n"
+        "      integer w, j, b, x;\n"
+        "      begin\n"
+        "        rd = 0; w = {18'd0, e} / PER; j = {18'd0, e} % PER;\n"
+        "        for (b = 0; b < N; b = b + 1) begin\n"
+        "          x = j * N + b;\n"
+        "          if (N < 9 && x >= 8) x = x + 1;\n"
+        "          rd[b] = INIT[320 * (w / 16) + 20 * (w % 16) + x];\n"
+        "        end\n"
+        "      end\n"
+        "    endfunction\n"
+        f"    wire [13:0] aa = {cat('ADA', 14)} >> LO;\n"
+        f"    wire [13:0] ab = {cat('ADB', 14)} >> LO;\n"
+        "    reg [17:0] la = 0, lb = 0, oa = 0, ob = 0;\n"
+        "    always @(posedge CLKA) begin if (CEA) la <= rd(aa); if (OCEA) oa <= la; end\n"
+        "    always @(posedge CLKB) begin if (CEB) lb <= rd(ab); if (OCEB) ob <= lb; end\n"
+        f'    assign {cat("DOA", 18)} = (REGMODE_A == "OUTREG") ? oa : la;\n'
+        f'    assign {cat("DOB", 18)} = (REGMODE_B == "OUTREG") ? ob : lb;\n'
+        "  end endgenerate\n"
         "endmodule\n")

@@ -873,11 +873,13 @@ class AmaranthBackend(Backend):
         With ``cfg.pipeline >= level`` (default 1) the read port is synchronous: the block RAM's
         own output register, latency ``idx.lat + 1``, which yosys maps to ECP5 EBR (DP16KD); two
         elements share one memory (its two read ports).  Otherwise it is asynchronous (a LUT
-        ROM, no latency).  At the DSP-speed level the read data pass one more register (a
-        flip-flop beside the block RAM, latency ``idx.lat + 2``): an ECP5 DP16KD without its
-        output register takes 5.6 ns from the clock to its data, which then has to reach the
-        multiplier the value feeds, possibly across the device.  A constant index reads the
-        constant entry."""
+        ROM, no latency).  At the DSP-speed level the read data pass one more register,
+        latency ``idx.lat + 2`` (:func:`rtl.ebr.rom`): in the ``ecp5`` style the DP16KD's own
+        output register (instantiated, ``REGMODE = OUTREG``), else a flip-flop after the
+        read port: an ECP5 DP16KD without its output register takes 5.6 ns from the clock to
+        its data, which then has to reach the multiplier the value feeds, possibly across the
+        device (the seventh stream design: 8.1 ns into the fabric register).  A constant
+        index reads the constant entry."""
         from amaranth.lib.memory import Memory
         sync = self.pipeline >= level
         out_reg = int(sync and self.dsp_level)
@@ -889,6 +891,25 @@ class AmaranthBackend(Backend):
             if _is_const(flat[j]):
                 out[j] = _const(table.raw[flat[j].value], table.fmt)
         per = 2 if sync else 1
+        if out_reg:
+            # the DSP-speed level: the block RAM's read latch and its output register
+            # (rtl.ebr.rom: instantiated DP16KD with REGMODE = OUTREG in the ecp5 style,
+            # else a synchronous read port and a fabric register), latency 2
+            from .ebr import rom
+            if table.fmt.signed:
+                raise ValueError(f"{name}: a table of signed entries ({table.fmt}) is not "
+                                 f"supported at the DSP-speed level")
+            for g in range(0, len(live), per):
+                group = live[g:g + per]
+                nm = self._name(f"{name}_rom", np.unravel_index(group[0], shape))
+                reads = rom(self.m, list(table.raw), table.fmt.width, [flat[j] for j in group],
+                            style=self.dsp, enable=self.enable, name=nm)
+                for j, r in zip(group, reads):
+                    s = Signal(shape_of(table.fmt), name=self._name(name, np.unravel_index(j, shape)))
+                    self.m.d.comb += s.eq(r)
+                    out[j] = s
+            lat = 2 if live else 0
+            return AVal(out.reshape(shape), table.fmt, idx.lat + lat)
         for g in range(0, len(live), per):
             group = live[g:g + per]
             mem = Memory(shape=shape_of(table.fmt), depth=table.entries, init=list(table.raw))

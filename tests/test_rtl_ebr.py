@@ -137,3 +137,140 @@ def test_dp16kd_model_refuses_other_configurations(tmp_path):
     r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
                        text=True, timeout=120)
     assert "DP16KD model: unsupported configuration" in r.stdout and "ran" not in r.stdout
+
+
+# --- the table ROMs (rtl.ebr.rom) ------------------------------------------------------------
+def _dp16kd_initvals(text: str) -> list:
+    """``[(DATA_WIDTH_A, {INITVAL_xx: int})]`` of every DP16KD in a yosys netlist's Verilog."""
+    import re
+    out = []
+    for params in re.findall(r"DP16KD\s+#\((.*?)\)\s*\S+\s*\(", text, re.S):
+        w = int(re.search(r"\.DATA_WIDTH_A\((?:32'd)?(\d+)\)", params).group(1))
+        iv = {f"INITVAL_{k}": int(v, 16)
+              for k, v in re.findall(r"\.INITVAL_([0-9A-F]{2})\(320'h([0-9a-fA-F]+)\)", params)}
+        out.append((w, iv))
+    return out
+
+
+@pytest.mark.parametrize("n", sorted(ebr.ROM_MODES))
+def test_rom_initial_contents_are_yosys_layout(tmp_path, n):
+    """rtl.ebr.initvals lays a table out in a DP16KD's INITVAL parameters exactly as yosys's
+    own ECP5 mapping of an inferred ROM does (the layout the vendor flow and the bitstream
+    tools read), in every read mode: a random ROM of ROM_MODES[n] entries of n bits, mapped by
+    yosys to one DP16KD in the n-bit mode."""
+    from amaranth.hdl import unsigned
+    from amaranth.lib.memory import Memory
+    from chebyshade.gen import synth
+    depth = ebr.ROM_MODES[n]
+    rng = np.random.default_rng(n)
+    vals = [int(v) for v in rng.integers(0, 1 << n, depth)]
+    m = Module()
+    mem = Memory(shape=unsigned(n), depth=depth, init=vals)
+    m.submodules.mem = mem
+    a = Signal(depth.bit_length() - 1)
+    q = Signal(n)
+    rp = mem.read_port()
+    m.d.comb += [rp.addr.eq(a), q.eq(rp.data)]
+    (tmp_path / "r.v").write_text(verilog.convert(m, name="r", ports=[a, q], emit_src=False))
+    p = subprocess.run([synth.yosys_exe(), "-q", "-p", "read_verilog r.v; synth_ecp5 -top r; "
+                        "write_verilog -noattr s.v"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    got = _dp16kd_initvals((tmp_path / "s.v").read_text())
+    assert [w for w, _ in got] == [n]
+    want = {k: v for k, v in ebr.initvals(vals, n).items() if v}
+    assert {k: v for k, v in got[0][1].items() if v} == want
+
+
+class RomProbe(Elaboratable):
+    """Three tables through rtl.ebr.rom: 4096 x 10 bits on two ports (the fpga preset's
+    specular table shape: three DP16KD in the 4-bit mode), 2048 x 9 and 700 x 13 on one port
+    (9- and 18-bit modes); ``i`` = the four addresses, ``o`` = the four reads."""
+
+    SPECS = ((4096, 10, 2), (2048, 9, 1), (700, 13, 1))
+
+    def __init__(self, style):
+        self.style = style
+        rng = np.random.default_rng(21)
+        self.tables = [[int(v) for v in rng.integers(0, 1 << w, d)] for d, w, _ in self.SPECS]
+        self.abits = [(d - 1).bit_length() for d, _, _ in self.SPECS]
+        self.i = Signal(sum(a * k for a, (_, _, k) in zip(self.abits, self.SPECS)))
+        self.o = Signal(sum(w * k for _, w, k in self.SPECS))
+
+    def elaborate(self, platform):
+        m = Module()
+        at, outs = 0, []
+        for t, ((d, w, k), ab) in enumerate(zip(self.SPECS, self.abits)):
+            addrs = []
+            for _ in range(k):
+                addrs.append(self.i[at:at + ab])
+                at += ab
+            outs += ebr.rom(m, self.tables[t], w, addrs, style=self.style, name=f"t{t}")
+        m.d.comb += self.o.eq(Cat(*outs))
+        return m
+
+
+@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
+def test_rom_dp16kd_in_verilator_equals_behavioural(tmp_path):
+    """The instantiated table ROMs (DP16KD with their output registers, INITVAL as
+    rtl.ebr.initvals writes them) in Verilator with the DP16KD model read the tables' own
+    entries two clocks after the address, the behavioural form's values in Amaranth's
+    simulator clock for clock, for random addresses and every table's first and last."""
+    from chebyshade.gen.tools import make_fixes, run_tool
+    inst, beh = RomProbe("ecp5"), RomProbe("behavioural")
+    text = _verilog(inst)
+    assert len([ln for ln in text.splitlines() if ln.strip().startswith("DP16KD ")]) == 3 + 1 + 1
+    n = 300
+    rng = np.random.default_rng(4)
+    cols = []
+    for (d, _, k), ab in zip(RomProbe.SPECS, inst.abits):
+        for _ in range(k):
+            c = [int(v) for v in rng.integers(0, d, n)]
+            c[:2] = [0, d - 1]
+            cols.append((c, ab))
+    words = []
+    for c in range(n):
+        w, at = 0, 0
+        for col, ab in cols:
+            w |= col[c] << at
+            at += ab
+        words.append(w)
+    # the behavioural run (Amaranth) and the expected entries, 2 clocks late
+    top = Module()
+    top.domains.sync = ClockDomain("sync")
+    top.submodules.dut = beh
+    got_a = []
+
+    async def tb(ctx):
+        for c in range(n + 2):
+            ctx.set(beh.i, words[c] if c < n else 0)
+            await ctx.tick()
+            got_a.append(ctx.get(beh.o))
+    sim = Simulator(top)
+    sim.add_clock(1e-6)
+    sim.add_testbench(tb)
+    sim.run()
+    (tmp_path / "probe.v").write_text(text)
+    (tmp_path / "dp16kd.v").write_text(ebr.ecp5_sim_model())
+    (tmp_path / "stim.hex").write_text("".join(f"{w:x}\n" for w in words))
+    (tmp_path / "tb.v").write_text(_TB.format(iw=len(inst.i) - 1, ow=len(inst.o) - 1, n=n - 1,
+                                              count=n, total=n + 2))
+    p = run_tool(["--binary", "-CFLAGS", "-std=c++20", "-Wno-fatal", "-Wno-lint", "-Wno-style",
+                  "--top-module", "tb", "-o", "tb", *make_fixes(), *O0, "tb.v", "probe.v",
+                  "dp16kd.v"], cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if ln and all(ch in "0123456789abcdefx" for ch in ln)]
+    got_v = [int(ln, 16) for ln in lines]
+    assert got_v == got_a
+    # the values are the tables' entries (independent of both simulations)
+    for c in range(n):
+        want, at, t_at = 0, 0, 0
+        for t, (d, w, k) in enumerate(RomProbe.SPECS):
+            for _ in range(k):
+                want |= inst.tables[t][cols[t_at][0][c]] << at
+                at += w
+                t_at += 1
+        assert got_v[c + 1] == want, f"clock {c}"
