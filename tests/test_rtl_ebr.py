@@ -152,7 +152,9 @@ def _dp16kd_initvals(text: str) -> list:
     return out
 
 
-@pytest.mark.parametrize("n", sorted(ebr.ROM_MODES))
+#: the fpga preset's table mode (4096 x 4) in the default tier, the other modes in the slow one
+@pytest.mark.parametrize("n", [n if n == 4 else pytest.param(n, marks=pytest.mark.slow)
+                               for n in sorted(ebr.ROM_MODES)])
 def test_rom_initial_contents_are_yosys_layout(tmp_path, n):
     """rtl.ebr.initvals lays a table out in a DP16KD's INITVAL parameters exactly as yosys's
     own ECP5 mapping of an inferred ROM does (the layout the vendor flow and the bitstream
