@@ -64,7 +64,7 @@ __all__ = ["verilator_root", "tool_env", "run_tool", "verilator_version", "make_
            "chunk_layout", "input_bytes", "pack_chunk", "stream_header",
            "write_vectors", "packed_chunks", "harness_cpp", "fill_template", "cell_sources",
            "build", "run_harness", "default_jobs",
-           "run_verilator", "run_cli", "OPT", "CHUNK"]
+           "run_verilator", "run_cli", "OPT", "CHUNK", "FIRST_CHUNK"]
 
 
 # --- vectors from the model -----------------------------------------------------------------
@@ -88,16 +88,10 @@ def _processor_inputs(cfg, n: int, seed: int, extremes: bool = True) -> dict:
     patterns (non-unit vectors, out-of-range lights: the hardware's outputs are still
     defined)."""
     from ..model.api import quantise_inputs
-    from ..model.triangles import (extreme_lights, extreme_triangles, random_lights,
-                                   random_triangles)
+    from ..model.triangles import random_lights, random_triangles
     n_ex = 0
     if extremes:
-        parts = []
-        for tri in extreme_triangles(cfg.theta_max_deg).values():
-            for light in extreme_lights(tri).values():
-                parts.append(quantise_inputs(tri, cfg, light))
-            parts.append(quantise_inputs(tri, cfg, random_lights(tri, seed)))
-        ex = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        ex = _extreme_inputs(cfg, seed)
         n_ex = min(n, len(ex["na"]))
     n_raw = (n - n_ex) // 20
     n_rand = n - n_ex - n_raw
@@ -113,6 +107,27 @@ def _processor_inputs(cfg, n: int, seed: int, extremes: bool = True) -> dict:
         f = fm["normal"] if v.ndim == 2 else fm["light"]
         raw[k] = rng.integers(f.min_raw, f.max_raw + 1, size=(n_raw,) + v.shape[1:])
     return {k: np.concatenate([ex[k][:n_ex], rnd[k], raw[k]]).astype(np.int64) for k in ex}
+
+
+def _extreme_inputs(cfg, seed: int) -> dict:
+    """The raw inputs of every extreme triangle under each of its extreme lights and one
+    random light (in that order), quantised in one call: quantisation is elementwise, so
+    these are the words of one :func:`quantise_inputs` call per (triangle, light) pair, at
+    a fraction of the cost (44 calls took ~45 ms, most of the first chunk's stimulus)."""
+    from ..model.api import Light, quantise_inputs
+    from ..model.triangles import extreme_lights, extreme_triangles, random_lights
+    tris, lights = [], []
+    for tri in extreme_triangles(cfg.theta_max_deg).values():
+        for light in list(extreme_lights(tri).values()) + [random_lights(tri, seed)]:
+            tris.append(tri)
+            lights.append(light)
+    fields = {}
+    for name in ("L", "H", "I_l", "k_a", "k_d", "k_s"):
+        vec = name in ("L", "H")
+        fields[name] = np.concatenate([
+            np.broadcast_to(np.asarray(getattr(lt, name), dtype=np.float64),
+                            (len(t), 3) if vec else (len(t),)) for t, lt in zip(tris, lights)])
+    return quantise_inputs(np.concatenate(tris), cfg, Light(**fields))
 
 
 def _edge_inputs(cfg, n: int, seed: int, extremes: bool = True):
@@ -132,31 +147,35 @@ def _part_seed(seed: int, part: int) -> int:
     return int(np.random.SeedSequence([seed, part]).generate_state(1)[0] >> 1)
 
 
-def model_vectors(cfg, block: str, n: int, seed: int = 0, part: int = 0) -> dict:
+def model_vectors(cfg, block: str, n: int, seed: int = 0, part: int = 0,
+                  rows: slice | None = None) -> dict:
     """Seeded stimulus and expected outputs of ``block`` from the fast model:
     ``{port: (array (n, *dims), axis names)}`` for every data and control port.  ``part``
     numbers the chunks of a long stream: part 0 starts with the extreme cases, later parts
-    are random items from their own seed (:func:`_part_seed`)."""
+    are random items from their own seed (:func:`_part_seed`).  ``rows``: only these items
+    of the ``n`` (the stimulus is that of all ``n``, the model runs on the slice), so a
+    part can travel as several smaller chunks of the same items."""
     from ..model.api import run_raw
     from ..model.blocks import basic_block, dichotomy
     from ..model.fixed import IntBackend
     axes = MODEL_AXES[block]
-    one = np.ones(n, dtype=np.int64)
     s = _part_seed(seed, part)
+    rows = slice(None) if rows is None else rows
     if block == "processor":
-        inp = _processor_inputs(cfg, n, s, extremes=part == 0)
-        out = run_raw(inp, cfg, chunk=max(n, 1))
+        inp = {k: v[rows] for k, v in _processor_inputs(cfg, n, s, extremes=part == 0).items()}
+        out = run_raw(inp, cfg, chunk=max(len(inp["na"]), 1))
         v = {f"i_{k}": inp[k] for k in inp}
         v.update({"o_normals": out.normals, "o_diffuse": out.diffuse,
                   "o_specular": out.specular, "o_flag": out.flag.astype(np.int64)})
     else:
-        a, b = _edge_inputs(cfg, n, s, extremes=part == 0)
+        a, b = (x[rows] for x in _edge_inputs(cfg, n, s, extremes=part == 0))
         be = IntBackend(cfg.rounding, cfg.overflow)
         fn = cfg.derived.formats["normal"]
         f = basic_block if block == "basic_block" else dichotomy
         res, flag = f(be, cfg, be.value(a, fn), be.value(b, fn))
         v = {"i_a": a, "i_b": b, ("o_normals" if block == "basic_block" else "o_m"): be.raw_of(res),
              "o_flag": be.raw_of(flag).astype(np.int64)}
+    one = np.ones(len(v["o_flag"]), dtype=np.int64)
     v["i_valid"] = one
     v["o_valid"] = one
     return {k: (np.asarray(a, dtype=np.int64), axes[k]) for k, a in v.items()}
@@ -165,12 +184,38 @@ def model_vectors(cfg, block: str, n: int, seed: int = 0, part: int = 0) -> dict
 #: items per chunk of a vector stream (the model's own chunk: ~30 KB per processor triangle
 #: while it runs, ~4.7 KB per item of the default processor in the stream)
 CHUNK = 2048
+#: items of the first chunk of a stream: the harness starts simulating once it has them,
+#: so a small first chunk (the first items of part 0; the rest of part 0 follows as the
+#: second chunk, the same items as one chunk of ``CHUNK``) shortens the start of a run
+FIRST_CHUNK = 512
 
 
-def vector_chunks(cfg, block: str, n: int, seed: int = 0, chunk: int = CHUNK):
-    """:func:`model_vectors` of ``n`` items as a stream of chunks of at most ``chunk``."""
+def _pieces(n: int, chunk: int = CHUNK, first: int = FIRST_CHUNK):
+    """``(size, part, lo, hi)`` of each chunk of a stream of ``n`` items: part ``p`` holds
+    ``size = min(chunk, n - p * chunk)`` items, part 0 split after its first ``first``
+    items (when it has more), every other part one chunk ``lo, hi = 0, size``."""
+    if first < 1:
+        raise ValueError(f"first chunk must hold at least 1 item, not {first}")
     for part, start in enumerate(range(0, n, chunk)):
-        yield model_vectors(cfg, block, min(chunk, n - start), seed, part)
+        size = min(chunk, n - start)
+        if part == 0 and size > first:
+            yield size, part, 0, first
+            yield size, part, first, size
+        else:
+            yield size, part, 0, size
+
+
+def _piece_vectors(cfg, block, size, seed, part, lo, hi):
+    rows = None if (lo, hi) == (0, size) else slice(lo, hi)
+    return model_vectors(cfg, block, size, seed, part, rows)
+
+
+def vector_chunks(cfg, block: str, n: int, seed: int = 0, chunk: int = CHUNK,
+                  first: int = FIRST_CHUNK):
+    """:func:`model_vectors` of ``n`` items as the stream's chunks (:func:`_pieces`: at most
+    ``chunk`` items, the first ``first``)."""
+    for size, part, lo, hi in _pieces(n, chunk, first):
+        yield _piece_vectors(cfg, block, size, seed, part, lo, hi)
 
 
 # --- packing by the sidecar -----------------------------------------------------------------
@@ -653,19 +698,19 @@ def run_harness(exe, source, max_reports: int = 5, timeout=3600) -> dict:
 
 
 def _packed_chunk(args) -> np.ndarray:
-    cfg, block, sc, size, seed, part = args
-    return pack_chunk(sc, model_vectors(cfg, block, size, seed, part))
+    cfg, block, sc, size, seed, part, lo, hi = args
+    return pack_chunk(sc, _piece_vectors(cfg, block, size, seed, part, lo, hi))
 
 
 def packed_chunks(cfg, block: str, sc: dict, n: int, seed: int = 0, chunk: int = CHUNK,
-                  jobs: int = 1, timing: dict | None = None):
+                  jobs: int = 1, timing: dict | None = None, first: int = FIRST_CHUNK):
     """The stream chunks (:func:`pack_chunk`) of :func:`vector_chunks`, in order.  ``jobs`` > 1
     computes chunks in that many forked worker processes (at most ``2 * jobs`` chunks in
     flight).  ``timing["vectors_seconds"]`` accumulates the time the consumer waited."""
     timing = timing if timing is not None else {}
     timing.setdefault("vectors_seconds", 0.0)
-    tasks = ((cfg, block, sc, min(chunk, n - s), seed, part)
-             for part, s in enumerate(range(0, n, chunk)))
+    tasks = [(cfg, block, sc, size, seed, part, lo, hi)
+             for size, part, lo, hi in _pieces(n, chunk, first)]
     if jobs <= 1 or n <= chunk:
         for t in tasks:
             t0 = time.perf_counter()
@@ -691,21 +736,27 @@ def packed_chunks(cfg, block: str, sc: dict, n: int, seed: int = 0, chunk: int =
 
 
 def default_jobs() -> int:
-    """Worker processes for the model: the CPUs this process may use, at most 4."""
+    """Worker processes for the model: one CPU is the harness's, the model gets the others
+    (at most 4); with 2 CPUs or fewer, 1: the model runs in this process, between the
+    pipe writes (the fast model computes a processor chunk in less time than the harness
+    simulates one, and forked workers add start-up, a pickled copy of every chunk and
+    processes competing with the harness for the CPUs: measured 8.2 k against 10.2 k
+    triangles/s end to end at 20,000 on 2 loaded CPUs)."""
     try:
         cpus = len(os.sched_getaffinity(0))
     except AttributeError:
         cpus = os.cpu_count() or 1
-    return max(1, min(4, cpus))
+    return max(1, min(4, cpus - 1)) if cpus > 2 else 1
 
 
 def run_verilator(cfg, block: str = "processor", n: int = 1000, seed: int = 0,
                   build_dir="build", log=None, vdir=None, jobs: int | None = None,
                   chunk: int = CHUNK, save_vectors=None, max_reports: int = 5,
-                  opt: str = OPT) -> dict:
+                  opt: str = OPT, first: int = FIRST_CHUNK) -> dict:
     """Emit (cached), build (cached) and run ``block`` of ``cfg`` in Verilator on ``n`` seeded
     items against the fast model, streamed in chunks of ``chunk`` items (model chunks in
-    ``jobs`` worker processes; default :func:`default_jobs`).  ``vdir``: use this netlist
+    ``jobs`` worker processes; default :func:`default_jobs`; the first chunk ``first`` items,
+    :func:`_pieces`).  ``vdir``: use this netlist
     directory instead of the cached one (e.g. a modified netlist).  ``save_vectors``: also
     write the stream to this file.  Returns a JSON-able result dict; ``seconds`` is the
     wall time from the first vector to the verdict (build excluded) and
@@ -729,7 +780,7 @@ def run_verilator(cfg, block: str = "processor", n: int = 1000, seed: int = 0,
         yield header
         if save:
             save.write(header)
-        for rec in packed_chunks(cfg, block, sc, n, seed, chunk, jobs, timing):
+        for rec in packed_chunks(cfg, block, sc, n, seed, chunk, jobs, timing, first):
             if save:
                 save.write(rec.tobytes())
             yield rec
@@ -744,7 +795,7 @@ def run_verilator(cfg, block: str = "processor", n: int = 1000, seed: int = 0,
               "config": cfg.name, "config_hash": sc["config_hash"], "seed": seed,
               "latency": sc["latency"], "generate_seconds": round(t1 - t0, 3),
               "build_seconds": round(build_s, 3), "vectors": str(save_vectors) if save_vectors else None,
-              "executable": str(exe), "jobs": jobs, "chunk": chunk,
+              "executable": str(exe), "jobs": jobs, "chunk": chunk, "first_chunk": first,
               "vectors_seconds": timing.get("vectors_seconds", 0.0), "seconds": t3 - t2,
               "items_per_second": (r["items"] / r["sim_seconds"]) if r["sim_seconds"] > 0 else None,
               "end_to_end_items_per_second": r["items"] / (t3 - t2) if t3 > t2 else None})

@@ -118,6 +118,69 @@ def test_stream_in_chunks_and_workers(bb):
     _check(r, 1100)
 
 
+@pytest.mark.parametrize("n,chunk,first,want", [
+    (1, 2048, 512, [(1, 0, 0, 1)]),                                  # n = 1
+    (300, 2048, 512, [(300, 0, 0, 300)]),                            # n below the first chunk
+    (512, 2048, 512, [(512, 0, 0, 512)]),                            # exactly the first chunk
+    (513, 2048, 512, [(513, 0, 0, 512), (513, 0, 512, 513)]),        # one item past it
+    (5000, 2048, 512, [(2048, 0, 0, 512), (2048, 0, 512, 2048), (2048, 1, 0, 2048),
+                       (904, 2, 0, 904)]),
+    (1100, 300, 512, [(300, 0, 0, 300), (300, 1, 0, 300), (300, 2, 0, 300), (200, 3, 0, 200)]),
+    (700, 300, 1, [(300, 0, 0, 1), (300, 0, 1, 300), (300, 1, 0, 300), (100, 2, 0, 100)]),
+])
+def test_stream_pieces(n, chunk, first, want):
+    """Part 0 travels as a first chunk of ``first`` items and the rest of the part (the same
+    items as one chunk), every later part as one chunk; the pieces cover 0 .. n once."""
+    got = list(gvl._pieces(n, chunk, first))
+    assert got == want
+    assert sum(hi - lo for _, _, lo, hi in got) == n
+    with pytest.raises(ValueError, match="at least 1"):
+        list(gvl._pieces(10, chunk, 0))
+
+
+@pytest.mark.parametrize("block,n,first", [("processor", 700, 100), ("processor", 1, 512),
+                                           ("basic_block", 300, 7), ("dichotomy", 250, 249)])
+def test_split_first_chunk_holds_the_items_of_the_whole_part(block, n, first):
+    """The first chunk and the rest of part 0 are the items (stimulus and expected outputs)
+    of part 0 computed as one chunk, in order."""
+    cfg = model.preset("default")
+    whole = gvl.model_vectors(cfg, block, n, 5)
+    pieces = list(gvl.vector_chunks(cfg, block, n, 5, first=first))
+    assert [len(p["o_flag"][0]) for p in pieces] == ([first, n - first] if n > first else [n])
+    for k, (arr, axes) in whole.items():
+        assert all(p[k][1] == axes for p in pieces)
+        assert np.array_equal(np.concatenate([p[k][0] for p in pieces]), arr), k
+
+
+@pytest.mark.parametrize("theta", [90.0, 30.0])
+def test_extreme_inputs_are_the_per_pair_quantisation(theta):
+    """The extreme cases quantised in one call equal one quantise_inputs call per (extreme
+    triangle, light) pair, in the stream's order (its extreme lights, then a random one)."""
+    from chebyshade.model.triangles import extreme_lights, extreme_triangles, random_lights
+    cfg = model.preset("default").replace(theta_max_deg=theta)
+    parts = []
+    for tri in extreme_triangles(cfg.theta_max_deg).values():
+        for light in list(extreme_lights(tri).values()) + [random_lights(tri, 3)]:
+            parts.append(model.quantise_inputs(tri, cfg, light))
+    got = gvl._extreme_inputs(cfg, 3)
+    for k in parts[0]:
+        assert np.array_equal(got[k], np.concatenate([p[k] for p in parts])), k
+
+
+def test_run_with_a_small_first_chunk(bb):
+    cfg, d, sc = bb
+    r = gvl.run_verilator(cfg, "basic_block", 700, seed=2, build_dir=BUILD, vdir=d, chunk=300,
+                          first=10)
+    _check(r, 700)
+    assert r["first_chunk"] == 10
+
+
+def test_default_jobs_leaves_a_cpu_for_the_harness(monkeypatch):
+    for cpus, want in [(1, 1), (2, 1), (3, 2), (4, 3), (16, 4)]:
+        monkeypatch.setattr(gvl.os, "sched_getaffinity", lambda pid, c=cpus: set(range(c)))
+        assert gvl.default_jobs() == want
+
+
 # --- the checks bite -----------------------------------------------------------------------
 def _copy(d, tmp_path):
     out = tmp_path / "netlist"
