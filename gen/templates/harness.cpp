@@ -266,6 +266,7 @@ int main(int argc, char** argv) {
     // chunks kept from the one holding item c - LATENCY (being compared) to the one holding
     // item c (being driven); data as uint64 so the input words are aligned
     std::deque<Chunk> chunks;
+    std::vector<Chunk> spare;                       // finished chunks, their memory reused
     std::vector<uint64_t> zero(in_bytes / 8 + 1, 0);
     std::vector<uint32_t> got(all_words + 2, 0);    // + 8 spare bytes for port_equal's loads
     long read_items = 0;                            // items in the chunks read so far
@@ -280,7 +281,13 @@ int main(int argc, char** argv) {
             std::exit(2);
         }
         const long bytes = ((long)cn * (in_bytes + out_bytes) + 7) / 8 * 8;
-        Chunk ch{read_items, (long)cn, std::vector<uint64_t>(bytes / 8)};
+        // a finished chunk's buffers are reused: a new multi-megabyte vector per chunk
+        // costs a page fault and a zeroing of every page (~5 % of the run)
+        Chunk ch;
+        if (!spare.empty()) { ch = std::move(spare.back()); spare.pop_back(); }
+        ch.start = read_items;
+        ch.n = (long)cn;
+        ch.data.resize(bytes / 8);
         if (std::fread(ch.data.data(), 1, bytes, f) != (std::size_t)bytes) {
             std::fprintf(stderr, "vector stream: %s after item %ld\n",
                          std::ferror(f) ? "read error" : "truncated chunk", read_items);
@@ -355,7 +362,10 @@ int main(int argc, char** argv) {
             mismatches++;
         }
         if (want_valid) {
-            while (chunks.front().start + chunks.front().n <= idx) chunks.pop_front();
+            while (chunks.front().start + chunks.front().n <= idx) {
+                if (spare.size() < 2) spare.push_back(std::move(chunks.front()));
+                chunks.pop_front();
+            }
             const Chunk& ch = chunks.front();
             const uint8_t* rec = (const uint8_t*)ch.exp.data() + (idx - ch.start) * out_bytes;
             bool item_bad = false;
