@@ -26,18 +26,22 @@
 // bytes up to a multiple of 8.  (Element-major blocks are the model's own layout, items
 // innermost, so the writer copies rows instead of transposing every element; the harness
 // reorders each chunk's expected values item by item once, in cache-sized tiles, as it reads
-// the chunk.)  The DUT's outputs are decoded element by element and compared with these values.
+// the chunk, in a reader thread that keeps up to two chunks ahead of the simulation.)  The
+// DUT's outputs are decoded element by element and compared with these values.
 // The chunks end at end of file; a partial chunk is an error.
 #include "V@TOP@.h"
 #include "verilated.h"
 #include <chrono>
+#include <condition_variable>
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <deque>
 #include <memory>
+#include <mutex>
 #include <string>
+#include <thread>
 #include <type_traits>
 #include <vector>
 
@@ -269,42 +273,88 @@ int main(int argc, char** argv) {
     std::vector<Chunk> spare;                       // finished chunks, their memory reused
     std::vector<uint64_t> zero(in_bytes / 8 + 1, 0);
     std::vector<uint32_t> got(all_words + 2, 0);    // + 8 spare bytes for port_equal's loads
-    long read_items = 0;                            // items in the chunks read so far
-    // reads the next chunk; false at a clean end of the stream, exits on a partial chunk
-    auto read_chunk = [&]() -> bool {
-        uint64_t cn = 0;
-        std::size_t k = std::fread(&cn, 1, 8, f);
-        if (k == 0 && std::feof(f)) return false;
-        if (k != 8 || cn == 0 || cn > (1UL << 32)) {
-            std::fprintf(stderr, "vector stream: %s after item %ld\n",
-                         std::ferror(f) ? "read error" : k != 8 ? "truncated chunk" : "bad chunk size", read_items);
-            std::exit(2);
-        }
-        const long bytes = ((long)cn * (in_bytes + out_bytes) + 7) / 8 * 8;
-        // a finished chunk's buffers are reused: a new multi-megabyte vector per chunk
-        // costs a page fault and a zeroing of every page (~5 % of the run)
+    // A reader thread reads the chunks ahead of the simulation (at most READ_AHEAD waiting)
+    // and reorders their expected values, so the transfer through the pipe and the
+    // reordering overlap with the simulation instead of stalling it chunk by chunk (the
+    // writer and this process used to hand the pipe back and forth in 1 MiB steps while
+    // the simulation waited).  It stops at the end of the stream or at a bad chunk, whose
+    // message the simulation prints when it reaches that point (exit status 2).
+    const std::size_t READ_AHEAD = 2;
+    std::mutex mu;
+    std::condition_variable cv;
+    std::deque<Chunk> ready;                        // read, not yet simulated
+    bool reader_done = false;                       // no more chunks will come
+    std::string reader_error;                       // why (empty: clean end of the stream)
+    auto take_spare = [&]() -> Chunk {
+        std::lock_guard<std::mutex> lk(mu);
         Chunk ch;
         if (!spare.empty()) { ch = std::move(spare.back()); spare.pop_back(); }
-        ch.start = read_items;
-        ch.n = (long)cn;
-        ch.data.resize(bytes / 8);
-        if (std::fread(ch.data.data(), 1, bytes, f) != (std::size_t)bytes) {
-            std::fprintf(stderr, "vector stream: %s after item %ld\n",
-                         std::ferror(f) ? "read error" : "truncated chunk", read_items);
+        return ch;
+    };
+    auto reader = [&]() {
+        long items = 0;                             // items in the chunks read so far
+        std::string err;
+        for (;;) {
+            uint64_t cn = 0;
+            std::size_t k = std::fread(&cn, 1, 8, f);
+            if (k == 0 && std::feof(f)) break;
+            if (k != 8 || cn == 0 || cn > (1UL << 32)) {
+                err = std::string(std::ferror(f) ? "read error" : k != 8 ? "truncated chunk" : "bad chunk size") +
+                      " after item " + std::to_string(items);
+                break;
+            }
+            const long bytes = ((long)cn * (in_bytes + out_bytes) + 7) / 8 * 8;
+            // a finished chunk's buffers are reused: a new multi-megabyte vector per chunk
+            // costs a page fault and a zeroing of every page (~5 % of the run)
+            Chunk ch = take_spare();
+            ch.start = items;
+            ch.n = (long)cn;
+            ch.data.resize(bytes / 8);
+            if (std::fread(ch.data.data(), 1, bytes, f) != (std::size_t)bytes) {
+                err = std::string(std::ferror(f) ? "read error" : "truncated chunk") + " after item " +
+                      std::to_string(items);
+                break;
+            }
+            ch.exp.resize(((long)cn * out_bytes + 7) / 8);
+            const uint8_t* src = (const uint8_t*)ch.data.data() + (long)cn * in_bytes;
+            uint8_t* dst = (uint8_t*)ch.exp.data();
+            for (int o = 0; o < N_OUT; o++) {
+                const long count = lay[N_IN + o].count;
+                const int size = elem_bytes(lay[N_IN + o].ew);
+                if (size == 2) to_items<uint16_t>(src, dst, count, (long)cn, out_bytes, eoff[o]);
+                else if (size == 4) to_items<uint32_t>(src, dst, count, (long)cn, out_bytes, eoff[o]);
+                else to_items<uint64_t>(src, dst, count, (long)cn, out_bytes, eoff[o]);
+                src += count * (long)cn * size;
+            }
+            items += (long)cn;
+            std::unique_lock<std::mutex> lk(mu);
+            cv.wait(lk, [&] { return ready.size() < READ_AHEAD; });
+            ready.push_back(std::move(ch));
+            cv.notify_all();
+        }
+        std::lock_guard<std::mutex> lk(mu);
+        reader_done = true;
+        reader_error = err;
+        cv.notify_all();
+    };
+    std::thread reading(reader);
+    long read_items = 0;                            // items in the chunks taken so far
+    // the next chunk from the reader; false at a clean end of the stream, exits on a bad chunk
+    auto read_chunk = [&]() -> bool {
+        std::unique_lock<std::mutex> lk(mu);
+        cv.wait(lk, [&] { return !ready.empty() || reader_done; });
+        if (ready.empty()) {
+            if (reader_error.empty()) return false;
+            lk.unlock();
+            reading.join();
+            std::fprintf(stderr, "vector stream: %s\n", reader_error.c_str());
             std::exit(2);
         }
-        ch.exp.resize(((long)cn * out_bytes + 7) / 8);
-        const uint8_t* src = (const uint8_t*)ch.data.data() + (long)cn * in_bytes;
-        uint8_t* dst = (uint8_t*)ch.exp.data();
-        for (int o = 0; o < N_OUT; o++) {
-            const long count = lay[N_IN + o].count;
-            const int size = elem_bytes(lay[N_IN + o].ew);
-            if (size == 2) to_items<uint16_t>(src, dst, count, (long)cn, out_bytes, eoff[o]);
-            else if (size == 4) to_items<uint32_t>(src, dst, count, (long)cn, out_bytes, eoff[o]);
-            else to_items<uint64_t>(src, dst, count, (long)cn, out_bytes, eoff[o]);
-            src += count * (long)cn * size;
-        }
-        read_items += (long)cn;
+        Chunk ch = std::move(ready.front());
+        ready.pop_front();
+        cv.notify_all();
+        lk.unlock();
+        read_items += ch.n;
         chunks.push_back(std::move(ch));
         return true;
     };
@@ -363,7 +413,10 @@ int main(int argc, char** argv) {
         }
         if (want_valid) {
             while (chunks.front().start + chunks.front().n <= idx) {
-                if (spare.size() < 2) spare.push_back(std::move(chunks.front()));
+                {
+                    std::lock_guard<std::mutex> lk(mu);
+                    if (spare.size() < 2) spare.push_back(std::move(chunks.front()));
+                }
                 chunks.pop_front();
             }
             const Chunk& ch = chunks.front();
@@ -395,6 +448,7 @@ int main(int argc, char** argv) {
 #endif
     }
     double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    reading.join();
     top.final();
     if (!from_stdin) std::fclose(f);
     std::printf("RESULT items=%ld cycles=%ld mismatches=%ld bad_items=%ld first_bad_item=%ld "
