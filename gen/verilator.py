@@ -178,8 +178,24 @@ def model_vectors(cfg, block: str, n: int, seed: int = 0, part: int = 0,
     one = np.ones(len(v["o_flag"]), dtype=np.int64)
     v["i_valid"] = one
     v["o_valid"] = one
-    return {k: (np.asarray(a, dtype=np.int64), axes[k]) for k, a in v.items()}
+    res = Vectors((k, (np.asarray(a, dtype=np.int64), axes[k])) for k, a in v.items())
+    if block == "processor":
+        # every word of the fast model's outputs lies in its format (quantised by
+        # construction; tests/test_verilog_sim.py checks it on the stimulus), so the packer
+        # compares these bounds with the sidecar's element ranges instead of scanning
+        fm = cfg.derived.formats
+        res.bounds = {"o_normals": (fm["normal"].min_raw, fm["normal"].max_raw),
+                       "o_diffuse": (fm["out"].min_raw, fm["out"].max_raw),
+                       "o_specular": (fm["out"].min_raw, fm["out"].max_raw)}
+    return res
 
+
+class Vectors(dict):
+    """What :func:`model_vectors` returns: ``{port: (array, axes)}``, and in ``bounds``
+    (``{port: (lo, hi)}``) the bounds that hold for the values of some ports by
+    construction (:func:`pack_chunk` then checks the bounds, not every value)."""
+
+    bounds: dict = {}
 
 #: items per chunk of a vector stream (the model's own chunk: ~30 KB per processor triangle
 #: while it runs, ~4.7 KB per item of the default processor in the stream)
@@ -237,10 +253,13 @@ def _port_elements(port: dict, arr: np.ndarray, axes):
     return np.ascontiguousarray(view.reshape(view.shape[0], -1)), W, signed
 
 
-def _port_view(port: dict, arr: np.ndarray, axes):
+def _port_view(port: dict, arr: np.ndarray, axes, bounds=None):
     """``arr`` as the sidecar ``port``'s elements without a copy: ``(view, W, signed)`` with
     ``view`` of shape ``(n, *sidecar dims)`` (the axes in the sidecar's order; any memory
-    layout), every value checked against the ``W``-bit element range."""
+    layout), every value checked against the ``W``-bit element range: by a scan, or, where
+    ``bounds = (lo, hi)`` are given (the fast model's outputs: every word lies in its
+    format, by construction), by comparing those bounds with the range (a scan of the
+    normals took ~1.5 ms of a 2,048-triangle chunk's ~40 ms)."""
     arr = np.asarray(arr)
     if arr.dtype.kind not in "iub":
         raise ValueError(f"port {port['name']}: data of type {arr.dtype}, not integers")
@@ -263,7 +282,12 @@ def _port_view(port: dict, arr: np.ndarray, axes):
     if not 1 <= W <= 64:
         raise ValueError(f"port {port['name']}: element width {W} outside 1..64")
     lo, hi = (-(1 << (W - 1)), (1 << (W - 1)) - 1) if signed else (0, (1 << W) - 1)
-    if arr.size and (arr.min() < lo or arr.max() > hi):
+    if bounds is not None:
+        if arr.size and (bounds[0] < lo or bounds[1] > hi):
+            raise ValueError(f"port {port['name']}: the model's values [{bounds[0]}, {bounds[1]}] "
+                             f"exceed the sidecar's {'signed' if signed else 'unsigned'} "
+                             f"{W}-bit element range")
+    elif arr.size and (arr.min() < lo or arr.max() > hi):
         raise ValueError(f"port {port['name']}: value out of the sidecar's "
                          f"{'signed' if signed else 'unsigned'} {W}-bit element range")
     return arr, W, signed
@@ -363,6 +387,7 @@ def pack_chunk(sc: dict, vectors: dict) -> np.ndarray:
     the model's arrays (rows of items where, as the fast model's, they hold the items
     innermost)."""
     ins, outs = _io(sc)
+    bounds = getattr(vectors, "bounds", {})
     for p in ins + outs:
         if p["name"] not in vectors:
             raise ValueError(f"no data for sidecar port {p['name']}")
@@ -373,23 +398,24 @@ def pack_chunk(sc: dict, vectors: dict) -> np.ndarray:
     in_b, _, total = chunk_layout(sc, n)
     if n == 0:
         return np.zeros(0, dtype=np.uint8)
-    buf = np.zeros(total, dtype=np.uint8)
+    buf = np.empty(total, dtype=np.uint8)            # every byte is written below
     buf[:8] = np.array([n], dtype="<u8").view(np.uint8)
     recs = buf[8:8 + n * in_b].reshape(n, in_b)
     off = 0
     for p in ins:
-        words = pack_port(p, *vectors[p["name"]]).view(np.uint8)
+        words = pack_port(p, *vectors[p["name"]][:2]).view(np.uint8)
         recs[:, off:off + words.shape[1]] = words
         off += words.shape[1]
     pos = 8 + n * in_b
     for p in outs:
-        view, W, signed = _port_view(p, *vectors[p["name"]])
+        view, W, signed = _port_view(p, *vectors[p["name"]][:2], bounds=bounds.get(p["name"]))
         size = element_bytes(W)
         nb = _layout(p)[2] * n * size
         block = buf[pos:pos + nb].view(f"<{'i' if signed else 'u'}{size}")
         pos += nb
         # element-major: (sidecar dims..., items); in range (checked), so the cast is exact
         np.copyto(block.reshape(view.shape[1:] + (n,)), np.moveaxis(view, 0, -1), casting="unsafe")
+    buf[pos:] = 0                                     # the padding to a multiple of 8
     return buf
 
 

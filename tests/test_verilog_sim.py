@@ -167,6 +167,30 @@ def test_extreme_inputs_are_the_per_pair_quantisation(theta):
         assert np.array_equal(got[k], np.concatenate([p[k] for p in parts])), k
 
 
+@pytest.mark.parametrize("preset", ["default", "paper"])
+def test_model_output_bounds_hold(preset):
+    """The bounds model_vectors states for the processor's outputs (the packer's range check)
+    hold for its stimulus: extreme cases, random triangles and raw bit patterns."""
+    cfg = model.preset(preset)
+    vec = gvl.model_vectors(cfg, "processor", 3000, 1)
+    assert set(vec.bounds) == {"o_normals", "o_diffuse", "o_specular"}
+    for k, (lo, hi) in vec.bounds.items():
+        arr = vec[k][0]
+        assert lo <= arr.min() and arr.max() <= hi, k
+
+
+def test_stated_bounds_outside_the_element_range_are_refused():
+    port = {"name": "p", "width": 8, "count": 2,
+            "element": {"signed": True, "width": 4, "int_bits": 1, "frac_bits": 3},
+            "dims": [{"name": "a", "size": 2}]}
+    arr = np.zeros((3, 2), dtype=np.int64)
+    gvl._port_view(port, arr, ("a",), bounds=(-8, 7))
+    with pytest.raises(ValueError, match="exceed"):
+        gvl._port_view(port, arr, ("a",), bounds=(-9, 7))
+    with pytest.raises(ValueError, match="range"):            # no bounds: the values scanned
+        gvl._port_view(port, arr + 8, ("a",))
+
+
 def test_run_with_a_small_first_chunk(bb):
     cfg, d, sc = bb
     r = gvl.run_verilator(cfg, "basic_block", 700, seed=2, build_dir=BUILD, vdir=d, chunk=300,
