@@ -179,6 +179,9 @@ def test_run_raw_allocates_outputs_once():
     cfg = D
     raw = _inputs(cfg, 1200, seed=2)
     nbytes = {}
+    # the compiled program (cached, its buffers allocated once) is not part of the peak:
+    # compiled before, so the test does not depend on which tests ran first in the process
+    run_raw({k: v[:100] for k, v in raw.items()}, cfg, "fast", chunk=100)
 
     def run():
         out = run_raw(raw, cfg, "fast", chunk=100)
