@@ -197,6 +197,7 @@ class Vectors(dict):
 
     bounds: dict = {}
 
+
 #: items per chunk of a vector stream (the model's own chunk: ~30 KB per processor triangle
 #: while it runs, ~4.7 KB per item of the default processor in the stream)
 CHUNK = 2048
