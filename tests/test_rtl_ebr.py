@@ -120,11 +120,11 @@ def test_dp16kd_fifo_in_verilator_equals_behavioural(tmp_path):
 @pytest.mark.slow
 @pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
 def test_dp16kd_model_refuses_other_configurations(tmp_path):
-    """The model stops a simulation of a configuration it does not model (here 18-bit
-    ports) instead of giving wrong data."""
+    """The model stops a simulation of a configuration it does not model (here ports of
+    different widths, 36 and 18 bits) instead of giving wrong data."""
     from chebyshade.gen.tools import make_fixes, run_tool
     tb = ("module tb; reg clk = 0; wire [17:0] a, b;\n"
-          "DP16KD #(.DATA_WIDTH_A(18), .DATA_WIDTH_B(18)) ram (.CLKA(clk), .CLKB(clk),\n"
+          "DP16KD #(.DATA_WIDTH_A(36), .DATA_WIDTH_B(18)) ram (.CLKA(clk), .CLKB(clk),\n"
           "  .CEA(1'b1), .CEB(1'b1), .OCEA(1'b1), .OCEB(1'b1), .WEA(1'b0), .WEB(1'b0),\n"
           "  .RSTA(1'b0), .RSTB(1'b0), .DOA0(a[0]), .DOB0(b[0]));\n"
           "initial begin #1 clk = 1; #1 $display(\"ran\"); $finish; end\nendmodule\n")
