@@ -1223,16 +1223,12 @@ class StreamProcessor(wiring.Component):
             outs2 = []
             for nmr, sel_n, subs in (("ra", ra_n, subs1), ("rb", rb_n, subs2)):
                 if nsub > 1:
-                    # the sub-memory index, two clocks (address register, read register),
-                    # a copy of its own per SLICE bits of the multiplexer (one copy steered
-                    # all 54 bits' muxes: 539 sinks)
-                    hi0 = _register_chain(core.d.sync, sel_n[lb:], 1, f"{nm}_{nmr}_hi")
-                    parts = []
-                    for j, lo in enumerate(range(0, VW, SLICE)):
-                        hi = Signal(ab - lb, name=f"{nm}_{nmr}_hi_s{j}", reset_less=True)
-                        core.d.sync += hi.eq(hi0)
-                        parts.append(_mux_tree([v[lo:lo + SLICE] for v in subs], hi))
-                    v = Cat(*parts)
+                    # the sub-memory index, two clocks (address register, read register).
+                    # (It steers all VW bits' multiplexers: 539 sinks in the main job.  Copies
+                    # of it per slice of bits were tried and are no use as such: yosys's
+                    # opt_merge makes registers with the same input one again.)
+                    hi = _register_chain(core.d.sync, sel_n[lb:], 2, f"{nm}_{nmr}_hi")
+                    v = _mux_tree(subs, hi)
                 else:
                     v = subs[0]
                 q = Signal(VW, name=f"{nm}_{nmr}_rd_q", reset_less=True)
