@@ -13,7 +13,7 @@ from amaranth.sim import Simulator
 
 from chebyshade.rtl import ebr
 from chebyshade.rtl.stream import BeatFIFO
-from test_rtl_dsp import O0, _TB, _have_verilator
+from test_rtl_dsp import O0, _TB, _have_verilator, _simulate
 
 WIDTH, LANE, DEPTH = 80, 40, 16          # two lanes of two DP16KD each (36 + 4 bits)
 
@@ -36,6 +36,27 @@ class Probe(Elaboratable):
 
 def _verilog(probe) -> str:
     return verilog.convert(probe, name="probe", ports=[probe.i, probe.o], emit_src=False)
+
+
+def _verilator_outputs(tmp_path, probe, words, total) -> list:
+    """``probe``'s Verilog (the ecp5 style) with the DP16KD model in Verilator, driven by the
+    packed input ``words`` one per clock (then zeros up to ``total`` clocks): its output word
+    read after each clock edge, as tests/test_rtl_dsp.py's probe testbench does."""
+    from chebyshade.gen.tools import make_fixes, run_tool
+    (tmp_path / "probe.v").write_text(_verilog(probe))
+    (tmp_path / "dp16kd.v").write_text(ebr.ecp5_sim_model())
+    (tmp_path / "stim.hex").write_text("".join(f"{w:x}\n" for w in words))
+    (tmp_path / "tb.v").write_text(_TB.format(iw=len(probe.i) - 1, ow=len(probe.o) - 1,
+                                              n=len(words) - 1, count=len(words), total=total))
+    p = run_tool(["--binary", "-CFLAGS", "-std=c++20", "-Wno-fatal", "-Wno-lint", "-Wno-style",
+                  "--top-module", "tb", "-o", "tb", *make_fixes(), *O0, "tb.v", "probe.v",
+                  "dp16kd.v"], cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if ln and all(ch in "0123456789abcdefx" for ch in ln)]
+    return [int(ln, 16) for ln in lines]
 
 
 def _legal_run(n: int, seed: int):
@@ -98,23 +119,9 @@ def test_behavioural_run_is_a_queue():
 def test_dp16kd_fifo_in_verilator_equals_behavioural(tmp_path):
     """The ecp5-style FIFO (4 DP16KD, output registers on) in Verilator with the DP16KD model
     gives the behavioural FIFO's r_rdy and r_data in every clock of a legal random run."""
-    from chebyshade.gen.tools import make_fixes, run_tool
     n = 400
     words, want = _legal_run(n, seed=3)
-    text = _verilog(Probe("ecp5"))
-    (tmp_path / "probe.v").write_text(text)
-    (tmp_path / "dp16kd.v").write_text(ebr.ecp5_sim_model())
-    (tmp_path / "stim.hex").write_text("".join(f"{w:x}\n" for w in words))
-    (tmp_path / "tb.v").write_text(_TB.format(iw=WIDTH + 1, ow=WIDTH, n=n - 1, count=n, total=n))
-    p = run_tool(["--binary", "-CFLAGS", "-std=c++20", "-Wno-fatal", "-Wno-lint", "-Wno-style",
-                  "--top-module", "tb", "-o", "tb", *make_fixes(), *O0, "tb.v", "probe.v",
-                  "dp16kd.v"], cwd=tmp_path)
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
-                       text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    lines = [ln for ln in r.stdout.splitlines() if ln and all(ch in "0123456789abcdefx" for ch in ln)]
-    assert [int(ln, 16) for ln in lines] == want
+    assert _verilator_outputs(tmp_path, Probe("ecp5"), words, n) == want
 
 
 @pytest.mark.slow
@@ -218,7 +225,6 @@ def test_rom_dp16kd_in_verilator_equals_behavioural(tmp_path):
     rtl.ebr.initvals writes them) in Verilator with the DP16KD model read the tables' own
     entries two clocks after the address, the behavioural form's values in Amaranth's
     simulator clock for clock, for random addresses and every table's first and last."""
-    from chebyshade.gen.tools import make_fixes, run_tool
     inst, beh = RomProbe("ecp5"), RomProbe("behavioural")
     text = _verilog(inst)
     assert len([ln for ln in text.splitlines() if ln.strip().startswith("DP16KD ")]) == 3 + 1 + 1
@@ -237,35 +243,9 @@ def test_rom_dp16kd_in_verilator_equals_behavioural(tmp_path):
             w |= col[c] << at
             at += ab
         words.append(w)
-    # the behavioural run (Amaranth) and the expected entries, 2 clocks late
-    top = Module()
-    top.domains.sync = ClockDomain("sync")
-    top.submodules.dut = beh
-    got_a = []
-
-    async def tb(ctx):
-        for c in range(n + 2):
-            ctx.set(beh.i, words[c] if c < n else 0)
-            await ctx.tick()
-            got_a.append(ctx.get(beh.o))
-    sim = Simulator(top)
-    sim.add_clock(1e-6)
-    sim.add_testbench(tb)
-    sim.run()
-    (tmp_path / "probe.v").write_text(text)
-    (tmp_path / "dp16kd.v").write_text(ebr.ecp5_sim_model())
-    (tmp_path / "stim.hex").write_text("".join(f"{w:x}\n" for w in words))
-    (tmp_path / "tb.v").write_text(_TB.format(iw=len(inst.i) - 1, ow=len(inst.o) - 1, n=n - 1,
-                                              count=n, total=n + 2))
-    p = run_tool(["--binary", "-CFLAGS", "-std=c++20", "-Wno-fatal", "-Wno-lint", "-Wno-style",
-                  "--top-module", "tb", "-o", "tb", *make_fixes(), *O0, "tb.v", "probe.v",
-                  "dp16kd.v"], cwd=tmp_path)
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    r = subprocess.run([str(tmp_path / "obj_dir" / "tb")], cwd=tmp_path, capture_output=True,
-                       text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    lines = [ln for ln in r.stdout.splitlines() if ln and all(ch in "0123456789abcdefx" for ch in ln)]
-    got_v = [int(ln, 16) for ln in lines]
+    # the behavioural run (Amaranth), and the instantiated one (Verilator)
+    got_a = _simulate(beh, words, 2)
+    got_v = _verilator_outputs(tmp_path, inst, words, n + 2)
     assert got_v == got_a
     # the values are the tables' entries (independent of both simulations)
     for c in range(n):
