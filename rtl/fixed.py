@@ -770,8 +770,9 @@ class AmaranthBackend(Backend):
         n = len(x)
         lo_n = n // 2
         lo_max = 1 << lo_n
-        # the threshold clamped into x's range (outside it the answer is constant, but x
-        # is not a constant here, so clamp: t <= min -> never less; t > max -> always)
+        # a threshold outside x's range (the answer is constant, but Amaranth's compare of a
+        # signal with such a constant is right anyway) or a 1-bit x: the whole compare in the
+        # first stage, then the second register
         sh = x.shape()
         lo_lim, hi_lim = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if sh.signed else (0, (1 << n) - 1)
         r = Signal(name=name, reset_less=True)
