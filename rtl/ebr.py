@@ -1,5 +1,6 @@
-"""The block-RAM primitive of the output FIFO at the DSP-speed level: Lattice ECP5 ``DP16KD``
-in its 512 x 36 pseudo-dual-port form with the output register on.
+"""The block RAMs of the DSP-speed level with their output registers on: Lattice ECP5
+``DP16KD`` as the output FIFO's memory (:func:`fifo_ram`, the 512 x 36 pseudo-dual-port form)
+and as the specular tables' two-port ROMs (:func:`rom`).
 
 :func:`fifo_ram` builds ``width`` bits x ``depth`` entries (``depth <= 512``) of one write
 port and one read port with two read stages: the RAM's read latch (loaded with entry
@@ -49,6 +50,15 @@ __all__ = ["WORD", "MAX_DEPTH", "ROM_MODES", "instances", "fifo_ram", "rom_mode"
 WORD = 36
 #: entries of one DP16KD in that form: deeper memories are inferred (behavioural style)
 MAX_DEPTH = 512
+
+
+def _params(width: int) -> dict:
+    """The ``DP16KD`` parameters both forms share: ``width``-bit ports, both output registers
+    on, no chip-select decode, synchronous reset mode, ``GSR`` disabled."""
+    return {"p_DATA_WIDTH_A": width, "p_DATA_WIDTH_B": width, "p_REGMODE_A": "OUTREG",
+            "p_REGMODE_B": "OUTREG", "p_RESETMODE": "SYNC", "p_ASYNC_RESET_RELEASE": "SYNC",
+            "p_CSDECODE_A": "0b000", "p_CSDECODE_B": "0b000", "p_WRITEMODE_A": "NORMAL",
+            "p_WRITEMODE_B": "NORMAL", "p_GSR": "DISABLED"}
 
 
 def instances(width: int, depth: int, style: str) -> int:
@@ -103,11 +113,7 @@ def fifo_ram(m: Module, *, width: int, depth: int, w_en, w_addr, w_data, r_en1, 
             ports[f"i_DIB{b}"] = wd[WORD * k + 18 + b]
             ports[f"o_DOA{b}"] = do[b]
             ports[f"o_DOB{b}"] = do[18 + b]
-        params = {"p_DATA_WIDTH_A": 36, "p_DATA_WIDTH_B": 36, "p_REGMODE_A": "OUTREG",
-                  "p_REGMODE_B": "OUTREG", "p_RESETMODE": "SYNC", "p_ASYNC_RESET_RELEASE": "SYNC",
-                  "p_CSDECODE_A": "0b000", "p_CSDECODE_B": "0b000", "p_WRITEMODE_A": "NORMAL",
-                  "p_WRITEMODE_B": "NORMAL", "p_GSR": "DISABLED"}
-        m.submodules[f"{name}{k}"] = Instance("DP16KD", **params, **ports)
+        m.submodules[f"{name}{k}"] = Instance("DP16KD", **_params(WORD), **ports)
         outs.append(do)
     return Cat(*outs)[:width]
 
@@ -191,11 +197,7 @@ def rom(m: Module, values, width: int, addrs, *, style: str = "behavioural", ena
     for sl, b0 in enumerate(range(0, width, n)):
         bits = min(n, width - b0)
         vals = [(v >> b0) & ((1 << bits) - 1) for v in values]
-        params = {"p_DATA_WIDTH_A": n, "p_DATA_WIDTH_B": n, "p_REGMODE_A": "OUTREG",
-                  "p_REGMODE_B": "OUTREG", "p_RESETMODE": "SYNC",
-                  "p_ASYNC_RESET_RELEASE": "SYNC", "p_CSDECODE_A": "0b000",
-                  "p_CSDECODE_B": "0b000", "p_WRITEMODE_A": "NORMAL", "p_WRITEMODE_B": "NORMAL",
-                  "p_GSR": "DISABLED"}
+        params = _params(n)
         params.update({f"p_{k}": Const(v, 320) for k, v in initvals(vals, n).items()})
         ports = {"i_CLKA": ClockSignal("sync"), "i_CLKB": ClockSignal("sync")}
         for port_i, pn in enumerate("AB"):
@@ -211,7 +213,7 @@ def rom(m: Module, values, width: int, addrs, *, style: str = "behavioural", ena
                 ports[f"i_AD{pn}{b}"] = a[b - lo] if b >= lo else zero
             for b in range(18):
                 ports[f"i_DI{pn}{b}"] = zero
-            if port_i < len(addrs):
+            if used:
                 do = Signal(n, name=f"{name}{sl}_do{pn.lower()}")
                 for b in range(n):
                     ports[f"o_DO{pn}{b}"] = do[b]
