@@ -61,7 +61,8 @@ _CARRY_BITS = contextvars.ContextVar("chebyshade_carry_bits", default=None)
 @contextlib.contextmanager
 def carry_split(bits: int | None):
     """Within the block, backends built without an explicit ``carry_bits`` split every
-    DSP-level adder wider than ``bits + 1`` into two stages (None: never)."""
+    DSP-level adder wider than ``bits + 1`` into stages of ``bits`` bits and their carry
+    (None: never)."""
     token = _CARRY_BITS.set(bits)
     try:
         yield
@@ -183,8 +184,9 @@ class AmaranthBackend(Backend):
         #: clock enable of the instantiated multipliers (``ecp5`` style: ``CE0``); default:
         #: the ``rtl.dsp.dsp_enable`` in force (None: tied high)
         self.enable = enable if enable is not None else _dsp.current_enable()
-        #: at the DSP-speed level, an adder wider than ``carry_bits + 1`` bits takes two
-        #: stages (low ``carry_bits`` bits and their carry, then the rest); None: one stage
+        #: at the DSP-speed level, an adder wider than ``carry_bits + 1`` bits takes a stage
+        #: per ``carry_bits`` bits (each the next bits and the carry before, registered with
+        #: the operands' parts above; :meth:`_add_node`); None: one stage
         self.carry_bits = carry_bits if carry_bits is not None else \
             (_CARRY_BITS.get() or cfg.carry_bits or None)
         if self.carry_bits is not None and (not isinstance(self.carry_bits, int) or self.carry_bits < 1):
@@ -623,19 +625,36 @@ class AmaranthBackend(Backend):
         base = self._name(f"{name}_add", idx)
         k = self.carry_bits
         if k and rs.width - (d if low is not None else 0) > k + 1 and max(len(p), len(q)) > k:
-            # a wide adder in two stages: the low k bits and their carry, then the high
-            # parts (registered alongside) with that carry; an operand narrower than k + 1
-            # bits is first extended by its sign (its high part is then its sign, and the
-            # carry chain of the high stage is no longer than the wider operand's high part)
-            p, q = _dsp.extend(p, k + 1), _dsp.extend(q, k + 1)
-            c1 = Signal(k + 1, name=f"{base}_lo", reset_less=True)
-            ph = Signal(p.shift_right(k).shape(), name=f"{base}_ph", reset_less=True)
-            qh = Signal(q.shift_right(k).shape(), name=f"{base}_qh", reset_less=True)
-            lo_sum = (p[:k] + (~q[:k]).as_unsigned() + 1) if sub else (p[:k] + q[:k])
-            self.m.d.sync += [c1.eq(lo_sum), ph.eq(p.shift_right(k)), qh.eq(q.shift_right(k))]
-            top = (ph - qh - 1 + c1[k]) if sub else (ph + qh + c1[k])
-            parts = ([self._delay_elem(low, 1)] if low is not None else []) + [c1[:k], top]
-            lat += 1
+            # a wide adder in n = ceil((W - 1) / k) stages (W: the result's width above any
+            # pass-through bits), the first n - 1 of c = ceil((W - 1) / n) <= k bits each:
+            # each adds the next c bits of both operands and the carry of the stage before
+            # (the first: none, or the +1 of a subtraction), registering its c-bit sum, its
+            # carry and the operands' parts above (an operand narrower than c + 1 bits is
+            # first extended by its sign, so its part above is its sign); the last adds what
+            # is left (at most c + 1 bits) with the carry.  So no stage's result, carry
+            # included, is wider than k + 1 bits: the chain an unsplit adder may have
+            width_left = rs.width - (d if low is not None else 0)
+            stages = -(-(width_left - 1) // k)
+            c = -(-(width_left - 1) // stages)
+            done, carry = [], None
+            while width_left > c + 1 and max(len(p), len(q)) > c:
+                p, q = _dsp.extend(p, c + 1), _dsp.extend(q, c + 1)
+                i = len(done)
+                sfx = "" if i == 0 else str(i + 1)
+                cs = Signal(c + 1, name=f"{base}_lo{sfx}", reset_less=True)
+                ph = Signal(p.shift_right(c).shape(), name=f"{base}_ph{sfx}", reset_less=True)
+                qh = Signal(q.shift_right(c).shape(), name=f"{base}_qh{sfx}", reset_less=True)
+                qc = (~q[:c]).as_unsigned() if sub else q[:c]
+                cin = (Const(1, 1) if sub else None) if carry is None else carry
+                chunk = p[:c] + qc if cin is None else p[:c] + qc + cin
+                self.m.d.sync += [cs.eq(chunk), ph.eq(p.shift_right(c)), qh.eq(q.shift_right(c))]
+                done.append(cs[:c])
+                carry, p, q, width_left = cs[c], ph, qh, width_left - c
+            n = len(done)
+            top = (p - q - 1 + carry) if sub else (p + q + carry)
+            parts = ([self._delay_elem(low, n)] if low is not None else []) + \
+                [self._delay_elem(e, n - 1 - i) for i, e in enumerate(done)] + [top]
+            lat += n
         else:
             top = (p - q) if sub else (p + q)
             parts = ([low] if low is not None else []) + [top]

@@ -378,8 +378,9 @@ def test_ecp5_basic_block_in_verilator(tmp_path):
 
 @pytest.mark.parametrize("bits", [4, 12])
 def test_carry_split_adders_exact(bits):
-    """With carry_split, wide DSP-level adders take two stages (low bits + carry, then the
-    rest): the same exact products/sums and quantised results, one cycle later per split."""
+    """With carry_split, wide DSP-level adders take stages of at most ``bits`` bits and a
+    carry (at 4 bits the 40-bit sums take 10 stages): the same exact products/sums and
+    quantised results, later."""
     from chebyshade.rtl.fixed import carry_split
     cfg = preset("default").replace(pipeline=4)
     fa, fb = Fmt(True, 2, 17), Fmt(True, -4, 21)
@@ -416,6 +417,42 @@ def test_carry_split_adders_exact(bits):
     assert (run.outputs["o_q"] == dut.model(ins)["o_q"]).all()
 
 
+@pytest.mark.parametrize("k", [3, 12, 16])
+@pytest.mark.parametrize("sub", [False, True], ids=["add", "sub"])
+def test_carry_split_stage_count_and_bits(k, sub):
+    """One adder of two (W - 1)-bit operands (a W-bit result) at carry_bits = k: unsplit when
+    W <= k + 1, else in the fewest stages whose results, carry included, are at most k + 1
+    bits wide: n stages with (n - 1) * k + (k + 1) >= W, i.e. n = ceil((W - 1) / k), so the
+    latency grows by n - 1 over the unsplit adder's; every sum exact against Python's
+    integers, at the operands' extremes (every carry and borrow rippling through every
+    stage) and on random values."""
+    from chebyshade.rtl.fixed import carry_split
+    cfg = preset("default").replace(pipeline=4)
+    rng = np.random.default_rng(k + 100 * sub)
+    for w in (k + 1, k + 2, 2 * k + 1, 2 * k + 2, 40):
+        f = Fmt(True, w - 1, 0)
+
+        class _Op(_Block):
+            def _inputs(self):
+                return [("i_a", f, ()), ("i_b", f, ())]
+
+            def _datapath(self, be, i_a, i_b):
+                return {"o_s": be.sub(i_a, i_b) if sub else be.add(i_a, i_b)}
+        plain = _Op(cfg=cfg)
+        with carry_split(k):
+            dut = _Op(cfg=cfg)
+        plain._MustUse__silence = True
+        stages = 1 if w <= k + 1 else -(-(w - 1) // k)
+        assert dut.latency - plain.latency == stages - 1, (w, k)
+        lo, hi = f.min_raw, f.max_raw
+        a = np.concatenate([[lo, hi, lo, hi, -1, 0, -1, hi], rng.integers(lo, hi, 200, endpoint=True)])
+        b = np.concatenate([[lo, hi, hi, lo, -1, -1, 1, 1], rng.integers(lo, hi, 200, endpoint=True)])
+        run = simulate(dut, {"i_a": a, "i_b": b})
+        assert not run.valid_errors
+        want = [(x - y) if sub else (x + y) for x, y in zip(a.tolist(), b.tolist())]
+        assert [int(v) for v in run.outputs["o_s"]] == want, (w, k)
+
+
 def _basic_block_is_the_model(dut, cfg, seed):
     """300 random scanlines (and the named extremes) through ``dut`` in Amaranth's simulator:
     every output the integer engine's :func:`model.blocks.basic_block` raw integers."""
@@ -435,7 +472,8 @@ def _basic_block_is_the_model(dut, cfg, seed):
 
 def test_carry_bits_field_splits_the_basic_block_bit_exact():
     """``Config.carry_bits`` (the field behind ``carry_split``): the basic block at the DSP
-    level with every adder wider than k + 1 bits in two stages is the model's raw integers,
+    level with every adder wider than k + 1 bits in stages of at most k bits and a carry is
+    the model's raw integers,
     with a longer latency than without; the field needs pipeline 4."""
     from chebyshade.model import ConfigError
     from chebyshade.rtl.blocks import BasicBlock
