@@ -553,7 +553,8 @@ class AmaranthBackend(Backend):
         """Terms ``(value, latency, shift, negate)`` summing to ``x * y`` (operands at
         ``lat``): one DSP product when the operands fit one multiplier; otherwise the
         operand with the larger excess over the multiplier's width is split, its low 1-2
-        excess bits as LUT-side corrections (``y`` where the bit is set, at ``lat``), or,
+        excess bits as LUT-side corrections (``y`` where the bit is set, registered: at
+        ``lat + 1``), or,
         for a larger excess, into a 17/18-bit unsigned low chunk and a high part, each
         multiplied further (partial products)."""
         if _is_const(y) and not _is_const(x):
@@ -589,7 +590,11 @@ class AmaranthBackend(Backend):
                     if (x.value >> i) & 1:
                         terms.append((y, lat, i, False))
                 else:
-                    terms.append((_fit_shape(Mux(x[i], y, 0), y.shape()), lat, i, False))
+                    # registered: an AND in front of the adder's carry chain is a LUT and a
+                    # route between them (a basic block's worst path, 5.64 ns, at 177.5 MHz)
+                    r = Signal(y.shape(), name=self._name("corr", ()), reset_less=True)
+                    self.m.d.sync += r.eq(_fit_shape(Mux(x[i], y, 0), y.shape()))
+                    terms.append((r, lat + 1, i, False))
         else:
             lo = Const(x.value & ((1 << split) - 1), split) if _is_const(x) else x[:split].as_unsigned()
             terms += self._products(_tight(lo), y, lat)
@@ -627,15 +632,23 @@ class AmaranthBackend(Backend):
         if k and rs.width - (d if low is not None else 0) > k + 1 and max(len(p), len(q)) > k:
             # a wide adder in n = ceil((W - 1) / k) stages (W: the result's width above any
             # pass-through bits), the first n - 1 of c = ceil((W - 1) / n) <= k bits each:
-            # each adds the next c bits of both operands and the carry of the stage before
-            # (the first: none, or the +1 of a subtraction), registering its c-bit sum, its
-            # carry and the operands' parts above (an operand narrower than c + 1 bits is
-            # first extended by its sign, so its part above is its sign); the last adds what
-            # is left (at most c + 1 bits) with the carry.  So no stage's result, carry
-            # included, is wider than k + 1 bits: the chain an unsplit adder may have
+            # each adds the next c bits of both operands and the carry of the stage before,
+            # registering its c-bit sum, its carry and the operands' parts above (an operand
+            # narrower than c + 1 bits is first extended by its sign, so its part above is
+            # its sign); the last adds what is left (at most c + 1 bits) with the carry.  So
+            # no stage's result, carry included, is wider than k + 1 bits: the chain an
+            # unsplit adder may have.  Every stage is written in a form yosys maps to one
+            # carry chain with nothing in front of it (``a + b``, ``a - b``, ``a + b + carry``;
+            # ``a + ~b + carry`` puts an inverter LUT on every bit of ``b``): a subtraction's
+            # first stage is ``(2^c + p_low) - q_low``, whose bit c is the carry (1: no
+            # borrow), and the parts of ``q`` above are registered inverted, so the stages
+            # after add ``p + ~q + carry`` = ``p - q - 1 + carry`` with the inversion before
+            # a register, not before a chain
             width_left = rs.width - (d if low is not None else 0)
             stages = -(-(width_left - 1) // k)
             c = -(-(width_left - 1) // stages)
+            if sub and not q.shape().signed:
+                q = Cat(q, Const(0, 1)).as_signed()          # so that ~q is -q - 1
             done, carry = [], None
             while width_left > c + 1 and max(len(p), len(q)) > c:
                 p, q = _dsp.extend(p, c + 1), _dsp.extend(q, c + 1)
@@ -644,14 +657,16 @@ class AmaranthBackend(Backend):
                 cs = Signal(c + 1, name=f"{base}_lo{sfx}", reset_less=True)
                 ph = Signal(p.shift_right(c).shape(), name=f"{base}_ph{sfx}", reset_less=True)
                 qh = Signal(q.shift_right(c).shape(), name=f"{base}_qh{sfx}", reset_less=True)
-                qc = (~q[:c]).as_unsigned() if sub else q[:c]
-                cin = (Const(1, 1) if sub else None) if carry is None else carry
-                chunk = p[:c] + qc if cin is None else p[:c] + qc + cin
-                self.m.d.sync += [cs.eq(chunk), ph.eq(p.shift_right(c)), qh.eq(q.shift_right(c))]
+                if carry is None:
+                    chunk = (Cat(p[:c], Const(1, 1)) - q[:c]) if sub else (p[:c] + q[:c])
+                    q_up = ~q.shift_right(c) if sub else q.shift_right(c)
+                else:                                        # q: inverted already if sub
+                    chunk, q_up = p[:c] + q[:c] + carry, q.shift_right(c)
+                self.m.d.sync += [cs.eq(chunk), ph.eq(p.shift_right(c)), qh.eq(q_up)]
                 done.append(cs[:c])
                 carry, p, q, width_left = cs[c], ph, qh, width_left - c
             n = len(done)
-            top = (p - q - 1 + carry) if sub else (p + q + carry)
+            top = p + q + carry                              # p - q - 1 + carry if sub
             parts = ([self._delay_elem(low, n)] if low is not None else []) + \
                 [self._delay_elem(e, n - 1 - i) for i, e in enumerate(done)] + [top]
             lat += n
