@@ -549,3 +549,58 @@ def test_beat_fifo_maps_to_block_ram_without_a_bypass(tmp_path):
     # LUT per bit for the collision; here 28 FF + 18 LUT4 against 107 + 126)
     assert cells["beat"].get("TRELLIS_FF", 0) - 72 < 40 < 72 <= cells["amaranth"]["TRELLIS_FF"] - 72
     assert cells["beat"].get("LUT4", 0) < 40 < 72 <= cells["amaranth"]["LUT4"]
+
+
+def _luts_into_carry_chains(path: Path, top: str) -> int:
+    """How many carry-chain data inputs (CCU2C A0/B0/A1/B1) of ``top`` in a yosys JSON
+    netlist a LUT4 drives: each is a LUT and a route in front of a chain."""
+    cells = json.loads(path.read_text())["modules"][top]["cells"].values()
+    lut_out = {c["connections"]["Z"][0] for c in cells if c["type"] == "LUT4"}
+    return sum(c["connections"][p][0] in lut_out for c in cells if c["type"] == "CCU2C"
+               for p in ("A0", "B0", "A1", "B1"))
+
+
+@needs_tools
+def test_carry_split_stages_synthesise_to_bare_carry_chains(tmp_path):
+    """At the DSP-speed level with ``carry_bits`` (``rtl.fixed`` ``_add_node``), sums and
+    differences of wide signed and unsigned operands, and a product with a LUT-side
+    correction (a 19-bit operand), synthesise (the ECP5 target's yosys) with no LUT in front
+    of any carry chain; the same stages written ``p + ~q + carry`` (the form before) get one
+    per bit of ``q``."""
+    from amaranth.back import verilog
+    from amaranth.hdl import Module, Signal, signed
+    from chebyshade.model.fixed import Fmt
+    from chebyshade.rtl.blocks import _Block
+    from chebyshade.rtl.fixed import carry_split
+    cfg = model.preset("default").replace(pipeline=4)
+    fs, fu, f19 = Fmt(True, 30, 0), Fmt(False, 29, 0), Fmt(True, 2, 17)
+
+    class _Op(_Block):
+        def _inputs(self):
+            return [("i_a", fs, ()), ("i_b", fs, ()), ("i_u", fu, ()), ("i_v", fu, ()),
+                    ("i_c", f19, ())]
+
+        def _datapath(self, be, i_a, i_b, i_u, i_v, i_c):
+            return {"o_s": be.add(i_a, i_b), "o_d": be.sub(i_a, i_b), "o_e": be.sub(i_u, i_v),
+                    "o_f": be.sub(i_u, i_a), "o_p": be.sub(be.mul(i_c, i_c), i_c)}
+    with carry_split(8):
+        dut = _Op(cfg=cfg)
+    t = TARGETS["ecp5"]
+    m = Module()                                        # the old form, three 9-bit stages
+    p, q = Signal(signed(27)), Signal(signed(27))
+    pr, qr = Signal(signed(27)), Signal(signed(27))
+    c1, c2, hi = Signal(9), Signal(9), Signal(signed(10))
+    m.d.sync += [pr.eq(p), qr.eq(q), c1.eq(pr[:8] + (~qr[:8]) + 1),
+                 c2.eq(pr[8:16] + (~qr[8:16]) + c1[8]), hi.eq(pr[16:] + (~qr[16:]) + c2[8])]
+    for name, top, ports in (("split", dut, None), ("old", m, [p, q, c1, c2, hi])):
+        (tmp_path / f"{name}.v").write_text(verilog.convert(top, name="t", ports=ports))
+        script = (f"read_verilog {name}.v; {t.synth_command} {' '.join(t.synth_options)} -top t; "
+                  f"write_json {name}.json")
+        r = subprocess.run([synth.yosys_exe(), "-q", "-p", script], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, r.stderr[-2000:]
+    cells = json.loads((tmp_path / "split.json").read_text())["modules"]["t"]["cells"].values()
+    assert sum(c["type"] == "CCU2C" for c in cells) >= 5 * 3      # every output split
+    assert _luts_into_carry_chains(tmp_path / "split.json", "t") == 0
+    # one inverter per bit of q that reaches a result: 8 + 8 + the 10 of the top stage
+    assert _luts_into_carry_chains(tmp_path / "old.json", "t") >= 8 + 8 + 10
