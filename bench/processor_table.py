@@ -7,7 +7,7 @@ triangles per second (= Fmax / II) placed and routed on an LFE5U-85F.
         [--synth [--pnr]] [--out build/processor_table]
 
 Configurations: the ``fpga`` preset (pipeline 4, instantiated MULT18X18D, carry chains split
-at 12 bits, delay lines in LUT RAM) with ``row_units = R`` and a shading option: ``cheap`` = the preset's (14-bit
+in stages of at most 13 bits, delay lines in LUT RAM) with ``row_units = R`` and a shading option: ``cheap`` = the preset's (14-bit
 dot products, ``I_l k`` per triangle, 2^12-entry specular table), ``full`` = the default
 preset's (16-bit, per point, square-and-multiply).  The MULT18X18D count is counted, not
 estimated: the instances in the emitted netlist of each unit (``chebyshade verilog --block

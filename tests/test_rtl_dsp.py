@@ -419,8 +419,10 @@ def test_carry_split_adders_exact(bits):
 
 @pytest.mark.parametrize("k", [3, 12, 16])
 @pytest.mark.parametrize("sub", [False, True], ids=["add", "sub"])
-def test_carry_split_stage_count_and_bits(k, sub):
-    """One adder of two (W - 1)-bit operands (a W-bit result) at carry_bits = k: unsplit when
+@pytest.mark.parametrize("sgn", [True, False], ids=["signed", "unsigned"])
+def test_carry_split_stage_count_and_bits(k, sub, sgn):
+    """One adder of two (W - 1)-bit operands, signed or unsigned (a W-bit result: an unsigned
+    difference is signed) at carry_bits = k: unsplit when
     W <= k + 1, else in the fewest stages whose results, carry included, are at most k + 1
     bits wide: n stages with (n - 1) * k + (k + 1) >= W, i.e. n = ceil((W - 1) / k), so the
     latency grows by n - 1 over the unsplit adder's; every sum exact against Python's
@@ -428,9 +430,9 @@ def test_carry_split_stage_count_and_bits(k, sub):
     stage) and on random values."""
     from chebyshade.rtl.fixed import carry_split
     cfg = preset("default").replace(pipeline=4)
-    rng = np.random.default_rng(k + 100 * sub)
+    rng = np.random.default_rng(k + 100 * sub + 1000 * sgn)
     for w in (k + 1, k + 2, 2 * k + 1, 2 * k + 2, 40):
-        f = Fmt(True, w - 1, 0)
+        f = Fmt(sgn, w - 1, 0)
 
         class _Op(_Block):
             def _inputs(self):
@@ -445,8 +447,9 @@ def test_carry_split_stage_count_and_bits(k, sub):
         stages = 1 if w <= k + 1 else -(-(w - 1) // k)
         assert dut.latency - plain.latency == stages - 1, (w, k)
         lo, hi = f.min_raw, f.max_raw
-        a = np.concatenate([[lo, hi, lo, hi, -1, 0, -1, hi], rng.integers(lo, hi, 200, endpoint=True)])
-        b = np.concatenate([[lo, hi, hi, lo, -1, -1, 1, 1], rng.integers(lo, hi, 200, endpoint=True)])
+        ends = [lo, hi, lo, hi, lo + 1, 0, hi - 1, hi]
+        a = np.concatenate([ends, rng.integers(lo, hi, 200, endpoint=True)])
+        b = np.concatenate([[lo, hi, hi, lo, lo + 1, hi, 1, 1], rng.integers(lo, hi, 200, endpoint=True)])
         run = simulate(dut, {"i_a": a, "i_b": b})
         assert not run.valid_errors
         want = [(x - y) if sub else (x + y) for x, y in zip(a.tolist(), b.tolist())]
