@@ -189,9 +189,9 @@ class Config:
       the three products).
     - ``spec_table``: 0 (specular power by square-and-multiply, the default) or k in 4..14:
       ``max(0, N.H)^n`` from a ``2^k``-entry table indexed by the quantised N.H.
-    - ``carry_bits``: 0, or k: at ``pipeline = 4`` every adder wider than k + 1 bits takes a
-      stage per k bits (each stage the next k bits and the carry of the one before, the last
-      what is left), for a carry chain of at most k + 1 bits per stage
+    - ``carry_bits``: 0, or k: at ``pipeline = 4`` every adder wider than k + 1 bits (W bits)
+      takes the fewest registered stages whose results, carry included, are at most k + 1
+      bits: ceil((W - 1) / k) stages, each the next bits and the carry of the stage before
       (:func:`rtl.fixed.carry_split`); latency grows, bits do not change.
     - ``delay_ram``: 0 (every pipeline delay line in flip-flops, the default), or k in 2..64:
       every stretch of a delay line between two taps that is at least k clocks long goes
@@ -287,7 +287,7 @@ class Config:
             raise ConfigError(f"dsp={self.dsp!r} (instantiated DSP cells) needs pipeline="
                               f"{MAX_PIPELINE} (the DSP-speed level), not pipeline={self.pipeline}")
         if self.carry_bits and self.pipeline != MAX_PIPELINE:
-            raise ConfigError(f"carry_bits={self.carry_bits} (adders split into stages of k bits) "
+            raise ConfigError(f"carry_bits={self.carry_bits} (adders split into stages of at most k + 1 bits) "
                               f"needs pipeline={MAX_PIPELINE}, not pipeline={self.pipeline}")
         if self.delay_ram == 1:
             raise ConfigError("delay_ram must be 0 (flip-flops) or an integer in [2, 64] (the "
@@ -719,11 +719,12 @@ PRESETS = {
 # streaming processor with one basic-block unit (R = 1, II = 31 clocks per triangle), DSP
 # speed with instantiated MULT18X18D, and the cheap shading of README "Shading options"
 # (shading datapath by the rule, I_l k once per triangle, specular power from a 2^12 table):
-# 8 DSPs per shade unit instead of 17; adders split into stages of at most 13 bits and a
-# carry and delay-line stretches of 4 clocks or more in LUT RAM (its basic block so built:
-# 192.6 MHz on an LFE5U-85F with 20,383 FF, against 169.8-178.4 MHz over five placements
-# when a split adder had two halves, its high half up to 28 bits; README).  `--set row_units=31` is the fully parallel streaming processor; the `default`
-# preset is the one-triangle-per-clock reading.
+# 8 DSPs per shade unit instead of 17; adders split into stages of at most 14 result bits
+# and delay-line stretches of 4 clocks or more in LUT RAM (its basic block so built: 207.7 and
+# 210.2 MHz on an LFE5U-85F at nextpnr seeds 1 and 2, 20,941 FF, against 169.8-178.4 MHz over
+# five placements when a split adder had two halves, its high half up to 28 bits; README).
+# `--set row_units=31` is the fully parallel streaming processor; the `default` preset is
+# the one-triangle-per-clock reading.
 PRESETS["fpga"] = dict(PRESETS["default"], name="fpga", pipeline=4, dsp="ecp5", row_units=1,
                        shade_frac=-1, shade_products="triangle", spec_table=12, carry_bits=13,
                        delay_ram=4)

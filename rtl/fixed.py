@@ -61,8 +61,8 @@ _CARRY_BITS = contextvars.ContextVar("chebyshade_carry_bits", default=None)
 @contextlib.contextmanager
 def carry_split(bits: int | None):
     """Within the block, backends built without an explicit ``carry_bits`` split every
-    DSP-level adder wider than ``bits + 1`` into stages of ``bits`` bits and their carry
-    (None: never)."""
+    DSP-level adder wider than ``bits + 1`` into the fewest stages of at most ``bits + 1``
+    result bits each, carry included (None: never)."""
     token = _CARRY_BITS.set(bits)
     try:
         yield
@@ -184,9 +184,10 @@ class AmaranthBackend(Backend):
         #: clock enable of the instantiated multipliers (``ecp5`` style: ``CE0``); default:
         #: the ``rtl.dsp.dsp_enable`` in force (None: tied high)
         self.enable = enable if enable is not None else _dsp.current_enable()
-        #: at the DSP-speed level, an adder wider than ``carry_bits + 1`` bits takes a stage
-        #: per ``carry_bits`` bits (each the next bits and the carry before, registered with
-        #: the operands' parts above; :meth:`_add_node`); None: one stage
+        #: at the DSP-speed level, an adder wider than ``carry_bits + 1`` bits takes the
+        #: fewest stages of at most ``carry_bits + 1`` result bits (each the next bits and the
+        #: carry before, registered with the operands' parts above; :meth:`_add_node`); None:
+        #: one stage
         self.carry_bits = carry_bits if carry_bits is not None else \
             (_CARRY_BITS.get() or cfg.carry_bits or None)
         if self.carry_bits is not None and (not isinstance(self.carry_bits, int) or self.carry_bits < 1):
