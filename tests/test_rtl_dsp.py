@@ -379,7 +379,7 @@ def test_ecp5_basic_block_in_verilator(tmp_path):
 @pytest.mark.parametrize("bits", [4, 12])
 def test_carry_split_adders_exact(bits):
     """With carry_split, wide DSP-level adders take stages of at most ``bits`` bits and a
-    carry (at 4 bits the 40-bit sums take 10 stages): the same exact products/sums and
+    carry (at 4 bits a W-bit sum takes ceil((W - 1) / 4) stages): the same exact products/sums and
     quantised results, later."""
     from chebyshade.rtl.fixed import carry_split
     cfg = preset("default").replace(pipeline=4)
