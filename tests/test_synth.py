@@ -460,6 +460,20 @@ def test_over_capacity_block_is_not_placed(monkeypatch):
     assert r["fits_by_synthesis"] is None
 
 
+def _target_synth(tmp_path: Path, name: str, top, top_name: str, ports, write: str) -> None:
+    """``top`` (an Amaranth design, ``ports`` as ``verilog.convert`` takes them) written to
+    ``<name>.v`` and synthesised by the ECP5 target's yosys script with ``write`` after it
+    (e.g. ``write_json x.json``), in ``tmp_path``; the run must succeed."""
+    from amaranth.back import verilog
+    t = TARGETS["ecp5"]
+    (tmp_path / f"{name}.v").write_text(verilog.convert(top, name=top_name, ports=ports))
+    script = (f"read_verilog {name}.v; {t.synth_command} {' '.join(t.synth_options)} "
+              f"-top {top_name}; {write}")
+    p = subprocess.run([synth.yosys_exe(), "-q", "-p", script], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+
+
 @needs_tools
 def test_slot_counters_synthesise_without_a_reset_net(tmp_path):
     """The streaming processor's free-running slot counters (``rtl.stream._count_mod``) count
@@ -467,7 +481,6 @@ def test_slot_counters_synthesise_without_a_reset_net(tmp_path):
     one in a single control set.  The twin written as ``Mux(wrap, 0, c + 1)`` gets a
     synchronous reset on the wrap compare: a control set per counter, or per bit with yosys
     0.23 (what left 2,785 flip-flops of the main job's netlist alone in their slice half)."""
-    from amaranth.back import verilog
     from amaranth.hdl import Module, Mux, Signal
     from amaranth.sim import Simulator
     from chebyshade.rtl.stream import _count_mod
@@ -497,16 +510,10 @@ def test_slot_counters_synthesise_without_a_reset_net(tmp_path):
     sim.run()
     for n in mods:
         assert seen[n] == [t % n for t in range(70)], n
-    t = TARGETS["ecp5"]
     lsr = {}
     for form in ("mask", "mux"):
         mm, _, outs = build(form)
-        (tmp_path / f"{form}.v").write_text(verilog.convert(mm, ports=outs, name="t"))
-        script = (f"read_verilog {form}.v; {t.synth_command} {' '.join(t.synth_options)} -top t; "
-                  f"write_json {form}.json")
-        p = subprocess.run([synth.yosys_exe(), "-q", "-p", script], cwd=tmp_path,
-                           capture_output=True, text=True, timeout=900)
-        assert p.returncode == 0, p.stderr[-2000:]
+        _target_synth(tmp_path, form, mm, "t", outs, f"write_json {form}.json")
         cells = json.loads((tmp_path / f"{form}.json").read_text())["modules"]["t"]["cells"].values()
         ffs = [c for c in cells if c["type"] == "TRELLIS_FF"]
         assert len(ffs) == sum((n - 1).bit_length() for n in mods)
@@ -524,22 +531,15 @@ def test_beat_fifo_maps_to_block_ram_without_a_bypass(tmp_path):
     gets one per bit).  In the ecp5 style its DP16KD are instantiated with their output
     registers on; the behavioural form (which yosys maps without them) adds one flip-flop per
     bit for the output register."""
-    from amaranth.back import verilog
     from amaranth.lib.fifo import SyncFIFOBuffered
     from chebyshade.rtl.stream import BeatFIFO
-    t = TARGETS["ecp5"]
     cells = {}
     for name, f in (("beat", BeatFIFO(width=72, depth=256, style="ecp5")),
                     ("beat_beh", BeatFIFO(width=72, depth=256)),
                     ("amaranth", SyncFIFOBuffered(width=72, depth=256))):
         ports = None if name.startswith("beat") else [f.w_data, f.w_en, f.w_rdy, f.r_data,
                                                       f.r_en, f.r_rdy]
-        (tmp_path / f"{name}.v").write_text(verilog.convert(f, name="f", ports=ports))
-        script = (f"read_verilog {name}.v; {t.synth_command} {' '.join(t.synth_options)} -top f; "
-                  f"tee -q -o {name}.json stat -json")
-        p = subprocess.run([synth.yosys_exe(), "-q", "-p", script], cwd=tmp_path,
-                           capture_output=True, text=True, timeout=900)
-        assert p.returncode == 0, p.stderr[-2000:]
+        _target_synth(tmp_path, name, f, "f", ports, f"tee -q -o {name}.json stat -json")
         cells[name] = json.loads((tmp_path / f"{name}.json").read_text())["modules"]["\\f"]["num_cells_by_type"]
     assert cells["beat"]["DP16KD"] == cells["beat_beh"]["DP16KD"] == 2 == cells["amaranth"]["DP16KD"]
     assert cells["beat_beh"].get("TRELLIS_FF", 0) - 72 - 72 < 40        # + the output register
@@ -567,7 +567,6 @@ def test_carry_split_stages_synthesise_to_bare_carry_chains(tmp_path):
     correction (a 19-bit operand), synthesise (the ECP5 target's yosys) with no LUT in front
     of any carry chain; the same stages written ``p + ~q + carry`` (the form before) get one
     per bit of ``q``."""
-    from amaranth.back import verilog
     from amaranth.hdl import Module, Signal, signed
     from chebyshade.model.fixed import Fmt
     from chebyshade.rtl.blocks import _Block
@@ -585,7 +584,6 @@ def test_carry_split_stages_synthesise_to_bare_carry_chains(tmp_path):
                     "o_f": be.sub(i_u, i_a), "o_p": be.sub(be.mul(i_c, i_c), i_c)}
     with carry_split(8):
         dut = _Op(cfg=cfg)
-    t = TARGETS["ecp5"]
     m = Module()                                        # the old form, three 9-bit stages
     p, q = Signal(signed(27)), Signal(signed(27))
     pr, qr = Signal(signed(27)), Signal(signed(27))
@@ -593,12 +591,7 @@ def test_carry_split_stages_synthesise_to_bare_carry_chains(tmp_path):
     m.d.sync += [pr.eq(p), qr.eq(q), c1.eq(pr[:8] + (~qr[:8]) + 1),
                  c2.eq(pr[8:16] + (~qr[8:16]) + c1[8]), hi.eq(pr[16:] + (~qr[16:]) + c2[8])]
     for name, top, ports in (("split", dut, None), ("old", m, [p, q, c1, c2, hi])):
-        (tmp_path / f"{name}.v").write_text(verilog.convert(top, name="t", ports=ports))
-        script = (f"read_verilog {name}.v; {t.synth_command} {' '.join(t.synth_options)} -top t; "
-                  f"write_json {name}.json")
-        r = subprocess.run([synth.yosys_exe(), "-q", "-p", script], cwd=tmp_path,
-                           capture_output=True, text=True, timeout=900)
-        assert r.returncode == 0, r.stderr[-2000:]
+        _target_synth(tmp_path, name, top, "t", ports, f"write_json {name}.json")
     cells = json.loads((tmp_path / "split.json").read_text())["modules"]["t"]["cells"].values()
     assert sum(c["type"] == "CCU2C" for c in cells) >= 5 * 3      # every output split
     assert _luts_into_carry_chains(tmp_path / "split.json", "t") == 0
