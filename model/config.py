@@ -720,9 +720,10 @@ PRESETS = {
 # speed with instantiated MULT18X18D, and the cheap shading of README "Shading options"
 # (shading datapath by the rule, I_l k once per triangle, specular power from a 2^12 table):
 # 8 DSPs per shade unit instead of 17; adders split into stages of at most 14 result bits
-# and delay-line stretches of 4 clocks or more in LUT RAM (its basic block so built: 207.7 and
-# 210.2 MHz on an LFE5U-85F at nextpnr seeds 1 and 2, 20,941 FF, against 169.8-178.4 MHz over
-# five placements when a split adder had two halves, its high half up to 28 bits; README).
+# and delay-line stretches of 4 clocks or more in LUT RAM (its basic block so built: 207.7,
+# 210.2 and 197.8 MHz on an LFE5U-85F at nextpnr seeds 1, 2 and 5, seeds 3 and 4 not routed,
+# 20,941 FF, against 169.8-178.4 MHz over five placements when a split adder had two halves,
+# its high half up to 28 bits; README).
 # `--set row_units=31` is the fully parallel streaming processor; the `default` preset is
 # the one-triangle-per-clock reading.
 PRESETS["fpga"] = dict(PRESETS["default"], name="fpga", pipeline=4, dsp="ecp5", row_units=1,
