@@ -199,6 +199,13 @@ class Config:
       flip-flop; longer stretches in several such stages; :meth:`rtl.fixed.AmaranthBackend.finish`):
       ECP5 ``DPR16X4`` hold 64 bit-clocks in about 3 slices where flip-flops take 32.  Neither
       the bits nor the latency change.
+    - ``delay_ebr``: 0 (off, the default), or k in 3..513: every stretch of a delay line whose
+      block-RAM part (the stretch less the tap's own flip-flop, and less a first flip-flop
+      where it starts at the line's origin) is k..513 clocks goes through block RAM instead
+      (checked before ``delay_ram``): the stretches of one length in one block, a 512-entry
+      RAM of their words side by side (ECP5: ``ceil(bits / 36)`` DP16KD in the 512 x 36
+      form with the output register, :func:`rtl.ebr.fifo_ram`) written every clock and read
+      ``length - 2`` entries behind.  Neither the bits nor the latency change.
     - ``dsp``: the multipliers of the netlist at ``pipeline = 4`` (:data:`DSP_CELLS`):
       ``generic`` or ``ecp5`` (instantiated MULT18X18D; the Verilog then needs the cell's
       model to simulate, which ``chebyshade verilog`` writes beside it).  Amaranth's
@@ -232,6 +239,7 @@ class Config:
     dsp: str = "generic"
     carry_bits: int = 0
     delay_ram: int = 0
+    delay_ebr: int = 0
 
     FIELDS = {
         "w": W_CHOICES, "theta_max_deg": (0.5, 90.0), "form": FORMS, "var": VARS, "fit": FITS,
@@ -241,6 +249,7 @@ class Config:
         "pipeline": (0, MAX_PIPELINE), "arch": ARCHS, "deg_rsqrt": (1, 6), "newton": (0, 2),
         "shade_frac": (-1, 28), "shade_products": SHADE_PRODUCTS, "spec_table": (0, SPEC_TABLE_BITS[1]),
         "dsp": DSP_CELLS, "carry_bits": (0, 48), "delay_ram": (0, 64),
+        "delay_ebr": (0, 513),
     }
     FIELDS["row_units"] = (1, 31)
 
@@ -293,6 +302,10 @@ class Config:
             raise ConfigError("delay_ram must be 0 (flip-flops) or an integer in [2, 64] (the "
                               "shortest delay stretch put in LUT RAM: a RAM write, a read and "
                               "a flip-flop take 2 clocks at least), not 1")
+        if self.delay_ebr in (1, 2):
+            raise ConfigError(f"delay_ebr must be 0 (off) or an integer in [3, 513] (the shortest "
+                              f"block-RAM stretch: a write, the read latch and the output "
+                              f"register take 3 clocks), not {self.delay_ebr}")
         # width validation: build the derived formats and dry-run the exact widths
         self.derived.check_words()
 
@@ -720,7 +733,9 @@ PRESETS = {
 # speed with instantiated MULT18X18D, and the cheap shading of README "Shading options"
 # (shading datapath by the rule, I_l k once per triangle, specular power from a 2^12 table):
 # 8 DSPs per shade unit instead of 17; adders split into stages of at most 14 result bits
-# and delay-line stretches of 4 clocks or more in LUT RAM (its basic block so built: 207.7,
+# and delay-line stretches of 4 clocks or more in block RAM (DP16KD; the main job's 61 for the
+# FIFO and the tables become 143 of the device's 208) rather than LUT RAM, where they were
+# when its basic block was built: 207.7,
 # 210.2 and 197.8 MHz on an LFE5U-85F at nextpnr seeds 1, 2 and 5, seeds 3 and 4 not routed,
 # 20,941 FF, against 169.8-178.4 MHz over five placements when a split adder had two halves,
 # its high half up to 28 bits; README).
@@ -728,7 +743,7 @@ PRESETS = {
 # the one-triangle-per-clock reading.
 PRESETS["fpga"] = dict(PRESETS["default"], name="fpga", pipeline=4, dsp="ecp5", row_units=1,
                        shade_frac=-1, shade_products="triangle", spec_table=12, carry_bits=13,
-                       delay_ram=4)
+                       delay_ram=4, delay_ebr=4)
 
 
 def preset(name: str) -> Config:

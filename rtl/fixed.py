@@ -54,6 +54,10 @@ __all__ = ["AmaranthBackend", "AVal", "shape_of", "DSP_LEVEL", "carry_split"]
 
 #: ``cfg.pipeline`` of the DSP-speed pipeline (see the module docstring)
 DSP_LEVEL = 4
+#: the longest delay one block-RAM stage of a delay line gives (``Config.delay_ebr``): a
+#: 512-entry RAM read ``lb - 2`` entries behind its write, then its read latch and output
+#: register
+EBR_MAX_DELAY = 513
 
 _CARRY_BITS = contextvars.ContextVar("chebyshade_carry_bits", default=None)
 
@@ -200,7 +204,8 @@ class AmaranthBackend(Backend):
         self._finished = False
         self._mem_names: dict[str, int] = {}
         #: after :meth:`finish`: flip-flop bits and LUT-RAM stages of the delay lines
-        self.delay_stats = {"ff_bits": 0, "ram_stages": 0, "ram_bits": 0}
+        self.delay_stats = {"ff_bits": 0, "ram_stages": 0, "ram_bits": 0, "ebr_groups": 0,
+                            "ebr_bits": 0, "ebr_instances": 0}
         self._names: dict[str, int] = {}
 
     # --- naming -----------------------------------------------------------------------
@@ -280,11 +285,27 @@ class AmaranthBackend(Backend):
             return
         self._finished = True
         k = self.cfg.delay_ram
+        kb = self.cfg.delay_ebr
         st = self.delay_stats
+        ebr = {}                          # block-RAM length -> [(input, output register)]
         for e, base, taps in self._chains.values():
             prev, at = e, 0
             for d in sorted(taps):
                 L = d - at
+                lb = L - 1 - (at == 0)    # the block-RAM part: after a first flip-flop
+                if kb and kb <= lb <= EBR_MAX_DELAY:
+                    if at == 0:
+                        first = Signal(e.shape(), name=f"{base}_d1", reset_less=True)
+                        self.m.d.sync += first.eq(prev)
+                        st["ff_bits"] += len(first)
+                        prev, at = first, 1
+                    out = Signal(e.shape(), name=f"{base}_d{d - 1}")
+                    ebr.setdefault(lb, []).append((prev, out))
+                    st["ebr_bits"] += len(out) * lb
+                    self.m.d.sync += taps[d].eq(out)
+                    st["ff_bits"] += len(taps[d])
+                    prev, at = out, d - 1
+                    continue
                 if k and at == 0 and L - 1 >= k:
                     # a flip-flop first: the origin may be logic, which a memory's write
                     # port would then end
@@ -322,6 +343,38 @@ class AmaranthBackend(Backend):
                         st["ff_bits"] += len(nxt)
                         prev = nxt
                 prev, at = taps[d], d
+        for g, (lb, lines) in enumerate(sorted(ebr.items())):
+            self._ebr_group(lb, lines, g)
+
+    def _ebr_group(self, lb: int, lines: list, g: int):
+        """The ``(input, output)`` pairs of ``lines``, each output its input ``lb`` clocks
+        later (``3 <= lb <=`` :data:`EBR_MAX_DELAY`), through one 512-entry block RAM of
+        their concatenated words (:func:`rtl.ebr.fifo_ram`; ``ceil(bits / 36)`` DP16KD in the
+        ``ecp5`` style): written every clock at a free-running 9-bit address ``wa``, its
+        read latch loaded every clock from ``ra = wa - (lb - 2)`` (an entry written
+        ``lb - 2`` clocks before, never the one being written), its output register next:
+        ``lb`` clocks in all.  The RAM, the latch and the register start as zeros like the
+        flip-flops; under a clock enable (:func:`rtl.dsp.dsp_enable` in the ``ecp5`` style,
+        an ``EnableInserter`` otherwise) writes, reads and counters hold together.  Group
+        ``g``'s counters start at ``2 lb`` and ``lb`` (``wa``, ``ra``) so that no two
+        groups' counters are the same logic for synthesis to merge."""
+        from .ebr import fifo_ram, instances
+        p = lb - 2
+        name = "__".join(self._scope + [f"ebr{lb}"])
+        wa = Signal(9, name=f"{name}_wa", init=(2 * lb) % 512, reset_less=True)
+        ra = Signal(9, name=f"{name}_ra", init=(2 * lb - p) % 512, reset_less=True)
+        self.m.d.sync += [wa.eq(wa + 1), ra.eq(ra + 1)]
+        en = Const(1, 1) if self.dsp != "ecp5" or self.enable is None else self.enable
+        word = Cat(*(Value.cast(i).as_unsigned() for i, _ in lines))
+        q = fifo_ram(self.m, width=len(word), depth=512, w_en=en, w_addr=wa, w_data=word,
+                     r_en1=en, r_addr=ra, r_en2=en, style=self.dsp, name=name)
+        pos = 0
+        for _, o in lines:
+            self.m.d.comb += o.eq(q[pos:pos + len(o)])
+            pos += len(o)
+        st = self.delay_stats
+        st["ebr_groups"] += 1
+        st["ebr_instances"] += instances(len(word), 512, self.dsp)
 
     def _ram_stage(self, src: Value, out: Signal, q: int, name: str):
         """``out`` = ``src`` delayed by ``q + 1`` clocks (``1 <= q <= 16``) through a 16-deep

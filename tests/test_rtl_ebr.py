@@ -11,6 +11,8 @@ from amaranth.back import verilog
 from amaranth.hdl import Cat, ClockDomain, Elaboratable, Module, Signal
 from amaranth.sim import Simulator
 
+from chebyshade.model import preset
+from chebyshade.model.fixed import Fmt
 from chebyshade.rtl import ebr
 from chebyshade.rtl.stream import BeatFIFO
 from test_rtl_dsp import O0, _TB, _have_verilator, _simulate
@@ -256,3 +258,113 @@ def test_rom_dp16kd_in_verilator_equals_behavioural(tmp_path):
                 at += w
                 t_at += 1
         assert got_v[c + 1] == want, f"clock {c}"
+
+
+# --- delay lines in block RAM (Config.delay_ebr; rtl.fixed.AmaranthBackend.finish) ----------
+#: taps of the delay lines: stretches of 1, 2, 3, 16, 17, 18 and 40 clocks between them
+_TAPS = (1, 3, 6, 22, 39, 57, 97)
+_X, _Y = Fmt(True, 10, 19), Fmt(False, 8, 12)     # 30 + 20 bits: two DP16KD per length
+
+
+class DelayProbe(Elaboratable):
+    """The delay lines of two inputs ``x`` (30-bit signed) and ``y`` (20-bit unsigned) to the
+    taps :data:`_TAPS`, built by the backend with ``delay_ebr = kb`` and ``delay_ram = kr``
+    in ``style``; ``i = {en, y, x}`` (``en``: the clock enable when ``gated``: an
+    ``EnableInserter`` on the flip-flops and memories, the backend's ``enable`` for the
+    instances), ``o`` = every tap of ``x`` then of ``y``, packed as unsigned words."""
+
+    def __init__(self, style, kb, kr=0, gated=False):
+        from amaranth.hdl import EnableInserter
+        from chebyshade.rtl.fixed import AmaranthBackend
+        cfg = preset("default").replace(pipeline=3, delay_ebr=kb, delay_ram=kr)
+        self.i = Signal(_X.width + _Y.width + 1)
+        self.en = self.i[-1]
+        m = Module()
+        self.be = AmaranthBackend(cfg, m, dsp=style, enable=self.en if gated else None)
+        x = self.be.input(self.i[:_X.width], _X, ())
+        y = self.be.input(self.i[_X.width:-1], _Y, ())
+        taps = [self.be.delay(v, d).raw[()] for v in (x, y) for d in _TAPS]
+        self.be.finish()
+        self.o = Signal(sum(len(t) for t in taps))
+        m.d.comb += self.o.eq(Cat(*(t.as_unsigned() for t in taps)))
+        self.m = EnableInserter(self.en)(m) if gated else m
+
+    def elaborate(self, platform):
+        top = Module()
+        top.submodules.lines = self.m
+        return top
+
+
+def _delay_run(n: int, seed: int, gated: bool):
+    """Random ``x``, ``y`` (every extreme first) and enables (60 % high when ``gated``):
+    the packed input words, and the probe's output after each clock's edge computed from
+    the inputs alone (tap d = the d-th last value taken in an enabled clock, 0 before)."""
+    rng = np.random.default_rng(seed)
+    xs = [_X.min_raw, _X.max_raw, 0, -1] + rng.integers(_X.min_raw, _X.max_raw, n - 4, endpoint=True).tolist()
+    ys = [0, _Y.max_raw, _Y.max_raw, 1] + rng.integers(0, _Y.max_raw, n - 4, endpoint=True).tolist()
+    ens = (rng.random(n) < 0.6).astype(int).tolist() if gated else [1] * n
+    words, want, hx, hy = [], [], [], []
+    for c in range(n):
+        words.append((xs[c] & ((1 << _X.width) - 1)) | ys[c] << _X.width | ens[c] << (_X.width + _Y.width))
+        if ens[c]:
+            hx.append(xs[c])
+            hy.append(ys[c])
+        o, at = 0, 0
+        for h, f in ((hx, _X), (hy, _Y)):
+            for d in _TAPS:
+                o |= ((h[-d] if len(h) >= d else 0) & ((1 << f.width) - 1)) << at
+                at += f.width
+        want.append(o)
+    return words, want
+
+
+# (delay_ebr, delay_ram) -> block-RAM lengths, by hand: a stretch of L clocks from the line's
+# last position (the tap before, or the register before that tap's where the stretch before
+# went through block RAM) is block RAM over L - 1 clocks (L - 2 and a first flip-flop from
+# the origin) when that is at least kb, then the tap's flip-flop: kb = 3: 16 - 1, 18 - 1,
+# 19 - 1, 41 - 1; kb = 17: 16 and 17 too short (flip-flops), then 18 - 1, 41 - 1; kb = 4
+# with LUT RAM from 2: the 3-clock stretch a LUT-RAM stage (one per line), then 17 - 1,
+# 18 - 1, 19 - 1, 41 - 1
+_EBR_LENGTHS = {(3, 0): ((15, 17, 18, 40), 0), (17, 0): ((17, 40), 0), (4, 2): ((16, 17, 18, 40), 2)}
+
+
+@pytest.mark.parametrize("kb,kr", list(_EBR_LENGTHS))
+@pytest.mark.parametrize("gated", [False, True], ids=["free", "enable"])
+def test_delay_lines_in_block_ram_are_the_flip_flop_lines(kb, kr, gated):
+    """``delay_ebr = kb``: in Amaranth's simulator (the behavioural RAM), every tap of both
+    lines holds in every clock from the first the input ``d`` enabled clocks earlier (zeros
+    before, as flip-flops start), with and without a random clock enable; the stretches in
+    block RAM are the ones counted by hand, both lines' words of one length in one RAM."""
+    lengths, ram_stages = _EBR_LENGTHS[(kb, kr)]
+    probe = DelayProbe("behavioural", kb, kr, gated)
+    st = probe.be.delay_stats
+    assert st["ebr_groups"] == len(lengths) and st["ram_stages"] == ram_stages
+    assert st["ebr_bits"] == (_X.width + _Y.width) * sum(lengths) and st["ebr_instances"] == 0
+    words, want = _delay_run(400, seed=kb + 10 * kr + 100 * gated, gated=gated)
+    got = _simulate(probe, words, 0)
+    bad = next((c for c, (g, w) in enumerate(zip(got, want)) if g != w), None)
+    assert bad is None, f"clock {bad}"
+
+
+@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
+@pytest.mark.parametrize("gated", [False, True], ids=["free", "enable"])
+def test_delay_lines_in_dp16kd_in_verilator(tmp_path, gated):
+    """The ecp5 style: each length's 50-bit word in two DP16KD (512 x 36, output register
+    on; clock enables on CEA byte enables / CEB / OCE when ``gated``), simulated by
+    Verilator with the DP16KD model: every tap in every clock is the input history's (the
+    expectation computed from the inputs, not from either simulation)."""
+    probe = DelayProbe("ecp5", 3, 0, gated)
+    assert probe.be.delay_stats["ebr_instances"] == 2 * 4
+    text = _verilog(DelayProbe("ecp5", 3, 0, gated))    # (a probe converts once)
+    assert len([ln for ln in text.splitlines() if ln.strip().startswith("DP16KD ")]) == 8
+    n = 700                                   # past 512 clocks: the RAM's addresses wrap
+    words, want = _delay_run(n, seed=7 + gated, gated=gated)
+    assert _verilator_outputs(tmp_path, probe, words, n) == want
+
+
+def test_delay_ebr_field():
+    from chebyshade.model import ConfigError
+    with pytest.raises(ConfigError, match="delay_ebr must be 0"):
+        preset("default").replace(delay_ebr=2)
+    with pytest.raises(ConfigError, match="delay_ebr must be an integer in"):
+        preset("default").replace(delay_ebr=514)

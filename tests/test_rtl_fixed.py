@@ -181,7 +181,8 @@ def test_delays_are_shared():
     c = be.delay(be.const(3, f), 4)                   # constants are never registered
     assert len(be._delays) == 9 and c.lat == 4
     be.finish()
-    assert be.delay_stats == {"ff_bits": 3 * 6 * 5, "ram_stages": 0, "ram_bits": 0}
+    assert be.delay_stats == {"ff_bits": 3 * 6 * 5, "ram_stages": 0, "ram_bits": 0,
+                              "ebr_groups": 0, "ebr_bits": 0, "ebr_instances": 0}
     with pytest.raises(RuntimeError, match="after finish"):
         be.delay(v, 7)
     Fragment.get(m, None)                             # elaborated: no UnusedElaboratable

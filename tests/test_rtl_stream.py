@@ -100,11 +100,13 @@ for _k, _kw in SHADING.items():
 
 #: delay lines in LUT RAM (``delay_ram``) in the streaming core at the DSP-speed level
 FAST["cheap3-R1-p4-ram"] = FAST["cheap3-R1-p4"].replace(delay_ram=3)
+#: and in block RAM (``delay_ebr``, the behavioural RAM) from 3 clocks, LUT RAM below
+FAST["cheap3-R1-p4-ebr"] = FAST["cheap3-R1-p4"].replace(delay_ebr=3, delay_ram=2)
 
 
 #: the single shading options at the DSP-speed level run in the slow tier (6 s each); the
 #: default tier keeps each at pipeline 1 and their combination (cheap) at both levels, with
-#: and without delay lines in LUT RAM
+#: and without delay lines in LUT RAM or block RAM
 FAST_SLOW = {"frac3-R1-p4", "tri3-R1-p4"}
 
 
