@@ -7,15 +7,15 @@ triangles per second (= Fmax / II) placed and routed on an LFE5U-85F.
         [--synth [--pnr]] [--out build/processor_table]
 
 Configurations: the ``fpga`` preset (pipeline 4, instantiated MULT18X18D, carry chains split
-in stages of at most 13 bits, delay lines in LUT RAM) with ``row_units = R`` and a shading option: ``cheap`` = the preset's (14-bit
+in stages of at most 13 bits, delay lines in block RAM from 4 clocks) with ``row_units = R`` and a shading option: ``cheap`` = the preset's (14-bit
 dot products, ``I_l k`` per triangle, 2^12-entry specular table), ``full`` = the default
 preset's (16-bit, per point, square-and-multiply).  The MULT18X18D count is counted, not
 estimated: the instances in the emitted netlist of each unit (``chebyshade verilog --block
 basic_block`` ... at that configuration) times the schedule's unit counts (R' basic blocks
 used, 1 dichotomy, P shade units, 1 shade-inputs unit when the shading has one: the
-sidecar's ``protocol.units``).  EBR: P x the
-shade unit's table EBRs, plus the output FIFO's (``fifo_depth`` entries of the beat width
-in 512 x 36 blocks; model.cost).  Synthesis: ``chebyshade synth --block
+sidecar's ``protocol.units``).  EBR: the units' DP16KD counted the same way (their delay
+lines' block-RAM stages, ``delay_ebr``, and the shade units' specular tables), plus the
+output FIFO's (``fifo_depth`` entries of the beat width in 512 x 36 blocks; model.cost).  Synthesis: ``chebyshade synth --block
 stream_processor`` (gen.synth.synth_block); a block over the LFE5U-85F's DSPs is synthesised
 but not placed.  A benchmark: numbers are quoted in the README, never asserted.  Results are
 kept per row in ``OUT/<tag>.json`` and reused (delete one to redo it); the table goes to
@@ -35,7 +35,7 @@ from chebyshade.gen.synth import synth_block
 from chebyshade.gen.verilog import generate, top_name
 from chebyshade.model import schedule as ms
 from chebyshade.model.config import preset
-from chebyshade.model.cost import fifo_ebr_estimate, shade_cost
+from chebyshade.model.cost import fifo_ebr_estimate
 from chebyshade.model.target import target as get_target
 from chebyshade.rtl.stream import StreamProcessor, out_layout
 
@@ -49,13 +49,16 @@ def config(R: int, shading: str):
 
 
 def unit_cells(cfg, build: Path) -> dict:
-    """MULT18X18D instances per unit, from each unit's emitted netlist and sidecar."""
+    """``{unit: (MULT18X18D, DP16KD)}``: the instances in each unit's emitted netlist (its
+    sidecar's ``cells``): the multipliers; the block RAMs of its delay lines and tables."""
     out = {}
     for b in UNITS:
         if b == "shade_inputs" and not ms.has_shade_inputs(cfg):
             continue
         sc = json.loads((generate(cfg, b, build) / f"{top_name(b)}.json").read_text())
-        out[b] = (sc.get("cells") or {}).get("count", 0)
+        inst = (sc.get("cells") or {}).get("instances") or {}
+        out[b] = ((inst.get("MULT18X18D") or {}).get("count", 0),
+                  (inst.get("DP16KD") or {}).get("count", 0))
     return out
 
 
@@ -68,14 +71,15 @@ def row(R: int, shading: str, args) -> dict:
     units = dut.protocol()["units"]             # the sidecar's unit counts
     n = {"basic_block": units["basic_block_units"], "dichotomy": units["dichotomy_units"],
          "shade": units["shade_units"], "shade_inputs": units["shade_input_units"]}
-    dsp = sum(cells[b] * n[b] for b in cells)
-    ebr = s.shade_units * shade_cost(cfg)["table_ebr"]
+    dsp = sum(cells[b][0] * n[b] for b in cells)
+    ebr = sum(cells[b][1] * n[b] for b in cells)
     fifo = fifo_ebr_estimate(dut.fifo_depth, out_layout(cfg).size)
     ecp5 = get_target("ecp5")
     fit = next((d.name for d in ecp5.devices if d.dsp >= dsp), None)
     r = {"R": R, "shading": shading, "config": cfg.name, "units": s.units,
          "shade_units": s.shade_units, "ii": s.II, "latency": dut.latency,
-         "mult18x18d": dsp, "mult18x18d_per_unit": cells, "table_ebr": ebr,
+         "mult18x18d": dsp, "mult18x18d_per_unit": {b: c[0] for b, c in cells.items()},
+         "unit_ebr_per_unit": {b: c[1] for b, c in cells.items()}, "unit_ebr": ebr,
          "fifo_depth": dut.fifo_depth, "fifo_ebr": fifo, "ebr_estimate": ebr + fifo,
          "fits_by_dsp": fit}
     if args.synth:
@@ -95,7 +99,7 @@ def row(R: int, shading: str, args) -> dict:
 
 
 def markdown(rows) -> str:
-    cols = ["R", "shading", "units", "shade_units", "ii", "latency", "mult18x18d", "table_ebr",
+    cols = ["R", "shading", "units", "shade_units", "ii", "latency", "mult18x18d", "unit_ebr",
             "fifo_depth", "fifo_ebr", "ebr_estimate",
             "fits_by_dsp", "lut4_equiv", "ff", "ebr", "fits_by_synthesis", "fmax_mhz",
             "triangles_per_second"]

@@ -149,8 +149,10 @@ def cells_file(top: str) -> str:
 _MORE_CELLS = {
     "ecp5": {"DP16KD": "block RAMs with their output registers (REGMODE_A = REGMODE_B = "
                        "OUTREG, GSR disabled; rtl/ebr.py): a streaming processor's output FIFO "
-                       "(512 x 36 pseudo-dual-port, OCEA = OCEB) and the specular tables at the "
-                       "DSP-speed level (two-port ROMs, INITVAL_00-3F)"},
+                       "(512 x 36 pseudo-dual-port, OCEA = OCEB), the specular tables at the "
+                       "DSP-speed level (two-port ROMs, INITVAL_00-3F) and, with delay_ebr, "
+                       "the delay lines' block-RAM stages (512 x 36 pseudo-dual-port written "
+                       "every clock, read a fixed number of entries behind)"},
 }
 
 

@@ -73,6 +73,8 @@ def fifo_ram(m: Module, *, width: int, depth: int, w_en, w_addr, w_data, r_en1, 
     :data:`MAX_DEPTH`, else (or in another style) the behavioural form."""
     if not instances(width, depth, style):
         mem = Memory(shape=unsigned(width), depth=depth, init=[], attrs={"no_rw_check": 1})
+        # a submodule of m: used exactly when m is (whose own use is checked)
+        mem._MustUse__silence = True
         m.submodules[name] = mem
         wp = mem.write_port()
         rp = mem.read_port(domain="sync")

@@ -343,10 +343,10 @@ class AmaranthBackend(Backend):
                         st["ff_bits"] += len(nxt)
                         prev = nxt
                 prev, at = taps[d], d
-        for g, (lb, lines) in enumerate(sorted(ebr.items())):
-            self._ebr_group(lb, lines, g)
+        for lb, lines in sorted(ebr.items()):
+            self._ebr_group(lb, lines)
 
-    def _ebr_group(self, lb: int, lines: list, g: int):
+    def _ebr_group(self, lb: int, lines: list):
         """The ``(input, output)`` pairs of ``lines``, each output its input ``lb`` clocks
         later (``3 <= lb <=`` :data:`EBR_MAX_DELAY`), through one 512-entry block RAM of
         their concatenated words (:func:`rtl.ebr.fifo_ram`; ``ceil(bits / 36)`` DP16KD in the
@@ -355,8 +355,8 @@ class AmaranthBackend(Backend):
         ``lb - 2`` clocks before, never the one being written), its output register next:
         ``lb`` clocks in all.  The RAM, the latch and the register start as zeros like the
         flip-flops; under a clock enable (:func:`rtl.dsp.dsp_enable` in the ``ecp5`` style,
-        an ``EnableInserter`` otherwise) writes, reads and counters hold together.  Group
-        ``g``'s counters start at ``2 lb`` and ``lb`` (``wa``, ``ra``) so that no two
+        an ``EnableInserter`` otherwise) writes, reads and counters hold together.  The
+        group's counters start at ``2 lb`` and ``lb + 2`` (``wa``, ``ra``) so that no two
         groups' counters are the same logic for synthesis to merge."""
         from .ebr import fifo_ram, instances
         p = lb - 2
