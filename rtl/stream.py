@@ -891,7 +891,7 @@ class StreamProcessor(wiring.Component):
             rows_done[r] = (o.unit, wt)
             flag_bits.append(store(bunits[o.unit].o_flag, wt, [s.flag_time], f"flag_row{r}")[s.flag_time])
         # normal(c, p): chunk c's point c.lo + p, as (read in clock c.issue, in c.issue + L_s)
-        normal = self._normal_buffers(core, bunits, rows_done, at, select, W)
+        normal = self._normal_buffers(core, bunits, rows_done, select, counter, W)
 
         for u, b in enumerate(bunits):
             ops = sorted([o for o in s.cols + s.rows if o.unit == u], key=lambda o: o.issue % II)
@@ -1033,7 +1033,7 @@ class StreamProcessor(wiring.Component):
                      self.o_row.payload.eq(fifo.r_data), self.o_row.valid.eq(fifo.r_rdy),
                      fifo.r_en.eq(self.o_row.ready)]
 
-    def _normal_buffers(self, core, bunits, rows_done, at, select, W):
+    def _normal_buffers(self, core, bunits, rows_done, select, counter, W):
         """The row evaluations' lattice normals on their way to the shade bank and the beats:
         small memories per (shade unit ``p``, basic-block unit ``u``) holding the normal of
         every chunk point that unit ``p`` shades and unit ``u`` computed (a second, third ...
@@ -1049,7 +1049,8 @@ class StreamProcessor(wiring.Component):
         shade results are captured (``issue + L_s``: the beat's normal, registered with the
         diffuse and specular values).  A value read up to ``K * II`` clocks after its write
         sits in bank ``(slot count - write clock // II) mod K`` of ``K`` (a power of two) banks
-        (the slot count advances once per ``II``), the memory equivalent of :func:`store`'s
+        (the slot count advances once per ``II``; each buffer counts a copy of its own), the
+        memory equivalent of :func:`store`'s
         chain of copies.  A buffer of one entry and one bank is a register.  Staged
         (:func:`nbuf_stages`, the schedule's ``lat["nbuf"]`` = 3): the write's enable, address
         and data are registered, so the entry lands one clock later (``issue + L_b + 1``), and
@@ -1093,21 +1094,22 @@ class StreamProcessor(wiring.Component):
         K = max(1, max(-(-((c.issue + Ls - dr) - (wt + dw)) // II) for es in ents.values()
                        for (wt, _), cs in es.items() for c in cs))
         kb = (K - 1).bit_length()
-        # the slot count (free-running, like the slot clock) and, for the registered read
-        # addresses, the count of the next clock
-        count = Signal(kb, name="slot_count", reset_less=True)
-        count_n = Signal(kb, name="slot_count_next", reset_less=True)
-        if kb:
-            with core.If(at(II - 1)):
-                core.d.sync += count.eq(count + 1)
-            with core.If(at(II - 2)):
-                core.d.sync += count_n.eq(count_n + 1)
-        banks = {}
 
-        def bank(off, nxt=False):
-            if (off, nxt) not in banks:
-                banks[(off, nxt)] = ((count_n if nxt else count) - off)[:kb]
-            return banks[(off, nxt)]
+        def slot_count(name):
+            """The slot count (free-running, like the slot clock: +1 in the clock where the
+            slot clock is at ``II - 1``) and, for the registered read addresses, the count of
+            the next clock (+1 at ``II - 2``), counted by each buffer from a slot-clock copy of
+            its own (:func:`counter`), so every copy counts itself and none is merged: one
+            shared count reached the far buffers' write-enable decodes through 8.5 ns of
+            routing, the ninth design's routed critical path (95.8 MHz)."""
+            ph = counter(core, f"{name}_bank")
+            count = Signal(kb, name=f"{name}_count", reset_less=True)
+            count_n = Signal(kb, name=f"{name}_count_next", reset_less=True)
+            with core.If(ph == (II - 1) % II):
+                core.d.sync += count.eq(count + 1)
+            with core.If(ph == (II - 2) % II):
+                core.d.sync += count_n.eq(count_n + 1)
+            return count, count_n
 
         def delayed(v, name):
             return _register_chain(core.d.sync, v, outs, name)
@@ -1121,7 +1123,9 @@ class StreamProcessor(wiring.Component):
         self.normal_buffers = []
         for (p, u, k), es in ents.items():
             eb = (len(es) - 1).bit_length()
-            addrs = {}
+            nm = f"nbuf{p}_{u}_{k}"
+            addrs, banks = {}, {}
+            counts = slot_count(nm) if kb else None
 
             def addr(e, clock, nxt=False):
                 """Entry ``e`` in the bank that clock ``clock`` (of its triangle) sees (``nxt``:
@@ -1129,7 +1133,9 @@ class StreamProcessor(wiring.Component):
                 key = (e, clock // II % (1 << kb), nxt)
                 if key not in addrs:
                     a = Const(e, eb) if eb else Const(0, 0)
-                    addrs[key] = Cat(a, bank(key[1], nxt)) if kb else a
+                    if kb and key[1:] not in banks:
+                        banks[key[1:]] = (counts[1 if nxt else 0] - key[1])[:kb]
+                    addrs[key] = Cat(a, banks[key[1:]]) if kb else a
                 return addrs[key]
 
             wen, wdata, waddr, r1, r2 = [zero] * II, [None] * II, [None] * II, [None] * II, [None] * II
@@ -1152,7 +1158,6 @@ class StreamProcessor(wiring.Component):
             self.normal_buffers.append({"shade_unit": p, "row_unit": u, "k": k, "entries": len(es),
                                         "banks": 1 << kb, "depth": 1 << ab, "width": VW,
                                         "memories": 1 << (ab - lb) if ab else 0})
-            nm = f"nbuf{p}_{u}_{k}"
             we, wd = select(wen, f"{nm}_we", core, 1), select(wdata, f"{nm}_wd", core, VW)
             wa = select(waddr, f"{nm}_wa", core, ab) if ab else None
             if not staged:

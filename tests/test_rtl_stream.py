@@ -416,16 +416,20 @@ def test_without_credits_a_full_fifo_loses_beats():
 
 
 def test_slot_counters_per_group_and_multipliers_run_free():
-    """Every mux slice and clock-enable group has a slot counter of its own (no shared select
-    with thousands of loads: in the main job's synthesis no net but the clock, the reset and
-    the output FIFO's has more than 908 sinks), and the multipliers of the ecp5 style have
-    CE0 tied high."""
+    """Every mux slice, clock-enable group and banked normal buffer has a slot counter of its
+    own (no shared select with thousands of loads: in the main job's synthesis no net but the
+    clock, the reset and the output FIFO's has more than 908 sinks; no shared bank count
+    routed across the device), and the multipliers of the ecp5 style have CE0 tied high."""
     from amaranth.hdl import Const, Fragment
     from test_rtl_dsp import _mult_instances
     dut = StreamProcessor(cfg=_DEEP.replace(dsp="ecp5"), dsp="ecp5")
     frag = Fragment.get(dut, None)
     names = [c.name for c in dut.slot_counters]
     assert len(names) == len(set(names)) > 20
+    # every banked normal buffer counts its banks from a slot-clock copy of its own
+    banked = [b for b in dut.normal_buffers if b["banks"] > 1]
+    assert banked and all(f"ph_nbuf{b['shade_unit']}_{b['row_unit']}_{b['k']}_bank" in names
+                          for b in banked)
     inst = _mult_instances(frag)
     assert inst and all(isinstance(i.ports["CE0"][0], Const) and i.ports["CE0"][0].value == 1
                         for i in inst)
