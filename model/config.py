@@ -734,11 +734,10 @@ PRESETS = {
 # (shading datapath by the rule, I_l k once per triangle, specular power from a 2^12 table):
 # 8 DSPs per shade unit instead of 17; adders split into stages of at most 14 result bits
 # and delay-line stretches of 4 clocks or more in block RAM (DP16KD; the main job's 61 for the
-# FIFO and the tables become 143 of the device's 208) rather than LUT RAM, where they were
-# when its basic block was built: 207.7,
-# 210.2 and 197.8 MHz on an LFE5U-85F at nextpnr seeds 1, 2 and 5, seeds 3 and 4 not routed,
-# 20,941 FF, against 169.8-178.4 MHz over five placements when a split adder had two halves,
-# its high half up to 28 bits; README).
+# FIFO and the tables become 143 of the device's 208): its basic block so built places and
+# routes on an LFE5U-85F at 209.9 / 219.3 / 206.9 / 212.3 / 218.0 MHz at nextpnr seeds 1-5,
+# 16,746 FF (with the delay lines in LUT RAM: 207.7 / 210.2 / - / - / 197.8 MHz, seeds 3 and
+# 4 not routed, 20,941 FF; with split adders in two halves: 169.8-178.4 MHz; README).
 # `--set row_units=31` is the fully parallel streaming processor; the `default` preset is
 # the one-triangle-per-clock reading.
 PRESETS["fpga"] = dict(PRESETS["default"], name="fpga", pipeline=4, dsp="ecp5", row_units=1,
