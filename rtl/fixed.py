@@ -203,7 +203,8 @@ class AmaranthBackend(Backend):
         self._keep: list = []          # keeps delayed expressions alive (memo keyed by id)
         self._finished = False
         self._mem_names: dict[str, int] = {}
-        #: after :meth:`finish`: flip-flop bits and LUT-RAM stages of the delay lines
+        #: after :meth:`finish`: flip-flop bits, LUT-RAM stages and block-RAM groups of the
+        #: delay lines
         self.delay_stats = {"ff_bits": 0, "ram_stages": 0, "ram_bits": 0, "ebr_groups": 0,
                             "ebr_bits": 0, "ebr_instances": 0}
         self._names: dict[str, int] = {}

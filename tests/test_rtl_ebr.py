@@ -273,7 +273,7 @@ class DelayProbe(Elaboratable):
     ``EnableInserter`` on the flip-flops and memories, the backend's ``enable`` for the
     instances), ``o`` = every tap of ``x`` then of ``y``, packed as unsigned words."""
 
-    def __init__(self, style, kb, kr=0, gated=False):
+    def __init__(self, style, kb, kr=0, gated=False, taps=_TAPS):
         from amaranth.hdl import EnableInserter
         from chebyshade.rtl.fixed import AmaranthBackend
         cfg = preset("default").replace(pipeline=3, delay_ebr=kb, delay_ram=kr)
@@ -283,7 +283,7 @@ class DelayProbe(Elaboratable):
         self.be = AmaranthBackend(cfg, m, dsp=style, enable=self.en if gated else None)
         x = self.be.input(self.i[:_X.width], _X, ())
         y = self.be.input(self.i[_X.width:-1], _Y, ())
-        taps = [self.be.delay(v, d).raw[()] for v in (x, y) for d in _TAPS]
+        taps = [self.be.delay(v, d).raw[()] for v in (x, y) for d in taps]
         self.be.finish()
         self.o = Signal(sum(len(t) for t in taps))
         m.d.comb += self.o.eq(Cat(*(t.as_unsigned() for t in taps)))
@@ -295,7 +295,7 @@ class DelayProbe(Elaboratable):
         return top
 
 
-def _delay_run(n: int, seed: int, gated: bool):
+def _delay_run(n: int, seed: int, gated: bool, taps=_TAPS):
     """Random ``x``, ``y`` (every extreme first) and enables (60 % high when ``gated``):
     the packed input words, and the probe's output after each clock's edge computed from
     the inputs alone (tap d = the d-th last value taken in an enabled clock, 0 before)."""
@@ -311,7 +311,7 @@ def _delay_run(n: int, seed: int, gated: bool):
             hy.append(ys[c])
         o, at = 0, 0
         for h, f in ((hx, _X), (hy, _Y)):
-            for d in _TAPS:
+            for d in taps:
                 o |= ((h[-d] if len(h) >= d else 0) & ((1 << f.width) - 1)) << at
                 at += f.width
         want.append(o)
@@ -360,6 +360,19 @@ def test_delay_lines_in_dp16kd_in_verilator(tmp_path, gated):
     n = 700                                   # past 512 clocks: the RAM's addresses wrap
     words, want = _delay_run(n, seed=7 + gated, gated=gated)
     assert _verilator_outputs(tmp_path, probe, words, n) == want
+
+
+@pytest.mark.skipif(not _have_verilator(), reason="verilator is not installed")
+def test_shortest_block_ram_stretches_in_verilator(tmp_path):
+    """The shortest block-RAM stages, read 1 and 2 entries behind their write (lengths 3 and
+    4; taps 1, 5, 10, 14: block RAM over 3, 5 and 4 clocks), in Verilator with the DP16KD
+    model and in Amaranth's simulator: every tap in every clock is the input history's."""
+    taps = (1, 5, 10, 14)
+    probe = DelayProbe("ecp5", 3, 0, False, taps)
+    assert probe.be.delay_stats["ebr_groups"] == 3
+    words, want = _delay_run(300, seed=11, gated=False, taps=taps)
+    assert _simulate(DelayProbe("behavioural", 3, 0, False, taps), words, 0) == want
+    assert _verilator_outputs(tmp_path, probe, words, 300) == want
 
 
 def test_delay_ebr_field():
