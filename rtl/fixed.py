@@ -49,6 +49,7 @@ from amaranth.lib.memory import Memory
 
 from ..model.fixed import Backend, Fmt, FormatError, quantise_raw
 from . import dsp as _dsp
+from .ebr import fifo_ram, instances
 
 __all__ = ["AmaranthBackend", "AVal", "shape_of", "DSP_LEVEL", "carry_split"]
 
@@ -281,7 +282,10 @@ class AmaranthBackend(Backend):
         flip-flop; the line goes on from the register before the tap's.  Both address
         counters are reset-less like the flip-flop lines, so the taps hold exactly what the
         flip-flop line's would in every clock, from configuration on and across resets (the
-        memory starts as zeros, as the flip-flops do)."""
+        memory starts as zeros, as the flip-flops do).  With ``cfg.delay_ebr = kb`` (checked
+        first) a stretch whose block-RAM part (``L - 1``; ``L - 2`` after a first flip-flop
+        where it starts at the origin) is ``kb`` .. :data:`EBR_MAX_DELAY` clocks goes through
+        one block-RAM stage (:meth:`_ebr_group`, one per length) and the tap's own flip-flop."""
         if self._finished:
             return
         self._finished = True
@@ -296,10 +300,7 @@ class AmaranthBackend(Backend):
                 lb = L - 1 - (at == 0)    # the block-RAM part: after a first flip-flop
                 if kb and kb <= lb <= EBR_MAX_DELAY:
                     if at == 0:
-                        first = Signal(e.shape(), name=f"{base}_d1", reset_less=True)
-                        self.m.d.sync += first.eq(prev)
-                        st["ff_bits"] += len(first)
-                        prev, at = first, 1
+                        prev, at = self._first_ff(e, base, prev), 1
                     out = Signal(e.shape(), name=f"{base}_d{d - 1}")
                     ebr.setdefault(lb, []).append((prev, out))
                     st["ebr_bits"] += len(out) * lb
@@ -308,12 +309,7 @@ class AmaranthBackend(Backend):
                     prev, at = out, d - 1
                     continue
                 if k and at == 0 and L - 1 >= k:
-                    # a flip-flop first: the origin may be logic, which a memory's write
-                    # port would then end
-                    first = Signal(e.shape(), name=f"{base}_d1", reset_less=True)
-                    self.m.d.sync += first.eq(prev)
-                    st["ff_bits"] += len(first)
-                    prev, at, L = first, 1, L - 1
+                    prev, at, L = self._first_ff(e, base, prev), 1, L - 1
                 if k and L - 1 >= k:
                     # LUT-RAM stages to d - 1, then the tap's own flip-flop: the line goes on
                     # from the register beside the RAM (d - 1), so the tap drives its
@@ -347,6 +343,14 @@ class AmaranthBackend(Backend):
         for lb, lines in sorted(ebr.items()):
             self._ebr_group(lb, lines)
 
+    def _first_ff(self, e, base: str, src):
+        """A delay line's first flip-flop (``<base>_d1``) before a memory stage: the origin
+        ``e`` may be logic, which the memory's write port would then end."""
+        first = Signal(e.shape(), name=f"{base}_d1", reset_less=True)
+        self.m.d.sync += first.eq(src)
+        self.delay_stats["ff_bits"] += len(first)
+        return first
+
     def _ebr_group(self, lb: int, lines: list):
         """The ``(input, output)`` pairs of ``lines``, each output its input ``lb`` clocks
         later (``3 <= lb <=`` :data:`EBR_MAX_DELAY`), through one 512-entry block RAM of
@@ -359,7 +363,6 @@ class AmaranthBackend(Backend):
         an ``EnableInserter`` otherwise) writes, reads and counters hold together.  The
         group's counters start at ``2 lb`` and ``lb + 2`` (``wa``, ``ra``) so that no two
         groups' counters are the same logic for synthesis to merge."""
-        from .ebr import fifo_ram, instances
         p = lb - 2
         name = "__".join(self._scope + [f"ebr{lb}"])
         wa = Signal(9, name=f"{name}_wa", init=(2 * lb) % 512, reset_less=True)

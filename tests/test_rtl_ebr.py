@@ -261,8 +261,8 @@ def test_rom_dp16kd_in_verilator_equals_behavioural(tmp_path):
 
 
 # --- delay lines in block RAM (Config.delay_ebr; rtl.fixed.AmaranthBackend.finish) ----------
-#: taps of the delay lines: stretches of 1, 2, 3, 16, 17, 18 and 40 clocks between them
-_TAPS = (1, 3, 6, 22, 39, 57, 97)
+# the taps of test_rtl_fixed's LUT-RAM test: stretches of 1, 2, 3, 16, 17, 18 and 40 clocks
+from test_rtl_fixed import _TAPS  # noqa: E402
 _X, _Y = Fmt(True, 10, 19), Fmt(False, 8, 12)     # 30 + 20 bits: two DP16KD per length
 
 
