@@ -649,9 +649,14 @@ class AmaranthBackend(Backend):
                         terms.append((y, lat, i, False))
                 else:
                     # registered: an AND in front of the adder's carry chain is a LUT and a
-                    # route between them (a basic block's worst path, 5.64 ns, at 177.5 MHz)
+                    # route between them (a basic block's worst path, 5.64 ns, at 177.5 MHz).
+                    # Written as an AND with the bit replicated, not ``Mux(x[i], y, 0)``: yosys
+                    # turns that mux into a synchronous reset, one LUT driving the LSR of the
+                    # register's slices (71 of the ninth processor's 192 late endpoints); an
+                    # AND stays a LUT in front of each flip-flop's D
                     r = Signal(y.shape(), name=self._name("corr", ()), reset_less=True)
-                    self.m.d.sync += r.eq(_fit_shape(Mux(x[i], y, 0), y.shape()))
+                    self.m.d.sync += r.eq(_fit_shape(y.as_unsigned() & x[i].replicate(len(y)),
+                                                     y.shape()))
                     terms.append((r, lat + 1, i, False))
         else:
             lo = Const(x.value & ((1 << split) - 1), split) if _is_const(x) else x[:split].as_unsigned()

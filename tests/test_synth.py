@@ -597,3 +597,47 @@ def test_carry_split_stages_synthesise_to_bare_carry_chains(tmp_path):
     assert _luts_into_carry_chains(tmp_path / "split.json", "t") == 0
     # one inverter per bit of q that reaches a result: 8 + 8 + the 10 of the top stage
     assert _luts_into_carry_chains(tmp_path / "old.json", "t") >= 8 + 8 + 10
+
+
+def _logic_lsr(path: Path, top: str) -> list:
+    """The flip-flops of ``top`` in a yosys JSON netlist whose LSR (set/reset) is driven by
+    logic: neither a constant nor the ``rst`` port (a synchronous reset yosys made of a mux
+    with a constant, routed to the slice's LSR)."""
+    mod = json.loads(path.read_text())["modules"][top]
+    rst = set(mod["ports"]["rst"]["bits"]) if "rst" in mod["ports"] else set()
+    return [c for c in mod["cells"].values() if c["type"] == "TRELLIS_FF"
+            and c["connections"].get("LSR", ["0"])[0] not in ("0", "1", "x")
+            and c["connections"]["LSR"][0] not in rst]
+
+
+@needs_tools
+def test_product_corrections_synthesise_without_a_logic_reset(tmp_path):
+    """The LUT-side corrections of a product whose operand is 1 or 2 bits wider than the
+    multiplier (``rtl.fixed`` ``_products``: ``y`` where the operand's low bit is set,
+    registered) synthesise (the ECP5 target's yosys) to flip-flops whose LSR is a constant
+    or the reset port: each correction bit a LUT in front of its flip-flop's D.  The same
+    register written ``Mux(x[i], y, 0)`` (the form before) becomes a synchronous reset driven
+    by a LUT (71 of the ninth processor's 192 late endpoints, routed)."""
+    from amaranth.hdl import Module, Mux, Signal, signed
+    from chebyshade.model.fixed import Fmt
+    from chebyshade.rtl.blocks import _Block
+    cfg = model.preset("default").replace(pipeline=4)
+
+    class _Op(_Block):
+        def _inputs(self):
+            return [("i_c", Fmt(True, 2, 17), ()), ("i_d", Fmt(True, 3, 17), ()),
+                    ("i_e", Fmt(True, 1, 17), ())]
+
+        def _datapath(self, be, i_c, i_d, i_e):
+            return {"o_p": be.mul(i_c, i_e), "o_q": be.mul(i_d, i_e)}
+    dut = _Op(cfg=cfg)
+    m = Module()
+    x, y, r = Signal(20), Signal(signed(18)), Signal(signed(18), reset_less=True)
+    xr, yr = Signal(20), Signal(signed(18))
+    m.d.sync += [xr.eq(x), yr.eq(y), r.eq(Mux(xr[0], yr, 0))]
+    for name, top, ports in (("corr", dut, None), ("mux", m, [x, y, r])):
+        _target_synth(tmp_path, name, top, "t", ports, f"write_json {name}.json")
+    v = (tmp_path / "corr.v").read_text()
+    assert v.count("corr") >= 3                          # 1 + 2 corrections were made
+    assert _logic_lsr(tmp_path / "corr.json", "t") == []
+    assert len(_logic_lsr(tmp_path / "mux.json", "t")) == 18
