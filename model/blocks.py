@@ -443,8 +443,11 @@ def shade_unit(be, cfg, n, l, h, *k):
         n = be.quant(n, fdot, "Ns")
     else:
         fdot = _f(cfg, "dot")
-    dl = be.max0(be.quant(be.dot(n, l), fdot, "NL"))
-    dh = be.max0(be.quant(be.dot(n, h), fdot, "NH"))
+    # a register copy of N for each dot product (the RTL engine at the DSP-speed level: one
+    # clock; N itself elsewhere), so each multiplier's operand can sit at its own DSP
+    nl, nh = be.copies(n, "Ncp")
+    dl = be.max0(be.quant(be.dot(nl, l), fdot, "NL"))
+    dh = be.max0(be.quant(be.dot(nh, h), fdot, "NH"))
     p = spec_power(be, cfg, dh)
     fo = _f(cfg, "out")
     diffuse = _sat_quant(be, be.add(ila, be.mul(ild, dl)), fo, "diffuse")

@@ -325,6 +325,12 @@ class Backend:
         """Pipeline boundary: the identity in software engines."""
         return v
 
+    def copies(self, v, name: str):
+        """Two register copies of ``v``, one for each of two consumers (the RTL engine's, at
+        the DSP-speed level: a clock of latency, no arithmetic): ``(v, v)`` in software
+        engines."""
+        return v, v
+
     def stack(self, vals, axis: int):
         fmts = {v.fmt for v in vals}
         if len(fmts) != 1:

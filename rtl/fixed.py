@@ -432,6 +432,31 @@ class AmaranthBackend(Backend):
             return v
         return self.delay(v, v.lat + 1)
 
+    def copies(self, v: AVal, name: str) -> tuple:
+        """At the DSP-speed level, two copies of ``v`` one clock later, each through registers
+        of its own (not a tap of ``v``'s shared delay line): one per consumer where two
+        consumers sit apart, e.g. multipliers at distant DSP sites (the placer scatters a
+        shade unit's multipliers over the DSP row; one register feeding two of them was
+        9.46 ns, routed).  yosys's ``opt_merge`` merges flip-flops with equal inputs and equal
+        initial values, bit by bit, so the first copy's registers start at all ones and the
+        second's at all zeros: every bit pair differs (the reason there are two, not more).
+        The initial values are seen only in the clocks before the first valid item reaches
+        the registers.  Below the DSP-speed level: ``(v, v)``."""
+        if v is None or not self.dsp_level:
+            return v, v
+
+        def one(ones: bool):
+            def elem(e):
+                if _is_const(e):
+                    return e
+                sh = e.shape()
+                init = (-1 if sh.signed else (1 << sh.width) - 1) if ones else 0
+                r = Signal(sh, name=self._name(name, ()), init=init, reset_less=True)
+                self.m.d.sync += r.eq(e)
+                return r
+            return AVal(_map(elem, v.raw), v.fmt, v.lat + 1)
+        return one(True), one(False)
+
     # --- exact arithmetic -------------------------------------------------------------
     def _binary(self, a: AVal, b: AVal, fmt: Fmt, fn, fold) -> AVal:
         (a, b), lat = self._aligned(a, b)
