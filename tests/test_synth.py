@@ -641,3 +641,68 @@ def test_product_corrections_synthesise_without_a_logic_reset(tmp_path):
     assert v.count("corr") >= 3                          # 1 + 2 corrections were made
     assert _logic_lsr(tmp_path / "corr.json", "t") == []
     assert len(_logic_lsr(tmp_path / "mux.json", "t")) == 18
+
+
+@needs_tools
+def test_operand_copies_stay_apart_in_synthesis(tmp_path):
+    """``AmaranthBackend.copies`` at the DSP-speed level: two register copies of a value, each
+    feeding a multiplier of its own, synthesise (the ECP5 target's yosys) to two disjoint
+    sets of flip-flops (their all-ones / all-zeros initial values keep ``opt_merge`` from
+    merging them, bit by bit); the same two registers with equal initial values are merged
+    into one.  In Amaranth's simulator the copies carry the value one clock later."""
+    from amaranth.hdl import Module, Signal, signed
+    from amaranth.sim import Simulator
+    from chebyshade.model.fixed import Fmt
+    from chebyshade.rtl.fixed import AmaranthBackend
+    cfg = model.preset("fpga")
+    assert cfg.pipeline == 4
+
+    def build(equal_init: bool):
+        m = Module()
+        be = AmaranthBackend(cfg, m)
+        x, y = Signal(signed(16), name="x"), Signal(signed(16), name="y")
+        xr, yr = Signal(signed(16), name="xr"), Signal(signed(16), name="yr")
+        m.d.sync += [xr.eq(x), yr.eq(y)]
+        f = Fmt(True, 1, 15)
+        a, b = be.value(xr, f, 1), be.value(yr, f, 1)
+        if equal_init:
+            c1 = be.value(Signal(signed(16), name="cp"), f, 2)
+            c2 = be.value(Signal(signed(16), name="cp_1"), f, 2)
+            m.d.sync += [c1.raw[()].eq(xr), c2.raw[()].eq(xr)]
+        else:
+            c1, c2 = be.copies(a, "cp")
+        assert c1.lat == c2.lat == 2
+        p, q = be.mul(c1, b), be.mul(c2, b)
+        po, qo = Signal(signed(32), name="po"), Signal(signed(32), name="qo")
+        m.d.comb += [po.eq(p.raw[()]), qo.eq(q.raw[()])]
+        be.finish()
+        return m, (x, y, po, qo), c1.raw[()], c2.raw[()]
+    m, (x, y, _, _), c1, c2 = build(False)
+    seen = []
+
+    async def bench(ctx):
+        for t in range(8):
+            seen.append((ctx.get(c1), ctx.get(c2)))
+            ctx.set(x, 1000 * t - 3000)
+            await ctx.tick()
+    sim = Simulator(m)
+    sim.add_clock(1e-6)
+    sim.add_testbench(bench)
+    sim.run()
+    # the initial values, then (xr's initial 0), then x set before tick t in the copies
+    # after tick t + 1
+    assert seen[0] == (-1, 0) and seen[1] == (0, 0)
+    assert all(s == (1000 * (t - 2) - 3000,) * 2 for t, s in enumerate(seen) if t >= 2)
+    mods = {}
+    for name, eq in (("apart", False), ("equal", True)):
+        mm, ports, _, _ = build(eq)
+        _target_synth(tmp_path, name, mm, "t", list(ports), f"write_json {name}.json")
+        mods[name] = json.loads((tmp_path / f"{name}.json").read_text())["modules"]["t"]
+    nets = mods["apart"]["netnames"]
+    a, b = set(nets["cp"]["bits"]), set(nets["cp_1"]["bits"])
+    assert len(a) == len(b) == 16 and not a & b
+
+    def dsps(mod):
+        return sum(c["type"] == "MULT18X18D" for c in mod["cells"].values())
+    # merged copies merge everything after them, down to the two products
+    assert dsps(mods["apart"]) == 2 and dsps(mods["equal"]) == 1
