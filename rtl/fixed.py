@@ -996,13 +996,15 @@ class AmaranthBackend(Backend):
         With ``cfg.pipeline >= level`` (default 1) the read port is synchronous: the block RAM's
         own output register, latency ``idx.lat + 1``, which yosys maps to ECP5 EBR (DP16KD); two
         elements share one memory (its two read ports).  Otherwise it is asynchronous (a LUT
-        ROM, no latency).  At the DSP-speed level the read data pass one more register,
-        latency ``idx.lat + 2`` (:func:`rtl.ebr.rom`): in the ``ecp5`` style the DP16KD's own
+        ROM, no latency).  At the DSP-speed level the read data pass two more registers,
+        latency ``idx.lat + 3`` (:func:`rtl.ebr.rom`): in the ``ecp5`` style the DP16KD's own
         output register (instantiated, ``REGMODE = OUTREG``), else a flip-flop after the
-        read port: an ECP5 DP16KD without its output register takes 5.6 ns from the clock to
-        its data, which then has to reach the multiplier the value feeds, possibly across the
-        device (the seventh stream design: 8.1 ns into the fabric register).  A constant
-        index reads the constant entry."""
+        read port; then a fabric flip-flop.  An ECP5 DP16KD without its output register
+        takes 5.6 ns from the clock to its data, which then has to reach the multiplier the
+        value feeds, possibly across the device (the seventh stream design: 8.1 ns into the
+        fabric register); with it, the output register straight into a multiplier was still
+        7.41 ns (the ninth, routed: block RAM rows and DSP rows lie apart), hence the fabric
+        flip-flop between them.  A constant index reads the constant entry."""
         from amaranth.lib.memory import Memory
         sync = self.pipeline >= level
         out_reg = int(sync and self.dsp_level)
@@ -1017,7 +1019,8 @@ class AmaranthBackend(Backend):
         if out_reg:
             # the DSP-speed level: the block RAM's read latch and its output register
             # (rtl.ebr.rom: instantiated DP16KD with REGMODE = OUTREG in the ecp5 style,
-            # else a synchronous read port and a fabric register), latency 2
+            # else a synchronous read port and a fabric register), then a fabric flip-flop:
+            # latency 3
             from .ebr import rom
             if table.fmt.signed:
                 raise ValueError(f"{name}: a table of signed entries ({table.fmt}) is not "
@@ -1028,10 +1031,11 @@ class AmaranthBackend(Backend):
                 reads = rom(self.m, list(table.raw), table.fmt.width, [flat[j] for j in group],
                             style=self.dsp, enable=self.enable, name=nm)
                 for j, r in zip(group, reads):
-                    s = Signal(shape_of(table.fmt), name=self._name(name, np.unravel_index(j, shape)))
-                    self.m.d.comb += s.eq(r)
+                    s = Signal(shape_of(table.fmt), name=self._name(name, np.unravel_index(j, shape)),
+                               reset_less=True)
+                    self.m.d.sync += s.eq(r)            # the fabric flip-flop
                     out[j] = s
-            lat = 2 if live else 0
+            lat = 3 if live else 0
             return AVal(out.reshape(shape), table.fmt, idx.lat + lat)
         for g in range(0, len(live), per):
             group = live[g:g + per]
