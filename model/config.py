@@ -733,16 +733,16 @@ PRESETS = {
 # speed with instantiated MULT18X18D, and the cheap shading of README "Shading options"
 # (shading datapath by the rule, I_l k once per triangle, specular power from a 2^12 table):
 # 8 DSPs per shade unit instead of 17; adders split into stages of at most 14 result bits
-# and delay-line stretches of 4 clocks or more in block RAM (DP16KD; the main job's 61 for the
-# FIFO and the tables become 143 of the device's 208): its basic block so built places and
-# routes on an LFE5U-85F at 209.9 / 219.3 / 206.9 / 212.3 / 218.0 MHz at nextpnr seeds 1-5,
-# 16,746 FF (with the delay lines in LUT RAM: 207.7 / 210.2 / - / - / 197.8 MHz, seeds 3 and
-# 4 not routed, 20,941 FF; with split adders in two halves: 169.8-178.4 MHz; README).
+# and delay-line stretches of 5 clocks or more in LUT RAM (delay_ram = 4).  Delay lines in
+# block RAM (delay_ebr = 4: the main job's 61 DP16KD become 143 of the device's 208) made
+# the basic block alone 206.9-219.3 MHz at nextpnr seeds 1-5, but the whole processor so
+# built did not finish routing in 51 min, while with LUT RAM it routed at 127.6 MHz (the
+# twelfth design; README), so the preset keeps delay_ebr = 0.
 # `--set row_units=31` is the fully parallel streaming processor; the `default` preset is
 # the one-triangle-per-clock reading.
 PRESETS["fpga"] = dict(PRESETS["default"], name="fpga", pipeline=4, dsp="ecp5", row_units=1,
                        shade_frac=-1, shade_products="triangle", spec_table=12, carry_bits=13,
-                       delay_ram=4, delay_ebr=4)
+                       delay_ram=4)
 
 
 def preset(name: str) -> Config:

@@ -852,15 +852,31 @@ class AmaranthBackend(Backend):
 
     # --- comparisons, flags and data movement -----------------------------------------
     def max0(self, a: AVal) -> AVal:
+        """``max(0, a)`` per element: the value's bits below the sign, cleared where it is
+        negative (an AND with the inverted sign bit replicated).  At the DSP-speed level the
+        result is registered (latency ``a.lat + 1``): as logic between the rounding register
+        and the multiplier it feeds it was the processor's critical path (a LUT into a
+        MULT18X18D's B input, 7.75 ns routed); written as an AND, not ``Mux(sign, 0, x)``,
+        which yosys makes a synchronous reset of that register."""
         f = a.fmt.max0()
         if not a.fmt.signed:
             return a
+        w = a.fmt.width - 1
+        live = False
 
         def fn(x):
+            nonlocal live
             if _is_const(x):
                 return _const(max(0, x.value), f)
-            return _fit(Mux(x[-1], 0, x[:a.fmt.width - 1]), f)
-        return AVal(_map(fn, a.raw), f, a.lat)
+            v = _fit(x[:w].as_unsigned() & ~x[-1].replicate(w), f)
+            if not self.dsp_level:
+                return v
+            live = True
+            r = Signal(shape_of(f), name=self._name("max0", ()), reset_less=True)
+            self.m.d.sync += r.eq(v)
+            return r
+        raw = _map(fn, a.raw)
+        return AVal(raw, f, a.lat + int(live))
 
     def less(self, a: AVal, raw_threshold: int) -> AVal:
         """``a < raw_threshold`` per element (a flag).  At the DSP-speed level the compare is

@@ -201,7 +201,6 @@ def test_fpga_preset_is_the_default_arithmetic_built_for_an_ecp5():
     streaming, DSP-speed, cheap-shading build fields; ``dsp = ecp5`` is accepted at pipeline 4."""
     d, f = preset("default").to_dict(), preset("fpga").to_dict()
     build = {"name": "fpga", "pipeline": 4, "dsp": "ecp5", "row_units": 1, "shade_frac": -1,
-             "shade_products": "triangle", "spec_table": 12, "carry_bits": 13, "delay_ram": 4,
-             "delay_ebr": 4}
+             "shade_products": "triangle", "spec_table": 12, "carry_bits": 13, "delay_ram": 4}
     assert {k: v for k, v in f.items() if d[k] != v} == build
     assert preset("default").replace(pipeline=4, dsp="ecp5").dsp == "ecp5"
