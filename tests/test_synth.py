@@ -704,5 +704,5 @@ def test_operand_copies_stay_apart_in_synthesis(tmp_path):
 
     def dsps(mod):
         return sum(c["type"] == "MULT18X18D" for c in mod["cells"].values())
-    # merged copies merge everything after them, down to the two products
+    # merged copies merge everything after them: the two products become one
     assert dsps(mods["apart"]) == 2 and dsps(mods["equal"]) == 1
