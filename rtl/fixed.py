@@ -674,14 +674,11 @@ class AmaranthBackend(Backend):
                         terms.append((y, lat, i, False))
                 else:
                     # registered: an AND in front of the adder's carry chain is a LUT and a
-                    # route between them (a basic block's worst path, 5.64 ns, at 177.5 MHz).
-                    # Written as an AND with the bit replicated, not ``Mux(x[i], y, 0)``: yosys
-                    # turns that mux into a synchronous reset, one LUT driving the LSR of the
-                    # register's slices (71 of the ninth processor's 192 late endpoints); an
-                    # AND stays a LUT in front of each flip-flop's D
+                    # route between them (a basic block's worst path, 5.64 ns, at 177.5 MHz);
+                    # _masked, not Mux(x[i], y, 0) (71 of the ninth processor's 192 late
+                    # endpoints were that mux's reset)
                     r = Signal(y.shape(), name=self._name("corr", ()), reset_less=True)
-                    self.m.d.sync += r.eq(_fit_shape(y.as_unsigned() & x[i].replicate(len(y)),
-                                                     y.shape()))
+                    self.m.d.sync += r.eq(_fit_shape(_masked(y, x[i]), y.shape()))
                     terms.append((r, lat + 1, i, False))
         else:
             lo = Const(x.value & ((1 << split) - 1), split) if _is_const(x) else x[:split].as_unsigned()
@@ -856,27 +853,23 @@ class AmaranthBackend(Backend):
         negative (an AND with the inverted sign bit replicated).  At the DSP-speed level the
         result is registered (latency ``a.lat + 1``): as logic between the rounding register
         and the multiplier it feeds it was the processor's critical path (a LUT into a
-        MULT18X18D's B input, 7.75 ns routed); written as an AND, not ``Mux(sign, 0, x)``,
-        which yosys makes a synchronous reset of that register."""
+        MULT18X18D's B input, 7.75 ns routed); :func:`_masked`, not ``Mux(sign, 0, x)``."""
         f = a.fmt.max0()
         if not a.fmt.signed:
             return a
         w = a.fmt.width - 1
-        live = False
+        reg = self.dsp_level and any(not _is_const(x) for x in a.raw.flat)
 
         def fn(x):
-            nonlocal live
             if _is_const(x):
                 return _const(max(0, x.value), f)
-            v = _fit(x[:w].as_unsigned() & ~x[-1].replicate(w), f)
-            if not self.dsp_level:
+            v = _fit(_masked(x[:w], ~x[-1]), f)
+            if not reg:
                 return v
-            live = True
             r = Signal(shape_of(f), name=self._name("max0", ()), reset_less=True)
             self.m.d.sync += r.eq(v)
             return r
-        raw = _map(fn, a.raw)
-        return AVal(raw, f, a.lat + int(live))
+        return AVal(_map(fn, a.raw), f, a.lat + int(reg))
 
     def less(self, a: AVal, raw_threshold: int) -> AVal:
         """``a < raw_threshold`` per element (a flag).  At the DSP-speed level the compare is
@@ -1113,6 +1106,14 @@ def _range(e: Value):
     if sh.signed:
         return -(1 << (sh.width - 1)), (1 << (sh.width - 1)) - 1
     return 0, (1 << sh.width) - 1
+
+
+def _masked(v: Value, keep: Value) -> Value:
+    """``v`` (as unsigned bits) where the one bit ``keep`` is 1, else 0: an AND with ``keep``
+    replicated, one LUT in front of each bit.  Not ``Mux(keep, v, 0)``: feeding a register,
+    yosys makes that mux a synchronous reset, one LUT driving the LSR of all the register's
+    slices (``tests/test_synth.py::test_product_corrections_synthesise_without_a_logic_reset``)."""
+    return v.as_unsigned() & keep.replicate(len(v))
 
 
 def _fit_shape(e: Value, shape) -> Value:
