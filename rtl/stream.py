@@ -188,8 +188,8 @@ LUTRAM_DEPTH = 16
 
 class _FIFOLane(wiring.Component):
     """One lane of :class:`BeatFIFO`: ``width`` bits of every entry in a memory of its own
-    (:func:`rtl.ebr.fifo_ram`), with its own input register, pointers and the flags of its
-    two read stages (see :class:`BeatFIFO`)."""
+    (:func:`rtl.ebr.fifo_ram`), with its own input register, pointers, skid register and the
+    flags of its two read stages and its skid register (see :class:`BeatFIFO`)."""
 
     def __init__(self, *, width: int, depth: int, style: str = "behavioural"):
         self.width, self.depth, self.style = width, depth, style
@@ -211,20 +211,28 @@ class _FIFOLane(wiring.Component):
         avail = Signal(range(D + 1), name="avail", reset_less=True)  # in memory, not read out
         nonempty = Signal(name="nonempty", reset_less=True)          # avail != 0, a register
         pre = Signal(name="pre", reset_less=True)                    # the read latch holds one
-        rdy = Signal(name="rdy", reset_less=True)                    # an entry is presented
+        rdy = Signal(name="rdy", reset_less=True)          # the output register holds one
+        sk = Signal(name="skid", reset_less=True)           # the skid register holds one
+        skd = Signal(self.width, name="skid_q", reset_less=True)
         load, take, fetch = Signal(name="load"), Signal(name="take"), Signal(name="fetch")
 
         def inc(a):
             return Mux(a == D - 1, 0, a + 1) if D & (D - 1) else (a + 1)[:len(a)]
         m.d.sync += [we.eq(self.w_en), wd.eq(self.w_data)]
-        # take: the output register is free or being taken (it loads the latch's entry);
-        # load: the latch is free or its entry moves on (it loads entry ra); fetch: and the
-        # memory has one
-        m.d.comb += [take.eq(~self.r_rdy | self.r_en), load.eq(~pre | take),
-                     fetch.eq(load & nonempty)]
-        m.d.comb += self.r_data.eq(fifo_ram(m, width=self.width, depth=D, w_en=we, w_addr=wa,
-                                            w_data=wd, r_en1=load, r_addr=ra, r_en2=take,
-                                            style=self.style, name="mem"))
+        # take: the output register is free or the skid register is (its entry moves on:
+        # to the consumer or, if it does not take it, into the skid register; it loads the
+        # latch's entry); load: the latch is free or its entry moves on (it loads entry ra);
+        # fetch: and the memory has one.  None of them sees the consumer's r_en: it reaches
+        # the skid flag alone
+        m.d.comb += [take.eq(~rdy | ~sk), load.eq(~pre | take), fetch.eq(load & nonempty)]
+        ram = fifo_ram(m, width=self.width, depth=D, w_en=we, w_addr=wa, w_data=wd,
+                       r_en1=load, r_addr=ra, r_en2=take, style=self.style, name="mem")
+        # the skid register: it loads the output register's entry while it is empty and
+        # keeps it (sk) when that entry moved on in a clock the consumer did not take it
+        with m.If(~sk):
+            m.d.sync += skd.eq(ram)
+        m.d.sync += sk.eq(~self.r_en & (sk | rdy))
+        m.d.comb += self.r_data.eq(Mux(sk, skd, ram))
         # the four outcomes of (write, fetch) formed from the registers alone; the handshake
         # only chooses among them (no carry chain after it)
         m.d.sync += [avail.eq(Mux(fetch, Mux(we, avail, avail - 1), Mux(we, avail + 1, avail))),
@@ -239,8 +247,8 @@ class _FIFOLane(wiring.Component):
             m.d.sync += rdy.eq(pre)
         with m.If(rst):                                 # last: it overrides the above
             m.d.sync += [we.eq(0), wa.eq(0), ra.eq(0), avail.eq(0), nonempty.eq(0), pre.eq(0),
-                         rdy.eq(0)]
-        m.d.comb += self.r_rdy.eq(rdy & ~rst)
+                         rdy.eq(0), sk.eq(0)]
+        m.d.comb += self.r_rdy.eq((rdy | sk) & ~rst)
         return m
 
 
@@ -269,12 +277,19 @@ class BeatFIFO(wiring.Component):
     written in clock ``t`` (``w_en`` high; registered, then written into the memory in
     ``t + 1``) is presented from clock ``t + 4`` on (:data:`LATENCY`: read into the latch in
     ``t + 2``, moved to the output register in ``t + 3``) when the FIFO was empty; entries
-    leave in write order.  The output register (``r_data``) loads the latch's entry whenever
-    it is free or being taken (``~r_rdy | r_en``); the latch loads entry ``ra`` whenever it is
-    free or its entry moves on, so at full rate an entry leaves every clock.  Only entries
-    written in an earlier clock are read, so a read never meets a write of its own entry.
-    Holds ``depth`` entries in the memory plus one in the latch and the one presented (and
-    one in the input register); writing into a full memory overwrites the oldest entry (the
+    leave in write order.  After the output register each lane has a skid register: the
+    presented entry (``r_data``) is the skid register's while it holds one, else the output
+    register's.  The output register loads the latch's entry whenever it is free or the skid
+    register is (its entry then moves on: to the consumer if ``r_en`` is high, else into the
+    skid register); the latch loads entry ``ra`` whenever it is free or its entry moves on, so
+    at full rate an entry leaves every clock, straight from the output register.  ``r_en``
+    reaches only the skid flag of each lane (one LUT and one flip-flop per lane): no block-RAM
+    enable, pointer or count waits for the consumer, so ``r_en`` may come from the consumer's
+    logic across the device (the fourteenth design's 21 of 22 endpoints over 6.45 ns were
+    ``ready`` into every lane's enables).  Only entries written in an earlier clock are read,
+    so a read never meets a write of its own entry.  Holds ``depth`` entries in the memory
+    plus one in the latch, one in the output register and one in the skid register (and one
+    in the input register); writing into a full memory overwrites the oldest entry (the
     processor's credits never do).  A reset clears the pointers, the counts, the stage flags
     and the input register's enable through each lane's registered copy of it, one clock
     later: in the clock after a reset clock ``r_rdy`` is low and a write is dropped (the
@@ -528,7 +543,10 @@ class StreamProcessor(wiring.Component):
                             f"own ({S} credits reserved on the input handshake, one returned "
                             f"to the count the input's ready reads {ms.CREDIT_DELAY + 1} clocks "
                             f"after each output handshake): o_row__ready held low delays the input, "
-                            f"nothing is lost, duplicated or reordered",
+                            f"nothing is lost, duplicated or reordered; o_row__valid and "
+                            f"o_row__payload come from registers (no combinational path from "
+                            f"o_row__ready), and o_row__ready reaches one flip-flop per FIFO "
+                            f"lane and the credit count's",
             "packing": "payload fields at [offset, offset + width); array element k "
                        "(row-major over dims) at [offset + k*W, offset + (k+1)*W); signed "
                        "elements two's complement; value = raw / 2**frac_bits",

@@ -542,13 +542,40 @@ def test_beat_fifo_maps_to_block_ram_without_a_bypass(tmp_path):
         _target_synth(tmp_path, name, f, "f", ports, f"tee -q -o {name}.json stat -json")
         cells[name] = json.loads((tmp_path / f"{name}.json").read_text())["modules"]["\\f"]["num_cells_by_type"]
     assert cells["beat"]["DP16KD"] == cells["beat_beh"]["DP16KD"] == 2 == cells["amaranth"]["DP16KD"]
-    assert cells["beat_beh"].get("TRELLIS_FF", 0) - 72 - 72 < 40        # + the output register
+    # + the output register
+    assert cells["beat_beh"].get("TRELLIS_FF", 0) - 3 * 72 < 40
     assert (tmp_path / "beat.v").read_text().count('.REGMODE_B("OUTREG")') == 2
-    # the lane's input register is one flip-flop per bit by design (72); beyond it only the
-    # pointers and counts, and no multiplexer per bit (SyncFIFOBuffered: a register and a
-    # LUT per bit for the collision; here 28 FF + 18 LUT4 against 107 + 126)
-    assert cells["beat"].get("TRELLIS_FF", 0) - 72 < 40 < 72 <= cells["amaranth"]["TRELLIS_FF"] - 72
-    assert cells["beat"].get("LUT4", 0) < 40 < 72 <= cells["amaranth"]["LUT4"]
+    # the lane's input and skid registers are one flip-flop per bit by design (2 x 72), the
+    # skid's multiplexer one LUT4 per bit (72); beyond them only the pointers and counts, and
+    # no register or multiplexer per bit for a collision (here 31 FF + 24 LUT4 beyond them;
+    # SyncFIFOBuffered: one of each per bit, 107 FF beyond the 72 of its input register and
+    # 126 LUT4)
+    assert cells["beat"].get("TRELLIS_FF", 0) - 2 * 72 < 40 < 72 <= cells["amaranth"]["TRELLIS_FF"] - 72
+    assert cells["beat"].get("LUT4", 0) - 72 < 40 < 72 <= cells["amaranth"]["LUT4"]
+
+
+@needs_tools
+def test_beat_fifo_consumer_ready_reaches_only_the_skid_flags(tmp_path):
+    """The consumer's ``r_en`` of the output FIFO (``rtl.stream.BeatFIFO``, 256 x 72 bits in
+    lanes of 36, ecp5 style) synthesises (the ECP5 target's yosys) to one LUT4 per lane in
+    front of the lane's skid flag (a flip-flop's data input) and nothing else: no block-RAM
+    enable, no flip-flop's clock enable, no pointer.  The routed main job's 22 endpoints over
+    6.45 ns were 21 of them the consumer's ``ready`` across the device to the lanes' block-RAM
+    enables and pointers (``r_en`` into ``take``)."""
+    from chebyshade.rtl.stream import BeatFIFO
+    f = BeatFIFO(width=72, depth=256, lane=36, style="ecp5")
+    _target_synth(tmp_path, "beat", f, "f", None, "write_json beat.json")
+    mod = json.loads((tmp_path / "beat.json").read_text())["modules"]["f"]
+    (r_en,) = mod["ports"]["r_en"]["bits"]
+    cells = mod["cells"].values()
+    sinks = [(c, p) for c in cells for p, bits in c["connections"].items()
+             if c["port_directions"].get(p) == "input" and r_en in bits]
+    assert {c["type"] for c, _ in sinks} == {"LUT4"} and len(sinks) == len(f.lanes) == 2
+    for c, _ in sinks:
+        (z,) = c["connections"]["Z"]
+        into = [(d["type"], p) for d in cells for p, bits in d["connections"].items()
+                if d["port_directions"].get(p) == "input" and z in bits]
+        assert into == [("TRELLIS_FF", "DI")], into
 
 
 def _luts_into_carry_chains(path: Path, top: str) -> int:
