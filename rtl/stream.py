@@ -713,10 +713,15 @@ class StreamProcessor(wiring.Component):
             :func:`counter` of its own (a local clock enable)."""
             ph = counter(mod, name)
             st = Signal(name=f"at_{name}", init=int(t % II == 0), reset_less=True)
-            k = (t - 1) % II
+            # the compare one clock earlier, into a register of its own beside the counter
+            # (what st would be in the next clock), then st: a flip-flop to flip-flop route
+            # to the clock enables it drives.  (The fourteenth design placed a counter 50
+            # rows from its strobe and its 60 loads: counter -> compare -> strobe, 6.74 ns.)
+            pre = Signal(name=f"pre_{name}", init=int((t - 1) % II == 0), reset_less=True)
+            k = (t - 2) % II
             # (== 0 as a NOR: Amaranth writes it as a logical not, which Verilator's lint
             # flags on a multi-bit operand)
-            mod.d.sync += st.eq(~ph.any() if k == 0 else ph == k)
+            mod.d.sync += [pre.eq(~ph.any() if k == 0 else ph == k), st.eq(pre)]
             return st
 
         def capture(target, table, name, mod):
