@@ -362,6 +362,44 @@ def _free_constant_carry_ins(netlist: Path, tgt, doc: dict | None = None) -> int
     return n
 
 
+#: the output FIFO's block RAMs as synthesis names them (``rtl.stream.BeatFIFO``: lane k's
+#: memory j), with any hierarchy before them
+_FIFO_RAM = re.compile(r"(?:^|[.])fifo[.]lane(\d+)[.]mem(\d+)$")
+#: the attribute marking a BEL constraint this module set (so a later run can take it back)
+_FLOORPLANNED = "chebyshade_floorplan"
+
+
+def floorplan(doc: dict, dev, enable: bool = True) -> dict:
+    """Pin the output FIFO's block RAMs (cells ``...fifo.lane<k>.mem<j>``, the
+    :class:`chebyshade.rtl.stream.BeatFIFO` lanes) to neighbouring sites of ``dev``'s last
+    :attr:`~chebyshade.model.target.Device.ebr_rows` row, in place in the yosys JSON ``doc``:
+    the RAMs sorted by (lane, memory) on consecutive sites, starting at a group of four in the
+    middle of the row, so each lane of four memories has one group and the lanes are side by
+    side.  nextpnr binds a cell with a ``BEL`` attribute there before placing the rest (a
+    user constraint).  Left to the placer, a lane's four RAMs and the lanes spread over the
+    device's EBR rows (the main job: lanes 50 columns wide, across three rows), and the
+    consumer's ``ready`` and each lane's control had to reach all of them.  Returns ``{cell:
+    site}``; empty (and any constraint an earlier call set removed) when ``enable`` is false,
+    the device has no site data, the netlist has no such RAM, or they do not fit a row."""
+    rams = []
+    for mod in doc["modules"].values():
+        for name, c in mod.get("cells", {}).items():
+            if c.get("attributes", {}).pop(_FLOORPLANNED, None) is not None:
+                c["attributes"].pop("BEL", None)
+            m = _FIFO_RAM.search(name)
+            if m and c["type"] in ("DP16KD",):
+                rams.append(((int(m[1]), int(m[2])), name, c))
+    if not enable or not dev.ebr_rows or not rams or len(rams) > len(dev.ebr_rows[-1]):
+        return {}
+    row = dev.ebr_rows[-1]
+    start = (len(row) - len(rams)) // 2 // 4 * 4
+    out = {}
+    for (_, name, c), site in zip(sorted(rams, key=lambda r: r[0]), row[start:]):
+        c.setdefault("attributes", {}).update({"BEL": site, _FLOORPLANNED: "1"})
+        out[name] = site
+    return out
+
+
 def fmax_of_report(rep: dict, clock: str = "clk"):
     """The achieved frequency (MHz) of net ``clock`` in a nextpnr ``report.json``, or None."""
     f = rep.get("fmax", {}).get(clock)
@@ -371,12 +409,14 @@ def fmax_of_report(rep: dict, clock: str = "clk"):
 def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str | None = None,
                 pnr: bool = True, freq_mhz: float = 250.0, seed: int = 1, threads: int = 1,
                 synth_timeout: float = 3600, pnr_timeout: float = 3600, dsp_fit: bool = False,
-                pnr_args: tuple[str, ...] = (), log=None) -> dict:
+                pnr_args: tuple[str, ...] = (), fifo_floorplan: bool = True, log=None) -> dict:
     """Synthesise (and by default place and route on ``device`` of ``target``, default the
     family's :attr:`Target.default_device`) ``block`` of ``cfg``; JSON-able dict.
 
     ``pnr_args`` are appended to the place-and-route command line (e.g. ``("--router",
-    "router2")``) and recorded in the result as ``pnr_args``."""
+    "router2")``) and recorded in the result as ``pnr_args``.  ``fifo_floorplan``: pin the
+    streaming processor's output FIFO block RAMs side by side (:func:`floorplan`; where the
+    device has the site data) before placement."""
     from .verilog import config_hash, generate, top_name
     log = log or (lambda s: None)
     tgt = get_target(target)
@@ -464,7 +504,16 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     res["high_fanout_doc"] = ("the nets of the placed netlist with the most sinks (cell input "
                               "bits), by sink port; see gen.synth.high_fanout")
     log("largest fan-out: " + "; ".join(f"{r['net']} {r['sinks']:,}" for r in res["high_fanout"][:4]))
+    fp = floorplan(doc, dev, enable=fifo_floorplan)
+    if fp:
+        res["floorplan"] = fp
+        res["floorplan_doc"] = ("the output FIFO's block RAMs pinned to neighbouring sites "
+                                "(gen.synth.floorplan; --no-floorplan: left to the placer)")
+        sites = list(fp.values())
+        log(f"floorplan: {len(fp)} FIFO block RAMs pinned to {sites[0]} .. {sites[-1]}")
     freed = _free_constant_carry_ins(d / netlist, tgt, doc)
+    if not freed:              # (else written by it, the floorplan's attributes included)
+        (d / netlist).write_text(json.dumps(doc))
     del doc
     if freed:
         res["pnr_note"] = (f"{freed} {tgt.const_carry_in} inputs tied to a constant cell were "
@@ -567,6 +616,9 @@ def add_parser(sub) -> None:
     p.add_argument("--pnr-args", default="", metavar="ARGS",
                    help="extra place-and-route options, one shell-quoted string appended to "
                         "the nextpnr command (e.g. '--router router2' for large designs)")
+    p.add_argument("--no-floorplan", dest="floorplan", action="store_false",
+                   help="leave the output FIFO's block RAMs to the placer (default: pinned "
+                        "side by side in one EBR row where the device's sites are known)")
     p.add_argument("--sum-blocks", action="store_true",
                    help="with --block processor: area as a sum over its unit blocks")
     p.add_argument("--dsp-fit", dest="dsp_fit", action="store_true",
@@ -629,7 +681,7 @@ def _run_cli(args) -> int:
             return 2
     kw = dict(build_dir=args.build_dir, target=args.target, device=args.device, freq_mhz=args.freq,
               threads=args.threads, seed=args.seed, synth_timeout=args.timeout, pnr_timeout=args.timeout,
-              dsp_fit=args.dsp_fit, pnr_args=pnr_args, log=log)
+              dsp_fit=args.dsp_fit, pnr_args=pnr_args, fifo_floorplan=args.floorplan, log=log)
     out = {"config": cfg.to_dict(), "target": args.target, "device": tgt.device(args.device).name,
            "results": []}
     if args.block == "processor" and args.sum_blocks:

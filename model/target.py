@@ -47,7 +47,11 @@ class DSPRule:
 class Device:
     """One device of a family: ``name`` (as reported), the place-and-route arguments that
     select it, and its resources: ``luts`` LUT4s, ``ffs`` flip-flops, ``dsp`` multipliers of
-    the family's ``dsp_shape``, ``ebr`` 18 kbit block RAMs; ``package`` the one placed on."""
+    the family's ``dsp_shape``, ``ebr`` 18 kbit block RAMs; ``package`` the one placed on;
+    ``ebr_rows``: the block-RAM sites as place and route names them (nextpnr BEL names), one
+    tuple per row of the device, in column order, in groups of four neighbours (a group's
+    sites share their columns' routing), or empty where the project has no such data (then
+    no floorplan, :func:`chebyshade.gen.synth.floorplan`)."""
     name: str
     pnr_args: tuple
     luts: int
@@ -55,6 +59,7 @@ class Device:
     dsp: int
     ebr: int
     package: str
+    ebr_rows: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -190,6 +195,17 @@ def _slices(width: int, max_width: int) -> list:
 # arith_map_ccu2c.v / brams_map_16kd.v.  Nexus: dsp_rules_nexus, cells_map_nexus.v /
 # arith_map_nexus.v / brams_map_nexus.v; nextpnr-nexus expands a MULT9X9 / 18X18 / 18X36 /
 # 36X36 onto 1 / 2 / 4 / 8 MULT9_CORE (two per 18x18 multiplier).
+def _ecp5_85k_ebr_rows() -> tuple:
+    """The LFE5U-85F's 208 EBR sites, ``X<x>/Y<y>/EBR<k>``: 4 rows (y = 22, 46, 70, 82) of 13
+    groups of four (EBR0..EBR3 at x, x + 2, x + 4, x + 6; the groups 9 columns apart, 11
+    across the device's centre).  Read off nextpnr-ecp5 0.11's placements of the main job
+    (every site they used fits this pattern); a name that is not a site fails placement at
+    once ("No Bel named ...")."""
+    starts = (4, 13, 22, 31, 40, 49, 58, 69, 78, 87, 96, 105, 114)
+    return tuple(tuple(f"X{x + 2 * k}/Y{y}/EBR{k}" for x in starts for k in range(4))
+                 for y in (22, 46, 70, 82))
+
+
 ECP5 = Target(
     name="ecp5", family="Lattice ECP5",
     synth_command="synth_ecp5", synth_options=(),
@@ -199,7 +215,8 @@ ECP5 = Target(
     pnr_args=("--out-of-context",),
     devices=(Device("LFE5U-25F", ("--25k",), 24288, 24288, 28, 56, "CABGA381"),
              Device("LFE5U-45F", ("--45k",), 43848, 43848, 72, 108, "CABGA381"),
-             Device("LFE5U-85F", ("--85k",), 83640, 83640, 156, 208, "CABGA381")),
+             Device("LFE5U-85F", ("--85k",), 83640, 83640, 156, 208, "CABGA381",
+                    ebr_rows=_ecp5_85k_ebr_rows())),
     default_device="LFE5U-85F",
     dsp_cell="MULT18X18D", dsp_shape=(18, 18), dsp_signed=True,
     dsp_rules=(DSPRule(18, 18, 2, 2, "MULT18X18D"),),

@@ -292,6 +292,77 @@ def test_high_fanout_counts_input_bits_per_net():
         {"net": "phase[1]", "sinks": 3, "ports": {"LUT4.A": 3}}]
 
 
+#: the 61 EBR sites nextpnr-ecp5 0.11 chose for the fourteenth design's DP16KD (placed.json,
+#: NEXTPNR_BEL): evidence for the LFE5U-85F site table, from outside the project's code
+_PLACED_EBR_SITES = """
+X64/Y22/EBR3 X87/Y22/EBR0 X89/Y22/EBR1 X91/Y22/EBR2 X93/Y22/EBR3 X109/Y22/EBR2 X111/Y22/EBR3
+X73/Y46/EBR2 X89/Y46/EBR1 X91/Y46/EBR2 X93/Y46/EBR3 X96/Y46/EBR0 X98/Y46/EBR1 X100/Y46/EBR2
+X102/Y46/EBR3 X105/Y46/EBR0 X107/Y46/EBR1 X109/Y46/EBR2 X111/Y46/EBR3 X114/Y46/EBR0
+X116/Y46/EBR1 X15/Y70/EBR1 X17/Y70/EBR2 X19/Y70/EBR3 X22/Y70/EBR0 X64/Y70/EBR3 X73/Y70/EBR2
+X75/Y70/EBR3 X80/Y70/EBR1 X82/Y70/EBR2 X84/Y70/EBR3 X87/Y70/EBR0 X89/Y70/EBR1 X91/Y70/EBR2
+X93/Y70/EBR3 X96/Y70/EBR0 X98/Y70/EBR1 X100/Y70/EBR2 X102/Y70/EBR3 X105/Y70/EBR0
+X107/Y70/EBR1 X109/Y70/EBR2 X111/Y70/EBR3 X114/Y70/EBR0 X116/Y70/EBR1 X118/Y70/EBR2
+X120/Y70/EBR3 X17/Y82/EBR2 X19/Y82/EBR3 X22/Y82/EBR0 X24/Y82/EBR1 X33/Y82/EBR1 X44/Y82/EBR2
+X51/Y82/EBR1 X55/Y82/EBR3 X58/Y82/EBR0 X60/Y82/EBR1 X96/Y82/EBR0 X105/Y82/EBR0 X107/Y82/EBR1
+X120/Y82/EBR3""".split()
+
+
+def _site(b: str) -> tuple:
+    x, y, e = b.split("/")
+    return int(x[1:]), int(y[1:]), int(e[3:])
+
+
+def test_ebr_site_table_of_the_85k():
+    """The LFE5U-85F's EBR site table has one distinct site per block RAM (208), rows of 52
+    in column order, the k-th site of each group of four called EBR<k>, and holds every site
+    a placement of the main job used."""
+    dev = get_target("ecp5").device("LFE5U-85F")
+    sites = [b for row in dev.ebr_rows for b in row]
+    assert len(sites) == len(set(sites)) == dev.ebr == 208
+    assert set(_PLACED_EBR_SITES) <= set(sites) and len(_PLACED_EBR_SITES) == 61
+    for row in dev.ebr_rows:
+        xs = [_site(b)[0] for b in row]
+        assert xs == sorted(xs) and len({_site(b)[1] for b in row}) == 1
+        assert [_site(b)[2] for b in row] == [0, 1, 2, 3] * 13
+    assert all(not d.ebr_rows for d in get_target("ecp5").devices if d.name != "LFE5U-85F")
+
+
+def test_floorplan_pins_the_fifo_lanes_side_by_side():
+    """:func:`gen.synth.floorplan` on a netlist with the main job's FIFO (9 lanes: 8 of four
+    DP16KD, one of two) and other block RAMs: every FIFO RAM gets a ``BEL`` of the device's
+    last row; a lane's RAMs share a group of four (memory j on EBR<j>), lane k + 1's group is
+    the next one, the span sits in the middle of the row (at most a group off centre); the
+    other RAMs and cells are left alone; with ``enable=False`` the constraints it set are
+    taken back; a device without site data gets none."""
+    dev = get_target("ecp5").device("LFE5U-85F")
+    ram = {"type": "DP16KD", "attributes": {}, "connections": {}}
+    lanes = [4] * 8 + [2]
+    cells = {f"dut.fifo.lane{k}.mem{j}": json.loads(json.dumps(ram))
+             for k, n in enumerate(lanes) for j in range(n)}
+    cells["dut.core.shade0.ptab_rom0"] = json.loads(json.dumps(ram))
+    cells["dut.fifo.lane0.we_q_TRELLIS_FF_Q"] = {"type": "TRELLIS_FF", "attributes": {}}
+    doc = {"modules": {"top": {"cells": cells}}}
+    fp = synth.floorplan(doc, dev)
+    assert len(fp) == 34 and all(c["attributes"]["BEL"] == fp[n] for n, c in cells.items() if n in fp)
+    assert "BEL" not in cells["dut.core.shade0.ptab_rom0"]["attributes"]
+    assert "BEL" not in cells["dut.fifo.lane0.we_q_TRELLIS_FF_Q"]["attributes"]
+    row = dev.ebr_rows[-1]
+    idx = {n: row.index(b) for n, b in fp.items()}
+    for k, n in enumerate(lanes):
+        ks = [idx[f"dut.fifo.lane{k}.mem{j}"] for j in range(n)]
+        assert ks[0] % 4 == 0 and ks == list(range(ks[0], ks[0] + n))
+        assert [_site(fp[f"dut.fifo.lane{k}.mem{j}"])[2] for j in range(n)] == list(range(n))
+        assert max(_site(fp[f"dut.fifo.lane{k}.mem{j}"])[0] for j in range(n)) - \
+            min(_site(fp[f"dut.fifo.lane{k}.mem{j}"])[0] for j in range(n)) <= 6
+        if k:
+            assert ks[0] == idx[f"dut.fifo.lane{k - 1}.mem0"] + 4
+    lo, hi = min(idx.values()), max(idx.values())
+    assert abs(lo - (len(row) - 1 - hi)) <= 4
+    assert synth.floorplan(doc, dev, enable=False) == {}
+    assert not any("BEL" in c["attributes"] for c in cells.values())
+    assert synth.floorplan(doc, get_target("ecp5").device("LFE5U-25F")) == {}
+
+
 def test_finished_placement_is_reused(tmp_path, monkeypatch):
     """Place and route runs as two nextpnr calls (place and write, then route the written
     placement); a second run with the same options and netlist bytes only routes, and
