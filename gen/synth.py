@@ -369,6 +369,18 @@ _FIFO_RAM = re.compile(r"(?:^|[.])fifo[.]lane(\d+)[.]mem(\d+)$")
 _FLOORPLANNED = "chebyshade_floorplan"
 
 
+def _unpin(doc: dict) -> int:
+    """Remove the ``BEL`` constraints :func:`floorplan` set in the yosys JSON ``doc``; the
+    number removed."""
+    n = 0
+    for mod in doc["modules"].values():
+        for c in mod.get("cells", {}).values():
+            if c.get("attributes", {}).pop(_FLOORPLANNED, None) is not None:
+                c["attributes"].pop("BEL", None)
+                n += 1
+    return n
+
+
 def floorplan(doc: dict, dev, enable: bool = True) -> dict:
     """Pin the output FIFO's block RAMs (cells ``...fifo.lane<k>.mem<j>``, the
     :class:`chebyshade.rtl.stream.BeatFIFO` lanes) to neighbouring sites of ``dev``'s last
@@ -381,11 +393,10 @@ def floorplan(doc: dict, dev, enable: bool = True) -> dict:
     consumer's ``ready`` and each lane's control had to reach all of them.  Returns ``{cell:
     site}``; empty (and any constraint an earlier call set removed) when ``enable`` is false,
     the device has no site data, the netlist has no such RAM, or they do not fit a row."""
+    _unpin(doc)
     rams = []
     for mod in doc["modules"].values():
         for name, c in mod.get("cells", {}).items():
-            if c.get("attributes", {}).pop(_FLOORPLANNED, None) is not None:
-                c["attributes"].pop("BEL", None)
             m = _FIFO_RAM.search(name)
             if m and c["type"] in ("DP16KD",):
                 rams.append(((int(m[1]), int(m[2])), name, c))
@@ -409,14 +420,14 @@ def fmax_of_report(rep: dict, clock: str = "clk"):
 def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str | None = None,
                 pnr: bool = True, freq_mhz: float = 250.0, seed: int = 1, threads: int = 1,
                 synth_timeout: float = 3600, pnr_timeout: float = 3600, dsp_fit: bool = False,
-                pnr_args: tuple[str, ...] = (), fifo_floorplan: bool = True, log=None) -> dict:
+                pnr_args: tuple[str, ...] = (), fifo_floorplan: bool = False, log=None) -> dict:
     """Synthesise (and by default place and route on ``device`` of ``target``, default the
     family's :attr:`Target.default_device`) ``block`` of ``cfg``; JSON-able dict.
 
     ``pnr_args`` are appended to the place-and-route command line (e.g. ``("--router",
     "router2")``) and recorded in the result as ``pnr_args``.  ``fifo_floorplan``: pin the
     streaming processor's output FIFO block RAMs side by side (:func:`floorplan`; where the
-    device has the site data) before placement."""
+    device has the site data) before placement (default: left to the placer)."""
     from .verilog import config_hash, generate, top_name
     log = log or (lambda s: None)
     tgt = get_target(target)
@@ -504,15 +515,16 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     res["high_fanout_doc"] = ("the nets of the placed netlist with the most sinks (cell input "
                               "bits), by sink port; see gen.synth.high_fanout")
     log("largest fan-out: " + "; ".join(f"{r['net']} {r['sinks']:,}" for r in res["high_fanout"][:4]))
+    unpinned = _unpin(doc)
     fp = floorplan(doc, dev, enable=fifo_floorplan)
     if fp:
         res["floorplan"] = fp
         res["floorplan_doc"] = ("the output FIFO's block RAMs pinned to neighbouring sites "
-                                "(gen.synth.floorplan; --no-floorplan: left to the placer)")
+                                "(gen.synth.floorplan, --floorplan)")
         sites = list(fp.values())
         log(f"floorplan: {len(fp)} FIFO block RAMs pinned to {sites[0]} .. {sites[-1]}")
     freed = _free_constant_carry_ins(d / netlist, tgt, doc)
-    if not freed:              # (else written by it, the floorplan's attributes included)
+    if (fp or unpinned) and not freed:      # (else written by it, with the floorplan's)
         (d / netlist).write_text(json.dumps(doc))
     del doc
     if freed:
@@ -616,9 +628,9 @@ def add_parser(sub) -> None:
     p.add_argument("--pnr-args", default="", metavar="ARGS",
                    help="extra place-and-route options, one shell-quoted string appended to "
                         "the nextpnr command (e.g. '--router router2' for large designs)")
-    p.add_argument("--no-floorplan", dest="floorplan", action="store_false",
-                   help="leave the output FIFO's block RAMs to the placer (default: pinned "
-                        "side by side in one EBR row where the device's sites are known)")
+    p.add_argument("--floorplan", action="store_true",
+                   help="pin the output FIFO's block RAMs side by side in one EBR row (where "
+                        "the device's sites are known; default: left to the placer)")
     p.add_argument("--sum-blocks", action="store_true",
                    help="with --block processor: area as a sum over its unit blocks")
     p.add_argument("--dsp-fit", dest="dsp_fit", action="store_true",
