@@ -49,9 +49,9 @@ class Device:
     select it, and its resources: ``luts`` LUT4s, ``ffs`` flip-flops, ``dsp`` multipliers of
     the family's ``dsp_shape``, ``ebr`` 18 kbit block RAMs; ``package`` the one placed on;
     ``ebr_rows``: the block-RAM sites as place and route names them (nextpnr BEL names), one
-    tuple per row of the device, in column order, in groups of four neighbours (a group's
-    sites share their columns' routing), or empty where the project has no such data (then
-    no floorplan, :func:`chebyshade.gen.synth.floorplan`)."""
+    tuple per row of the device, in column order, in groups of four neighbours, or empty
+    where the project has no such data (then no floorplan,
+    :func:`chebyshade.gen.synth.floorplan`)."""
     name: str
     pnr_args: tuple
     luts: int
@@ -191,10 +191,6 @@ def _slices(width: int, max_width: int) -> list:
     return [max_width] * n + [width - n * max_width]
 
 
-# The tables.  ECP5: synth_lattice's dsp_rules_ecp5, cells of cells_map_trellis.v /
-# arith_map_ccu2c.v / brams_map_16kd.v.  Nexus: dsp_rules_nexus, cells_map_nexus.v /
-# arith_map_nexus.v / brams_map_nexus.v; nextpnr-nexus expands a MULT9X9 / 18X18 / 18X36 /
-# 36X36 onto 1 / 2 / 4 / 8 MULT9_CORE (two per 18x18 multiplier).
 def _ecp5_85k_ebr_rows() -> tuple:
     """The LFE5U-85F's 208 EBR sites, ``X<x>/Y<y>/EBR<k>``: 4 rows (y = 22, 46, 70, 82) of 13
     groups of four (EBR0..EBR3 at x, x + 2, x + 4, x + 6; the groups 9 columns apart, 11
@@ -206,6 +202,10 @@ def _ecp5_85k_ebr_rows() -> tuple:
                  for y in (22, 46, 70, 82))
 
 
+# The tables.  ECP5: synth_lattice's dsp_rules_ecp5, cells of cells_map_trellis.v /
+# arith_map_ccu2c.v / brams_map_16kd.v.  Nexus: dsp_rules_nexus, cells_map_nexus.v /
+# arith_map_nexus.v / brams_map_nexus.v; nextpnr-nexus expands a MULT9X9 / 18X18 / 18X36 /
+# 36X36 onto 1 / 2 / 4 / 8 MULT9_CORE (two per 18x18 multiplier).
 ECP5 = Target(
     name="ecp5", family="Lattice ECP5",
     synth_command="synth_ecp5", synth_options=(),
