@@ -381,7 +381,7 @@ def _unpin(doc: dict) -> int:
     return n
 
 
-def floorplan(doc: dict, dev, enable: bool = True) -> dict:
+def floorplan(doc: dict, dev) -> dict:
     """Pin the output FIFO's block RAMs (cells ``...fifo.lane<k>.mem<j>``, the
     :class:`chebyshade.rtl.stream.BeatFIFO` lanes) to neighbouring sites of ``dev``'s last
     :attr:`~chebyshade.model.target.Device.ebr_rows` row, in place in the yosys JSON ``doc``:
@@ -389,10 +389,11 @@ def floorplan(doc: dict, dev, enable: bool = True) -> dict:
     middle of the row, so each lane of four memories has one group and the lanes are side by
     side.  nextpnr binds a cell with a ``BEL`` attribute there before placing the rest (a
     user constraint).  Left to the placer, a lane's four RAMs and the lanes spread over the
-    device's EBR rows (the main job: lanes 50 columns wide, across three rows), and the
-    consumer's ``ready`` and each lane's control had to reach all of them.  Returns ``{cell:
-    site}``; empty (and any constraint an earlier call set removed) when ``enable`` is false,
-    the device has no site data, the netlist has no such RAM, or they do not fit a row."""
+    device's EBR rows (one placement of the main job: a lane's RAMs up to 54 columns apart,
+    some on two rows, the lanes on all four), and the consumer's ``ready`` and each lane's
+    control had to reach all of them.  Any constraint an earlier call set is removed first
+    (:func:`_unpin`).  Returns ``{cell: site}``; empty when the device has no site data, the
+    netlist has no such RAM, or they do not fit a row."""
     _unpin(doc)
     rams = []
     for mod in doc["modules"].values():
@@ -400,7 +401,7 @@ def floorplan(doc: dict, dev, enable: bool = True) -> dict:
             m = _FIFO_RAM.search(name)
             if m and c["type"] in ("DP16KD",):
                 rams.append(((int(m[1]), int(m[2])), name, c))
-    if not enable or not dev.ebr_rows or not rams or len(rams) > len(dev.ebr_rows[-1]):
+    if not dev.ebr_rows or not rams or len(rams) > len(dev.ebr_rows[-1]):
         return {}
     row = dev.ebr_rows[-1]
     start = (len(row) - len(rams)) // 2 // 4 * 4
@@ -515,8 +516,8 @@ def synth_block(cfg, block: str, build_dir="build", target="ecp5", device: str |
     res["high_fanout_doc"] = ("the nets of the placed netlist with the most sinks (cell input "
                               "bits), by sink port; see gen.synth.high_fanout")
     log("largest fan-out: " + "; ".join(f"{r['net']} {r['sinks']:,}" for r in res["high_fanout"][:4]))
-    unpinned = _unpin(doc)
-    fp = floorplan(doc, dev, enable=fifo_floorplan)
+    unpinned = _unpin(doc)              # (a floorplan an earlier run wrote into synth.json)
+    fp = floorplan(doc, dev) if fifo_floorplan else {}
     if fp:
         res["floorplan"] = fp
         res["floorplan_doc"] = ("the output FIFO's block RAMs pinned to neighbouring sites "

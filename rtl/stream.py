@@ -546,7 +546,7 @@ class StreamProcessor(wiring.Component):
                             f"nothing is lost, duplicated or reordered; o_row__valid and "
                             f"o_row__payload come from registers (no combinational path from "
                             f"o_row__ready), and o_row__ready reaches one flip-flop per FIFO "
-                            f"lane and the credit count's",
+                            f"lane and the credit counter's handshake register",
             "packing": "payload fields at [offset, offset + width); array element k "
                        "(row-major over dims) at [offset + k*W, offset + (k+1)*W); signed "
                        "elements two's complement; value = raw / 2**frac_bits",

@@ -332,8 +332,8 @@ def test_floorplan_pins_the_fifo_lanes_side_by_side():
     DP16KD, one of two) and other block RAMs: every FIFO RAM gets a ``BEL`` of the device's
     last row; a lane's RAMs share a group of four (memory j on EBR<j>), lane k + 1's group is
     the next one, the span sits in the middle of the row (at most a group off centre); the
-    other RAMs and cells are left alone; with ``enable=False`` the constraints it set are
-    taken back; a device without site data gets none."""
+    other RAMs and cells are left alone; :func:`gen.synth._unpin` takes back the constraints
+    it set; a device without site data gets none."""
     dev = get_target("ecp5").device("LFE5U-85F")
     ram = {"type": "DP16KD", "attributes": {}, "connections": {}}
     lanes = [4] * 8 + [2]
@@ -358,7 +358,7 @@ def test_floorplan_pins_the_fifo_lanes_side_by_side():
             assert ks[0] == idx[f"dut.fifo.lane{k - 1}.mem0"] + 4
     lo, hi = min(idx.values()), max(idx.values())
     assert abs(lo - (len(row) - 1 - hi)) <= 4
-    assert synth.floorplan(doc, dev, enable=False) == {}
+    assert synth._unpin(doc) == 34
     assert not any("BEL" in c["attributes"] for c in cells.values())
     assert synth.floorplan(doc, get_target("ecp5").device("LFE5U-25F")) == {}
 
@@ -613,7 +613,7 @@ def test_beat_fifo_maps_to_block_ram_without_a_bypass(tmp_path):
         _target_synth(tmp_path, name, f, "f", ports, f"tee -q -o {name}.json stat -json")
         cells[name] = json.loads((tmp_path / f"{name}.json").read_text())["modules"]["\\f"]["num_cells_by_type"]
     assert cells["beat"]["DP16KD"] == cells["beat_beh"]["DP16KD"] == 2 == cells["amaranth"]["DP16KD"]
-    # + the output register
+    # + the input, skid and output registers
     assert cells["beat_beh"].get("TRELLIS_FF", 0) - 3 * 72 < 40
     assert (tmp_path / "beat.v").read_text().count('.REGMODE_B("OUTREG")') == 2
     # the lane's input and skid registers are one flip-flop per bit by design (2 x 72), the
@@ -630,9 +630,9 @@ def test_beat_fifo_consumer_ready_reaches_only_the_skid_flags(tmp_path):
     """The consumer's ``r_en`` of the output FIFO (``rtl.stream.BeatFIFO``, 256 x 72 bits in
     lanes of 36, ecp5 style) synthesises (the ECP5 target's yosys) to one LUT4 per lane in
     front of the lane's skid flag (a flip-flop's data input) and nothing else: no block-RAM
-    enable, no flip-flop's clock enable, no pointer.  The routed main job's 22 endpoints over
-    6.45 ns were 21 of them the consumer's ``ready`` across the device to the lanes' block-RAM
-    enables and pointers (``r_en`` into ``take``)."""
+    enable, no flip-flop's clock enable, no pointer.  Of the routed fourteenth design's 22
+    endpoints over 6.45 ns, 21 were the consumer's ``ready`` across the device to the lanes'
+    block-RAM enables and pointers (``r_en`` into ``take``)."""
     from chebyshade.rtl.stream import BeatFIFO
     f = BeatFIFO(width=72, depth=256, lane=36, style="ecp5")
     _target_synth(tmp_path, "beat", f, "f", None, "write_json beat.json")
