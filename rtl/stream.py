@@ -56,7 +56,7 @@ from ..model.config import Config
 from ..model.lattice import lattice_map
 
 from . import dsp as _dsp
-from .ebr import fifo_ram
+from .ebr import WORD, fifo_ram
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
 __all__ = ["StreamProcessor", "BeatFIFO", "LANE", "LUTRAM_DEPTH", "nbuf_stages", "output_stages", "in_layout",
@@ -212,7 +212,13 @@ class _FIFOLane(wiring.Component):
         nonempty = Signal(name="nonempty", reset_less=True)          # avail != 0, a register
         pre = Signal(name="pre", reset_less=True)                    # the read latch holds one
         rdy = Signal(name="rdy", reset_less=True)          # the output register holds one
-        sk = Signal(name="skid", reset_less=True)           # the skid register holds one
+        # the skid register holds one: a flag per block-RAM word (WORD bits), all equal, each
+        # selecting its own word's multiplexers (a lane's RAMs may sit rows apart: one flag
+        # for the lane was 78 tiles from some of its 144 multiplexers, routed).  Each copy's
+        # next value reads the copy itself, so no two have equal inputs (yosys keeps them)
+        words = [(lo, min(self.width, lo + WORD)) for lo in range(0, self.width, WORD)]
+        sks = [Signal(name=f"skid{j}", reset_less=True) for j in range(len(words))]
+        sk = sks[0]
         skd = Signal(self.width, name="skid_q", reset_less=True)
         load, take, fetch = Signal(name="load"), Signal(name="take"), Signal(name="fetch")
 
@@ -229,10 +235,11 @@ class _FIFOLane(wiring.Component):
                        r_en1=load, r_addr=ra, r_en2=take, style=self.style, name="mem")
         # the skid register: it loads the output register's entry while it is empty and
         # keeps it (sk) when that entry moved on in a clock the consumer did not take it
-        with m.If(~sk):
-            m.d.sync += skd.eq(ram)
-        m.d.sync += sk.eq(~self.r_en & (sk | rdy))
-        m.d.comb += self.r_data.eq(Mux(sk, skd, ram))
+        for skj, (lo, hi) in zip(sks, words):
+            with m.If(~skj):
+                m.d.sync += skd[lo:hi].eq(ram[lo:hi])
+            m.d.sync += skj.eq(~self.r_en & (skj | rdy))
+            m.d.comb += self.r_data[lo:hi].eq(Mux(skj, skd[lo:hi], ram[lo:hi]))
         # the four outcomes of (write, fetch) formed from the registers alone; the handshake
         # only chooses among them (no carry chain after it)
         m.d.sync += [avail.eq(Mux(fetch, Mux(we, avail, avail - 1), Mux(we, avail + 1, avail))),
@@ -247,7 +254,7 @@ class _FIFOLane(wiring.Component):
             m.d.sync += rdy.eq(pre)
         with m.If(rst):                                 # last: it overrides the above
             m.d.sync += [we.eq(0), wa.eq(0), ra.eq(0), avail.eq(0), nonempty.eq(0), pre.eq(0),
-                         rdy.eq(0), sk.eq(0)]
+                         rdy.eq(0)] + [skj.eq(0) for skj in sks]
         m.d.comb += self.r_rdy.eq((rdy | sk) & ~rst)
         return m
 
@@ -283,7 +290,8 @@ class BeatFIFO(wiring.Component):
     register is (its entry then moves on: to the consumer if ``r_en`` is high, else into the
     skid register); the latch loads entry ``ra`` whenever it is free or its entry moves on, so
     at full rate an entry leaves every clock, straight from the output register.  ``r_en``
-    reaches only the skid flag of each lane (one LUT and one flip-flop per lane): no block-RAM
+    reaches only the skid flags (one LUT and one flip-flop per block-RAM word of a lane, each
+    flag selecting its own word's multiplexers; all of a lane's flags are equal): no block-RAM
     enable, pointer or count waits for the consumer, so ``r_en`` may come from the consumer's
     logic across the device (the fourteenth design's 21 of 22 endpoints over 6.45 ns were
     ``ready`` into every lane's enables).  Only entries written in an earlier clock are read,
@@ -546,7 +554,8 @@ class StreamProcessor(wiring.Component):
                             f"nothing is lost, duplicated or reordered; o_row__valid and "
                             f"o_row__payload come from registers (no combinational path from "
                             f"o_row__ready), and o_row__ready reaches one flip-flop per FIFO "
-                            f"lane and the credit counter's handshake register",
+                            f"block-RAM word (36 bits) and the credit counter's handshake "
+                            f"register",
             "packing": "payload fields at [offset, offset + width); array element k "
                        "(row-major over dims) at [offset + k*W, offset + (k+1)*W); signed "
                        "elements two's complement; value = raw / 2**frac_bits",

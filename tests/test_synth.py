@@ -627,26 +627,44 @@ def test_beat_fifo_maps_to_block_ram_without_a_bypass(tmp_path):
 
 @needs_tools
 def test_beat_fifo_consumer_ready_reaches_only_the_skid_flags(tmp_path):
-    """The consumer's ``r_en`` of the output FIFO (``rtl.stream.BeatFIFO``, 256 x 72 bits in
-    lanes of 36, ecp5 style) synthesises (the ECP5 target's yosys) to one LUT4 per lane in
-    front of the lane's skid flag (a flip-flop's data input) and nothing else: no block-RAM
-    enable, no flip-flop's clock enable, no pointer.  Of the routed fourteenth design's 22
-    endpoints over 6.45 ns, 21 were the consumer's ``ready`` across the device to the lanes'
-    block-RAM enables and pointers (``r_en`` into ``take``)."""
+    """The consumer's ``r_en`` of the output FIFO (``rtl.stream.BeatFIFO``, 144 bits in lanes
+    of 72 = two 36-bit block-RAM words, ecp5 style) synthesises (the ECP5 target's yosys) to
+    one LUT4 per block-RAM word in front of that word's skid flag (a flip-flop's data input)
+    and nothing else: no block-RAM enable, no flip-flop's clock enable, no pointer.  Of the
+    routed fourteenth design's 22 endpoints over 6.45 ns, 21 were the consumer's ``ready``
+    across the device to the lanes' block-RAM enables and pointers (``r_en`` into ``take``).
+    Each word's presented bits are selected by its own flag (4 flags, each the select of
+    exactly its word's 36 output multiplexers): the fifteenth design's one flag per lane
+    drove multiplexers beside RAMs on two EBR rows, 78 tiles apart (a late path, routed)."""
+    from chebyshade.rtl.ebr import WORD
     from chebyshade.rtl.stream import BeatFIFO
-    f = BeatFIFO(width=72, depth=256, lane=36, style="ecp5")
+    f = BeatFIFO(width=144, depth=256, lane=72, style="ecp5")
     _target_synth(tmp_path, "beat", f, "f", None, "write_json beat.json")
     mod = json.loads((tmp_path / "beat.json").read_text())["modules"]["f"]
+    cells = list(mod["cells"].values())
+
+    def sinks(net):
+        return [(c, p) for c in cells for p, bits in c["connections"].items()
+                if c["port_directions"].get(p) == "input" and net in bits]
     (r_en,) = mod["ports"]["r_en"]["bits"]
-    cells = mod["cells"].values()
-    sinks = [(c, p) for c in cells for p, bits in c["connections"].items()
-             if c["port_directions"].get(p) == "input" and r_en in bits]
-    assert {c["type"] for c, _ in sinks} == {"LUT4"} and len(sinks) == len(f.lanes) == 2
-    for c, _ in sinks:
+    words = f.width // WORD
+    luts = sinks(r_en)
+    assert {c["type"] for c, _ in luts} == {"LUT4"} and len(luts) == words == 4
+    flags = set()
+    for c, _ in luts:
         (z,) = c["connections"]["Z"]
-        into = [(d["type"], p) for d in cells for p, bits in d["connections"].items()
-                if d["port_directions"].get(p) == "input" and z in bits]
-        assert into == [("TRELLIS_FF", "DI")], into
+        into = sinks(z)
+        assert [(d["type"], p) for d, p in into] == [("TRELLIS_FF", "DI")], into
+        flags.add(into[0][0]["connections"]["Q"][0])
+    assert len(flags) == words                    # not merged into one per lane
+    driver = {c["connections"]["Z"][0]: c for c in cells if c["type"] == "LUT4"}
+    select = {}                                   # word -> the flags its multiplexers read
+    for b, net in enumerate(mod["ports"]["r_data"]["bits"]):
+        lut = driver[net]
+        ins = {n for p, (n,) in lut["connections"].items() if p in ("A", "B", "C", "D")}
+        select.setdefault(b // WORD, set()).update(ins & flags)
+    assert all(len(v) == 1 for v in select.values()), select
+    assert len(set().union(*select.values())) == words
 
 
 def _luts_into_carry_chains(path: Path, top: str) -> int:
