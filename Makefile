@@ -32,9 +32,10 @@ verilog-parallel: $(STAMP)
 # placement (overused wires rising again after iteration 24), which router1 routed in 44 min:
 # 95.8 MHz (README "Place and route"; the seventh design routed with the static placer and
 # router2 in 17 + 5.5 min at 93.1 MHz). The fourteenth design: synthesis 5.6 min, HeAP + SA
-# placement 27 min, router1 13 min, 140.8 MHz; the fifteenth (the main job now): synthesis
-# 3 min, placement 17 min, router1 49 min, 147.7 MHz (a second place and route on the other
-# core). The
+# placement 27 min, router1 13 min, 140.8 MHz; the fifteenth: synthesis 3 min, placement 17
+# min, router1 49 min, 147.7 MHz; the sixteenth (the main job now): synthesis 7 min,
+# placement 24 min, router1 41 min, 161.2 MHz (each with a second place and route on the
+# other core). The
 # routing's report.json lists every endpoint's arrival (--detailed-timing-report, ~40 MB). A
 # finished synthesis and placement are reused on a rerun.
 SYNTH_YOSYS ?= $(shell command -v yosys)

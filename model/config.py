@@ -737,7 +737,7 @@ PRESETS = {
 # block RAM (delay_ebr = 4: the main job's 61 DP16KD become 143 of the device's 208) made
 # the basic block alone 206.9-219.3 MHz at nextpnr seeds 1-5, but the whole processor so
 # built did not finish routing in 51 min, while with LUT RAM it routed at 127.6 MHz (the
-# twelfth design; the fifteenth, the main job now, 147.7 MHz; README), so the preset keeps
+# twelfth design; the sixteenth, the main job now, 161.2 MHz; README), so the preset keeps
 # delay_ebr = 0.
 # `--set row_units=31` is the fully parallel streaming processor; the `default` preset is
 # the one-triangle-per-clock reading.
