@@ -43,7 +43,7 @@ from amaranth.lib.memory import Memory
 
 from .dsp import model_header
 
-__all__ = ["WORD", "MAX_DEPTH", "ROM_MODES", "instances", "fifo_ram", "rom_mode", "initvals",
+__all__ = ["WORD", "MAX_DEPTH", "ROM_MODES", "words", "instances", "fifo_ram", "rom_mode", "initvals",
            "rom", "ecp5_sim_model"]
 
 #: data bits of one DP16KD in its 512 x 36 form
@@ -61,9 +61,15 @@ def _params(width: int) -> dict:
             "p_WRITEMODE_B": "NORMAL", "p_GSR": "DISABLED"}
 
 
+def words(width: int) -> list:
+    """``[(lo, hi), ...]``: the bits of a ``width``-bit entry that each of :func:`fifo_ram`'s
+    DP16KD holds (``WORD`` bits each, the last one's fewer)."""
+    return [(lo, min(width, lo + WORD)) for lo in range(0, width, WORD)]
+
+
 def instances(width: int, depth: int, style: str) -> int:
     """DP16KD instances :func:`fifo_ram` builds for ``width`` x ``depth`` in ``style``."""
-    return -(-width // WORD) if style == "ecp5" and depth <= MAX_DEPTH else 0
+    return len(words(width)) if style == "ecp5" and depth <= MAX_DEPTH else 0
 
 
 def fifo_ram(m: Module, *, width: int, depth: int, w_en, w_addr, w_data, r_en1, r_addr, r_en2,
@@ -94,7 +100,7 @@ def fifo_ram(m: Module, *, width: int, depth: int, w_en, w_addr, w_data, r_en1, 
     we, e1, e2 = Value.cast(w_en), Value.cast(r_en1), Value.cast(r_en2)
     one, zero = Const(1, 1), Const(0, 1)
     outs = []
-    for k in range(-(-width // WORD)):
+    for k in range(len(words(width))):
         do = Signal(WORD, name=f"{name}{k}_do")
         ports = {"i_CLKA": ClockSignal("sync"), "i_CLKB": ClockSignal("sync"),
                  "i_CEA": one, "i_WEA": one, "i_OCEA": e2, "i_RSTA": zero,

@@ -56,7 +56,7 @@ from ..model.config import Config
 from ..model.lattice import lattice_map
 
 from . import dsp as _dsp
-from .ebr import WORD, fifo_ram
+from .ebr import WORD, fifo_ram, words as ram_words
 from .units import BasicBlock, Dichotomy, Shade, ShadeInputs
 
 __all__ = ["StreamProcessor", "BeatFIFO", "LANE", "LUTRAM_DEPTH", "nbuf_stages", "output_stages", "in_layout",
@@ -212,11 +212,12 @@ class _FIFOLane(wiring.Component):
         nonempty = Signal(name="nonempty", reset_less=True)          # avail != 0, a register
         pre = Signal(name="pre", reset_less=True)                    # the read latch holds one
         rdy = Signal(name="rdy", reset_less=True)          # the output register holds one
-        # the skid register holds one: a flag per block-RAM word (WORD bits), all equal, each
-        # selecting its own word's multiplexers (a lane's RAMs may sit rows apart: one flag
-        # for the lane was 78 tiles from some of its 144 multiplexers, routed).  Each copy's
-        # next value reads the copy itself, so no two have equal inputs (yosys keeps them)
-        words = [(lo, min(self.width, lo + WORD)) for lo in range(0, self.width, WORD)]
+        # the skid register holds one: a flag per block-RAM word (rtl.ebr.words), all equal,
+        # each selecting its own word's multiplexers (a lane's RAMs may sit rows apart: one
+        # flag for the lane was 78 tiles from some of its 144 multiplexers, routed).  Each
+        # copy's next value reads the copy itself, so no two have equal inputs (yosys keeps
+        # them)
+        words = ram_words(self.width)
         sks = [Signal(name=f"skid{j}", reset_less=True) for j in range(len(words))]
         sk = sks[0]
         skd = Signal(self.width, name="skid_q", reset_less=True)
@@ -554,7 +555,7 @@ class StreamProcessor(wiring.Component):
                             f"nothing is lost, duplicated or reordered; o_row__valid and "
                             f"o_row__payload come from registers (no combinational path from "
                             f"o_row__ready), and o_row__ready reaches one flip-flop per FIFO "
-                            f"block-RAM word (36 bits) and the credit counter's handshake "
+                            f"block-RAM word ({WORD} bits) and the credit counter's handshake "
                             f"register",
             "packing": "payload fields at [offset, offset + width); array element k "
                        "(row-major over dims) at [offset + k*W, offset + (k+1)*W); signed "
